@@ -1,0 +1,42 @@
+"""``lin2021`` plant model: seed 000 §2.3–2.5 (Lin et al. 2021).
+
+Valve flows: the ISO 6358-style orifice of eq. 17 for all four valves, with ``T0/T = 1``::
+
+    m(p_up, p_down) = Cs·ρ·p_up                                   if p_down/p_up ≤ b
+                    = Cs·ρ·p_up·sqrt(1 − ((p_down/p_up − b)/(1 − b))²)  otherwise
+
+signed beyond its range (reverse flow by the mirrored law) and with the laminar band of
+:data:`~pneumaopt.models.base.LAMINAR_RATIO` near equal pressures.  Motion (eq. 23): viscous damping
+only (``m_p·dv = pa·A1 − pb·A2 − B_p·v + Fex``); the anti-stiction cylinder has no static band.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from ..params import Lin2021Parameters
+from .base import LAMINAR_RATIO, PlantModel, signed
+
+
+class Lin2021Model(PlantModel):
+    name = "lin2021"
+    params_cls = Lin2021Parameters
+
+    def valve_flows(self, pa, pb, P):
+        b, c = P["b_crit"], P["cs_rho"]
+
+        def subsonic(r):
+            return ca.sqrt(ca.fmax(1.0 - ((r - b) / (1.0 - b)) ** 2, 0.0))
+
+        def law(p_up, p_down):
+            r = p_down / p_up
+            lam = subsonic(LAMINAR_RATIO) * (1.0 - r) / (1.0 - LAMINAR_RATIO)
+            return c * p_up * ca.if_else(r <= b, 1.0, ca.if_else(r <= LAMINAR_RATIO, subsonic(r), lam))
+
+        ps, p0 = P["p_supply"], P["p_atm"]
+        return signed(law, ps, pa), signed(law, pa, p0), signed(law, ps, pb), signed(law, pb, p0)
+
+    def friction_moving(self, v, direction, P):
+        return P["damping"] * v
+
+    def static_band(self, P):
+        return 0.0, 0.0

@@ -1,0 +1,170 @@
+"""Compiled CasADi functions: C code generation, an on-disk cache keyed by content, ctypes calls.
+
+:func:`compile_functions` generates C for a group of CasADi functions, compiles it once with the
+system C compiler into a shared library stored under the cache folder (``$PNEUMAOPT_CACHE``, else
+``~/.cache/pneumaopt``) with the SHA-256 of the source, the compiler command and the CasADi version
+in its name, and returns callables that invoke the compiled code directly through ctypes (a
+microsecond per call instead of the ~100 µs of a CasADi call from Python).  Where no compiler
+exists, or compilation fails, or ``PNEUMAOPT_NATIVE=0`` is set, the same callables evaluate the
+CasADi functions in CasADi's virtual machine: slower, same algebra (results agree to rounding).
+
+The compiler flags avoid ``-ffast-math`` and FMA contraction so that compiled and interpreted
+results agree closely and runs are exactly repeatable on one machine.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+
+
+def cache_dir() -> Path:
+    """The folder compiled libraries are kept in."""
+    env = os.environ.get("PNEUMAOPT_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "pneumaopt"
+
+
+def compiler() -> str | None:
+    """The C compiler to use (``$CC``, else ``cc``/``gcc``), or ``None`` when there is none."""
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def native_enabled() -> bool:
+    """False when ``PNEUMAOPT_NATIVE=0`` asks for the interpreted path."""
+    return os.environ.get("PNEUMAOPT_NATIVE", "1") not in ("0", "false", "no")
+
+
+class _Interpreted:
+    """Calls a CasADi function in CasADi's VM with the :class:`_Compiled` calling convention."""
+
+    compiled = False
+
+    def __init__(self, fun: ca.Function):
+        self.fun = fun
+        self.name = fun.name()
+        self.shapes_out = [(fun.size1_out(i), fun.size2_out(i)) for i in range(fun.n_out())]
+
+    def __call__(self, *args):
+        out = self.fun.call([ca.DM(np.asarray(a, dtype=float)) for a in args])
+        return [np.array(o.full()).reshape(s, order="F") if s[1] > 1 else np.array(o.full()).ravel()
+                for o, s in zip(out, self.shapes_out)]
+
+
+class _Compiled:
+    """Calls one function of a compiled CasADi library through ctypes with fixed work buffers.
+
+    Inputs and outputs must be dense.  Arguments are numpy-convertible; matrices are read in
+    CasADi's column-major order.  Outputs are returned as fresh numpy arrays (1-D for column
+    vectors, 2-D for matrices).  Not thread-safe: one instance per thread.
+    """
+
+    compiled = True
+
+    def __init__(self, lib: ctypes.CDLL, fun: ca.Function, name: str):
+        self.name = name
+        self._fn = getattr(lib, name)
+        self._fn.restype = ctypes.c_int
+        cint = ctypes.c_longlong  # generate_source() fixes casadi_int to long long int
+        sz = [cint() for _ in range(4)]
+        work = getattr(lib, f"{name}_work")
+        work.restype = ctypes.c_int
+        work(*[ctypes.byref(s) for s in sz])
+        n_arg, n_res, n_iw, n_w = (int(s.value) for s in sz)
+        for i in range(fun.n_in()):
+            if not fun.sparsity_in(i).is_dense():
+                raise ValueError(f"input {i} of {name} is sparse; only dense functions are compiled")
+        self._in = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+        self._out = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+        self.shapes_in = [(fun.size1_in(i), fun.size2_in(i)) for i in range(fun.n_in())]
+        self.shapes_out = [(fun.size1_out(i), fun.size2_out(i)) for i in range(fun.n_out())]
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._arg = (dp * max(n_arg, len(self._in)))(*[b.ctypes.data_as(dp) for b in self._in])
+        self._res = (dp * max(n_res, len(self._out)))(*[b.ctypes.data_as(dp) for b in self._out])
+        self._iw = (cint * max(n_iw, 1))()
+        self._w = (ctypes.c_double * max(n_w, 1))()
+        incref = getattr(lib, f"{name}_incref", None)
+        if incref is not None:
+            incref()
+        checkout = getattr(lib, f"{name}_checkout", None)
+        self._mem = ctypes.c_int(checkout() if checkout is not None else 0)
+        self._lib = lib  # keep the library alive
+
+    def __call__(self, *args):
+        for buf, a, shape in zip(self._in, args, self.shapes_in):
+            a = np.asarray(a, dtype=float)
+            if a.size != buf.size:
+                raise ValueError(f"{self.name}: argument of shape {a.shape} given where {shape} is expected")
+            buf[:] = a.ravel(order="F") if a.ndim == 2 else a.ravel()
+        if self._fn(self._arg, self._res, self._iw, self._w, self._mem) != 0:
+            raise FloatingPointError(f"compiled function {self.name} returned an error")
+        return [b.reshape(s, order="F").copy() if s[1] > 1 else b.copy()
+                for b, s in zip(self._out, self.shapes_out)]
+
+
+def _build(source: str, tag: str) -> Path | None:
+    cc = compiler()
+    if cc is None:
+        return None
+    key = hashlib.sha256("\n".join([source, cc, " ".join(CFLAGS), ca.__version__]).encode()).hexdigest()[:24]
+    folder = cache_dir()
+    lib = folder / f"{tag}_{key}.so"
+    if lib.exists():
+        return lib
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        c_file = Path(tmp) / f"{tag}.c"
+        c_file.write_text(source)
+        tmp_lib = Path(tmp) / f"{tag}.so"
+        proc = subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(tmp_lib), "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            warnings.warn(f"C compilation of {tag} failed; using the interpreted path. "
+                          f"Compiler said: {proc.stderr.strip()[:500]}", RuntimeWarning, stacklevel=3)
+            return None
+        os.replace(tmp_lib, lib)  # atomic: concurrent builders leave one complete file
+    return lib
+
+
+def generate_source(functions: Sequence[ca.Function], tag: str) -> str:
+    """The C source CasADi generates for ``functions`` (deterministic for the same graphs)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False, "casadi_int": "long long int"})
+            for f in functions:
+                gen.add(f)
+            gen.generate()
+            return Path(f"{tag}.c").read_text()
+        finally:
+            os.chdir(cwd)
+
+
+def compile_functions(functions: Sequence[ca.Function], tag: str, *, native: bool | None = None):
+    """Callables for ``functions`` (compiled where possible), in the same order.
+
+    Each callable takes the inputs positionally as numpy-convertible arrays and returns the list of
+    outputs as numpy arrays.  Its ``compiled`` attribute says which path it takes.
+    """
+    use_native = native_enabled() if native is None else native
+    if use_native:
+        source = generate_source(functions, tag)
+        path = _build(source, tag)
+        if path is not None:
+            lib = ctypes.CDLL(str(path))
+            return [_Compiled(lib, f, f.name()) for f in functions]
+    return [_Interpreted(f) for f in functions]

@@ -1,0 +1,344 @@
+"""The simulator: open loop (a command sequence) and closed loop (a controller), valves with their
+real timing, exact stick–slip, hard end stops, sensor models, a locked-piston option.
+
+Integration
+-----------
+Time is cut into sampling periods ``Ts`` (1 ms by default) and each period into ``substeps``
+classical Runge–Kutta (RK4) sub-steps of length ``h = Ts/substeps`` (0.1 ms by default).  Within a
+sub-step the valve openings are the open fractions of :mod:`pneumaopt.valves` and the friction
+branch is fixed, chosen at the sub-step's start (Karnopp-style stick–slip, exact at rest):
+
+* moving (``v ≠ 0``): the branch of the direction of motion;
+* at rest (``v = 0``): stuck — position and velocity frozen — while the net force
+  ``pa·Aa − pb·Ab + Fext`` lies inside the static band ``(−fs_neg, fs_pos)``; beyond it the piston
+  breaks away in the direction of the force;
+* a sub-step whose velocity changes sign ends at rest (``v = 0``), so reversals pass through the
+  static band as eq. 19 requires;
+* end stops at 0 and L are hard and inelastic: the position is clipped and the velocity into the
+  stop set to zero; a piston at a stop cannot break away into it.
+
+The filter states of the pressure sensors (:mod:`pneumaopt.sensors`) are integrated alongside.
+Everything above is one CasADi function of the plant model (the same expressions every other role
+uses); it is compiled to C where a compiler exists (:mod:`pneumaopt.native`).
+
+Step size: with the default ``h = 0.1 ms`` the multistep scenario stays within 0.1 mm RMS in
+position and 0.3 % RMS in pressure of a run at ``h = 0.01 ms`` (see ``tests/test_simulation.py``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from functools import lru_cache
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .controllers.base import Controller, Measurement
+from .errors import ConfigError, DataError
+from .models import PlantModel, get_model
+from .native import compile_functions
+from .params import PlantParameters
+from .sensors import IDEAL, SensorModel
+from .valves import as_schedule, as_valve_array, check_grid, open_fractions
+
+#: periods per call of the compiled open-loop kernel
+CHUNK = 256
+
+
+def build_substep(model: PlantModel) -> ca.Function:
+    """One RK4 sub-step with fixed friction branch, stick–slip and end stops (see module doc).
+
+    Inputs: ``z`` (6: y, v, pa, pb, pa_filtered, pb_filtered), ``u`` (4 open fractions), ``p``,
+    ``h`` [s], ``lock`` (1 = piston locked), ``wc`` (filter cut-off [rad/s]).  Output: ``z_next``.
+    """
+    z = ca.SX.sym("z", 6)
+    u = ca.SX.sym("u", 4)
+    h = ca.SX.sym("h")
+    lock = ca.SX.sym("lock")
+    wc = ca.SX.sym("wc")
+    p = model.p
+    P = model.P
+    y, v = z[0], z[1]
+    fnet = model.net_force(z[:4], P)
+    fsp, fsn = model.static_band(P)
+    d0 = ca.if_else(v > 0, 1, ca.if_else(v < 0, -1, ca.if_else(fnet > fsp, 1, ca.if_else(fnet < -fsn, -1, 0))))
+    into_stop = ca.logic_or(ca.logic_and(y <= 0, d0 < 0), ca.logic_and(y >= P["stroke"], d0 > 0))
+    d = ca.if_else(ca.logic_or(lock > 0, into_stop), 0, d0)
+
+    def f(zz):
+        xd = model.rhs_branch(zz[:4], u, P, d)
+        return ca.vertcat(xd, wc * (zz[2:4] - zz[4:6]))
+
+    k1 = f(z)
+    k2 = f(z + 0.5 * h * k1)
+    k3 = f(z + 0.5 * h * k2)
+    k4 = f(z + h * k3)
+    zn = z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    yn, vn = zn[0], zn[1]
+    vn = ca.if_else(d * vn < 0, 0.0, vn)
+    below, above = yn < 0, yn > P["stroke"]
+    vn = ca.if_else(ca.logic_or(ca.logic_and(below, vn < 0), ca.logic_and(above, vn > 0)), 0.0, vn)
+    yn = ca.if_else(below, 0.0, ca.if_else(above, P["stroke"], yn))
+    out = ca.vertcat(yn, vn, zn[2:])
+    return ca.Function("substep", [z, u, p, h, lock, wc], [out], ["z", "u", "p", "h", "lock", "wc"], ["z_next"])
+
+
+def build_kernels(model: PlantModel, substeps: int, chunk: int = CHUNK):
+    """``period`` (one sampling period of ``substeps`` sub-steps) and ``chunk`` (``chunk`` periods,
+    returning the state at the end of each) as CasADi functions."""
+    sub = build_substep(model)
+    z = ca.MX.sym("z", 6)
+    U = ca.MX.sym("U", 4, substeps)
+    p = ca.MX.sym("p", model.p.numel())
+    h, lock, wc = ca.MX.sym("h"), ca.MX.sym("lock"), ca.MX.sym("wc")
+    acc = sub.mapaccum(substeps)
+    zs = acc(z, U, ca.repmat(p, 1, substeps), ca.repmat(h, 1, substeps), ca.repmat(lock, 1, substeps),
+             ca.repmat(wc, 1, substeps))
+    name = f"{model.name}_period{substeps}"
+    period = ca.Function(name, [z, U, p, h, lock, wc], [zs[:, -1]], ["z", "U", "p", "h", "lock", "wc"], ["z_next"])
+    Uc = ca.MX.sym("U", 4, substeps * chunk)
+    accp = period.mapaccum(chunk)
+    # mapaccum maps over horizontally concatenated inputs: Uc = [U_0, U_1, ...], each 4 × substeps
+    Z = accp(z, Uc, ca.repmat(p, 1, chunk), ca.repmat(h, 1, chunk), ca.repmat(lock, 1, chunk), ca.repmat(wc, 1, chunk))
+    chunk_f = ca.Function(f"{model.name}_chunk{substeps}x{chunk}", [z, Uc, p, h, lock, wc], [Z],
+                          ["z", "U", "p", "h", "lock", "wc"], ["Z"])
+    return period, chunk_f
+
+
+@lru_cache(maxsize=None)
+def kernels(model_name: str, substeps: int, native: bool | None = None):
+    """Callables (compiled where possible) for the period and chunk kernels of a plant."""
+    period, chunk = build_kernels(get_model(model_name), substeps)
+    return compile_functions([period, chunk], f"{model_name}_sim{substeps}", native=native)
+
+
+@dataclasses.dataclass
+class SimResult:
+    """A simulated run, sampled at the sampling period.
+
+    t         : (N,) sample times [s]
+    x         : (N, 4) true state [y m, v m/s, pa Pa, pb Pa] at each sample, before its command acts
+    x_end     : (4,) true state at the end of the last period
+    y, pa, pb : (N,) measured position [m] and pressures [Pa] (after the sensor model)
+    commands  : (M, 4) valve commands on the command grid of period ``grid`` [s]
+    valves    : (N, 4) valve commands at each sample time
+    y_ref     : (N,) reference [m] (closed loop), else None
+    ps        : supply pressure [Pa]
+    success   : False when the run diverged (non-finite state); ``message`` says where
+    compute_s : (n_calls,) controller step times [s] (closed loop)
+    statuses  : per-call controller status texts (closed loop)
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    x_end: np.ndarray
+    y: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    commands: np.ndarray
+    grid: float
+    valves: np.ndarray
+    ps: float
+    y_ref: np.ndarray | None = None
+    success: bool = True
+    status: str = "ok"
+    message: str = ""
+    compute_s: np.ndarray | None = None
+    statuses: list | None = None
+    model: str = ""
+
+    def log_columns(self, *, include_true_velocity: bool = True) -> dict:
+        """The run as log columns (DESIGN §4): t, v1..v4, y, v, pa, pb, ps, y_ref."""
+        cols = {"t": self.t, "v1": self.valves[:, 0], "v2": self.valves[:, 1], "v3": self.valves[:, 2],
+                "v4": self.valves[:, 3], "y": self.y}
+        if include_true_velocity:
+            cols["v"] = self.x[:, 1]
+        cols.update({"pa": self.pa, "pb": self.pb})
+        if self.y_ref is not None:
+            cols["y_ref"] = self.y_ref
+        return cols
+
+
+class Simulator:
+    """Simulates one plant; holds no problem data beyond the plant and the integration settings.
+
+    params     : the plant parameter set (its ``MODEL`` picks the symbolic model)
+    Ts         : sampling period [s] (log rows, controller calls)
+    substeps   : RK4 sub-steps per sampling period (h = Ts / substeps)
+    sensors    : the sensor model (default: ideal sensors)
+    native     : True / False forces compiled / interpreted kernels; None = compiled when possible
+    """
+
+    def __init__(self, params: PlantParameters, *, Ts: float = 1e-3, substeps: int = 10,
+                 sensors: SensorModel = IDEAL, native: bool | None = None):
+        if not (isinstance(Ts, (int, float)) and Ts > 0 and math.isfinite(Ts)):
+            raise ConfigError(f"sampling period Ts must be a positive number of seconds, got {Ts!r}.")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ConfigError(f"substeps must be a positive integer, got {substeps!r}.")
+        self.params = params
+        self.model = get_model(params.MODEL)
+        self.Ts = float(Ts)
+        self.substeps = substeps
+        self.h = self.Ts / substeps
+        self.sensors = sensors
+        self._p = params.to_vector()
+        self._period, self._chunk = kernels(params.MODEL, substeps, native)
+
+    @property
+    def compiled(self) -> bool:
+        return self._chunk.compiled
+
+    # ---- helpers -------------------------------------------------------------------------------
+    def initial_state(self, y0: float | None = None, x0=None) -> np.ndarray:
+        """At rest at ``y0`` (default mid-stroke) with both chambers at P0, or ``x0`` as given."""
+        L = self.params.stroke
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float)
+            if x0.shape != (4,) or not np.isfinite(x0).all():
+                raise DataError(f"x0 must be 4 finite numbers [y, v, pa, pb], got {x0!r}.")
+        else:
+            y0 = L / 2 if y0 is None else float(y0)
+            x0 = np.array([y0, 0.0, self.params.p_atm, self.params.p_atm])
+        if not (0.0 <= x0[0] <= L):
+            raise DataError(f"initial position {x0[0]:g} m is outside the stroke [0, {L:g}] m of plant "
+                            f"'{self.params.MODEL}' (y is measured from the chamber-A end).")
+        if x0[2] <= 0 or x0[3] <= 0:
+            raise DataError(f"initial pressures must be absolute and > 0 Pa, got pa={x0[2]:g}, pb={x0[3]:g}.")
+        return x0
+
+    def _measure(self, X, rng):
+        s = self.sensors
+        y = s.quantise(X[:, 0])
+        pa = X[:, 4] if s.pressure_cutoff > 0 else X[:, 2]
+        pb = X[:, 5] if s.pressure_cutoff > 0 else X[:, 3]
+        noise = s.noise(rng, (X.shape[0], 2))
+        return y, pa + noise[:, 0], pb + noise[:, 1]
+
+    # ---- open loop -----------------------------------------------------------------------------
+    def run(self, commands, *, y0: float | None = None, x0=None, grid: float | None = None,
+            n_samples: int | None = None, locked: bool = False) -> SimResult:
+        """Open-loop run of a command sequence.
+
+        commands  : mode sequence (1-D, values 1/2/3) or (M, 4) valve commands on the command grid
+        grid      : command grid period [s] (default ``Ts``); must divide ``Ts``
+        n_samples : number of samples to simulate (default: as many as the commands cover)
+        locked    : hold the piston where it starts (valve tests)
+        """
+        cmd = as_valve_array(commands)
+        g = self.Ts if grid is None else float(grid)
+        cells = check_grid(self.Ts, g)
+        if cmd.shape[0] == 0:
+            raise DataError("the command sequence is empty.")
+        n = n_samples if n_samples is not None else -(-cmd.shape[0] // cells)
+        x0 = self.initial_state(y0, x0)
+        if locked and x0[1] != 0:
+            raise DataError("a locked piston must start at rest (v = 0).")
+        z = np.concatenate([x0, x0[2:4]])
+        pr = self.params
+        U = open_fractions(cmd, g, pr.tau_open, pr.tau_close, self.h, 0, n * self.substeps)
+        Z = np.empty((n + 1, 6))
+        Z[0] = z
+        lock = 1.0 if locked else 0.0
+        wc = self.sensors.omega_c
+        per_chunk = CHUNK * self.substeps
+        done = 0
+        ok, msg = True, ""
+        while done < n:
+            k = min(CHUNK, n - done)
+            Uc = np.zeros((per_chunk, 4))
+            Uc[: k * self.substeps] = U[done * self.substeps:(done + k) * self.substeps]
+            out = self._chunk(Z[done], Uc.T, self._p, self.h, lock, wc)[0]
+            Z[done + 1: done + 1 + k] = out[:, :k].T
+            if not np.isfinite(out[:, :k]).all():
+                bad = done + 1 + int(np.argmax(~np.isfinite(out[:, :k]).all(axis=0)))
+                ok, msg = False, f"the simulation diverged (non-finite state) at t = {bad * self.Ts:.4f} s"
+                Z[bad:] = np.nan
+                break
+            done += k
+        return self._result(Z, cmd, g, cells, n, ok, msg)
+
+    def _result(self, Z, cmd, g, cells, n, ok, msg, **extra):
+        rng = self.sensors.generator()
+        X = Z[:n]
+        y, pa, pb = self._measure(X, rng)
+        idx = np.minimum(np.arange(n) * cells, cmd.shape[0] - 1)
+        valves = cmd[idx]
+        return SimResult(t=np.arange(n) * self.Ts, x=X[:, :4].copy(), x_end=Z[n, :4].copy(), y=y, pa=pa, pb=pb,
+                         commands=cmd, grid=g, valves=valves, ps=self.params.p_supply, success=ok,
+                         status="ok" if ok else "diverged", message=msg, model=self.params.MODEL, **extra)
+
+    # ---- closed loop ---------------------------------------------------------------------------
+    def run_closed_loop(self, controller: Controller, reference: Callable[[np.ndarray], np.ndarray],
+                        duration: float, *, y0: float | None = None, x0=None, grid: float | None = None
+                        ) -> SimResult:
+        """Closed-loop run: ``controller.step`` is called every ``controller.period`` with what the
+        sensors measure at that instant; its command acts from that instant on.
+
+        reference : vectorised ``reference(t) -> y_ref`` [m]
+        duration  : run length [s] (rounded down to whole sampling periods)
+        grid      : command edge grid [s] for schedules (default: 0.1 ms or Ts, the finer)
+        """
+        n = int(math.floor(duration / self.Ts + 1e-9))
+        if n < 1:
+            raise DataError(f"duration {duration!r} s is shorter than one sampling period ({self.Ts:g} s).")
+        g = float(grid) if grid is not None else min(self.Ts, 1e-4)
+        cells = check_grid(self.Ts, g, "edge grid")
+        ratio = controller.period / self.Ts
+        per_ctrl = int(round(ratio))
+        if per_ctrl < 1 or abs(ratio - per_ctrl) > 1e-9 * per_ctrl:
+            raise ConfigError(f"controller period {controller.period!r} s must be a multiple of the sampling "
+                              f"period {self.Ts:g} s.")
+        t = np.arange(n) * self.Ts
+        y_ref = np.asarray(reference(t), dtype=float)
+        x0 = self.initial_state(y0, x0)
+        pr = self.params
+        cmd = np.zeros((n * cells, 4), dtype=np.int8)
+        Z = np.empty((n + 1, 6))
+        Z[0] = np.concatenate([x0, x0[2:4]])
+        rng = self.sensors.generator()
+        s = self.sensors
+        wc = s.omega_c
+        filt = s.pressure_cutoff > 0
+        n_calls = -(-n // per_ctrl)
+        compute = np.empty(n_calls)
+        statuses = []
+        ok, msg = True, ""
+        ctrl_cells = per_ctrl * cells
+        call = 0
+        step_fn = self._period
+        noise = s.noise(rng, (n, 2))
+        for k in range(n):
+            zk = Z[k]
+            if k % per_ctrl == 0:
+                meas = Measurement(t=float(t[k]), y=float(s.quantise(zk[0])),
+                                   pa=float((zk[4] if filt else zk[2]) + noise[k, 0]),
+                                   pb=float((zk[5] if filt else zk[3]) + noise[k, 1]),
+                                   ps=pr.p_supply, y_ref=float(y_ref[k]))
+                if k == 0:
+                    controller.reset(meas, reference)
+                t0 = time.perf_counter()
+                command = controller.step(meas)
+                compute[call] = time.perf_counter() - t0
+                statuses.append(getattr(controller, "status", "ok"))
+                call += 1
+                sched = as_schedule(command, ctrl_cells)
+                end = min(k * cells + ctrl_cells, n * cells)
+                cmd[k * cells:end] = sched[: end - k * cells]
+            U = open_fractions(cmd[: (k + 1) * cells], g, pr.tau_open, pr.tau_close, self.h,
+                               k * self.substeps, self.substeps)
+            zn = step_fn(zk, U.T, self._p, self.h, 0.0, wc)[0]
+            if not np.isfinite(zn).all():
+                ok, msg = False, f"the simulation diverged (non-finite state) at t = {(k + 1) * self.Ts:.4f} s"
+                Z[k + 1:] = np.nan
+                break
+            Z[k + 1] = zn
+        X = Z[:n]
+        y = s.quantise(X[:, 0])
+        pa = (X[:, 4] if filt else X[:, 2]) + noise[:, 0]
+        pb = (X[:, 5] if filt else X[:, 3]) + noise[:, 1]
+        valves = cmd[np.arange(n) * cells]
+        return SimResult(t=t, x=X[:, :4].copy(), x_end=Z[n, :4].copy(), y=y, pa=pa, pb=pb, commands=cmd, grid=g,
+                         valves=valves, ps=pr.p_supply, y_ref=y_ref, success=ok, status="ok" if ok else "diverged",
+                         message=msg, compute_s=compute[:call], statuses=statuses, model=pr.MODEL)

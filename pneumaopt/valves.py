@@ -1,0 +1,142 @@
+"""Valve commands and timing (DESIGN §3.3).
+
+Commands are given on a uniform *command grid* of period ``g`` (the sampling period ``Ts`` for
+mode controllers, a finer edge grid of at most 0.1 ms for PWM-type controllers): row ``j`` holds the
+four valve commands (0/1) applied on ``[j·g, (j+1)·g)``.  Before the first row every command is off;
+the last row holds to the end of the run.
+
+A valve opens ``τ_open`` after its command turns on and closes ``τ_close`` after it turns off: it is
+open at time ``t`` when its command was on both at ``t − τ_open`` and at ``t − τ_close``, so a
+pulse shorter than ``τ_open − τ_close`` never opens it.
+
+The simulator integrates in sub-steps of length ``h``; what it needs per sub-step and valve is the
+*open fraction* — the share of the sub-step during which the valve is open (0 or 1 when the edges
+fall on sub-step boundaries, as they do for delays and command grids that are multiples of ``h``).
+Since the chamber mass flows are linear in the valve openings, using the fraction is exact to first
+order in ``h`` for edges inside a sub-step and keeps results continuous in the delays.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import DataError
+
+#: mode -> (v1, v2, v3, v4) (seed 001 eq. 1)
+MODE_VALVES = {1: (1, 0, 0, 1), 2: (0, 1, 1, 0), 3: (0, 0, 0, 0)}
+_MODE_TABLE = np.array([MODE_VALVES[1], MODE_VALVES[2], MODE_VALVES[3]], dtype=np.int8)
+_SNAP = 1e-9  # relative snapping of grid positions to integers (float rounding of t/h)
+
+
+def modes_to_valves(modes) -> np.ndarray:
+    """Valve commands (N×4 int8) of a mode sequence with values in {1, 2, 3}."""
+    modes = np.asarray(modes)
+    if modes.ndim != 1:
+        raise DataError(f"a mode sequence must be one-dimensional, got shape {modes.shape}.")
+    bad = ~np.isin(modes, (1, 2, 3))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise DataError(f"mode {modes[i]!r} at index {i} is not one of 1 (extend: v1+v4), "
+                        f"2 (retract: v2+v3), 3 (all closed).")
+    return _MODE_TABLE[modes.astype(int) - 1]
+
+
+def as_valve_array(commands) -> np.ndarray:
+    """Commands as an N×4 int8 array: accepts a mode sequence (1-D) or N×4 valve booleans."""
+    arr = np.asarray(commands)
+    if arr.ndim == 1:
+        return modes_to_valves(arr)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise DataError(f"valve commands must be a mode sequence or an N×4 array of v1..v4, got shape {arr.shape}.")
+    if not np.isin(arr, (0, 1)).all():
+        raise DataError("valve commands must be 0 (off) or 1 (on).")
+    return arr.astype(np.int8)
+
+
+def as_schedule(command, n_cells: int) -> np.ndarray:
+    """A controller's command for one control period as an ``n_cells``×4 int8 array.
+
+    command : a mode (1, 2, 3), four valve booleans, or an array of shape (m, 4) whose rows split
+              the period into m equal parts (m must divide ``n_cells``).
+    """
+    if isinstance(command, (int, np.integer)):
+        if int(command) not in MODE_VALVES:
+            raise DataError(f"mode {command!r} is not one of 1, 2, 3.")
+        return np.tile(np.array(MODE_VALVES[int(command)], dtype=np.int8), (n_cells, 1))
+    arr = np.asarray(command)
+    if arr.shape == (4,):
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 4 or arr.shape[0] == 0 or n_cells % arr.shape[0]:
+        raise DataError(f"a command must be a mode, 4 valve booleans or an (m, 4) schedule with m dividing "
+                        f"{n_cells}; got shape {arr.shape}.")
+    if not np.isin(arr, (0, 1)).all():
+        raise DataError("valve commands must be 0 (off) or 1 (on).")
+    return np.repeat(arr.astype(np.int8), n_cells // arr.shape[0], axis=0)
+
+
+def _snap(a):
+    r = np.rint(a)
+    return np.where(np.abs(a - r) <= _SNAP * np.maximum(1.0, np.abs(r)), r, a)
+
+
+def open_fractions(grid: np.ndarray, g: float, tau_open: float, tau_close: float, h: float,
+                   start: int, count: int) -> np.ndarray:
+    """Open fraction of each valve on sub-steps ``start .. start+count-1`` of length ``h``.
+
+    grid      : (M, 4) commands on the command grid of period ``g`` [s], starting at t = 0
+    tau_open  : opening delay [s];  tau_close : closing delay [s]
+    Returns a (count, 4) float array in [0, 1].
+    """
+    grid = np.asarray(grid)
+    m = grid.shape[0]
+    r, do, dc = g / h, tau_open / h, tau_close / h  # everything in units of h
+    r_i, do_i, dc_i = (float(_snap(np.array(v)) ) for v in (r, do, dc))
+    if r_i.is_integer() and do_i.is_integer() and dc_i.is_integer():
+        # edges fall on sub-step boundaries: an index shift of the up-sampled commands
+        k = np.arange(start, start + count)
+        out = np.empty((count, 4))
+        on_o = _cmd_at(grid, np.floor_divide(k - int(do_i), int(r_i)), m)
+        on_c = _cmd_at(grid, np.floor_divide(k - int(dc_i), int(r_i)), m)
+        np.multiply(on_o, on_c, out=out)
+        return out
+    return _fractions_general(grid, r, do, dc, start, count)
+
+
+def _cmd_at(grid, j, m):
+    """Commands at grid indices ``j`` (off before 0, held after the end)."""
+    jj = np.clip(j, 0, m - 1)
+    val = grid[jj].astype(float)
+    val[j < 0] = 0.0
+    return val
+
+
+def _fractions_general(grid, r, do, dc, start, count):
+    """Exact open measure per sub-step for delays/grids that are not multiples of ``h``."""
+    m = grid.shape[0]
+    lo, hi = float(start), float(start + count)
+    out = np.zeros((count, 4))
+    edges_sub = np.arange(start, start + count + 1, dtype=float)
+    for i in range(4):
+        c = grid[:, i].astype(np.int8)
+        # command edges (in units of h): changes of c, with c = 0 before the start
+        d = np.diff(np.concatenate(([0], c)))
+        ups = np.flatnonzero(d > 0) * r
+        downs = np.flatnonzero(d < 0) * r
+        pts = np.concatenate((ups + do, ups + dc, downs + do, downs + dc, edges_sub))
+        pts = _snap(pts[(pts >= lo) & (pts <= hi)])
+        pts = np.unique(np.concatenate((pts, [lo, hi])))
+        mid = 0.5 * (pts[:-1] + pts[1:])
+        on_o = _cmd_at(c, np.floor(_snap((mid - do) / r)).astype(np.int64), m)
+        on_c = _cmd_at(c, np.floor(_snap((mid - dc) / r)).astype(np.int64), m)
+        cum = np.concatenate(([0.0], np.cumsum(on_o * on_c * np.diff(pts))))
+        out[:, i] = np.diff(np.interp(edges_sub, pts, cum))
+    return np.clip(out, 0.0, 1.0)
+
+
+def check_grid(period: float, g: float, what: str = "command grid") -> int:
+    """Number of grid cells per sampling period; raises unless ``g`` divides ``period``
+    and ``g ≤ period``."""
+    n = period / g
+    n_i = int(round(n))
+    if n_i < 1 or abs(n - n_i) > 1e-9 * n_i:
+        raise DataError(f"the {what} period {g:g} s must divide the sampling period {period:g} s.")
+    return n_i
