@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import numpy as np
 
@@ -309,7 +310,7 @@ def sps_from_modes(modes, Ts: float, initial: int = 3) -> float:
         if isinstance(m, bool) or m not in (1, 2, 3):
             where = "'initial'" if k == 0 else f"'modes' index {k - 1}"
             raise DataError(f"modes must be 1 (v1+v4), 2 (v2+v3) or 3 (all closed), got {m!r} at {where}.")
-    if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
+    if isinstance(Ts, bool) or not (isinstance(Ts, numbers.Real) and math.isfinite(Ts) and Ts > 0):
         raise DataError(f"'Ts' must be a sample period > 0 [s], got {Ts!r}.")
     u = [int(initial)] + [int(m) for m in seq]  # u[k] = u(k·Ts)
     n = len(seq)

@@ -58,10 +58,20 @@ class _Interpreted:
         self.name = fun.name()
         self.shapes_out = [(fun.size1_out(i), fun.size2_out(i)) for i in range(fun.n_out())]
 
+        self.inputs = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+        self.outputs = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+
     def __call__(self, *args):
         out = self.fun.call([ca.DM(np.asarray(a, dtype=float)) for a in args])
         return [np.array(o.full()).reshape(s, order="F") if s[1] > 1 else np.array(o.full()).ravel()
                 for o, s in zip(out, self.shapes_out)]
+
+    def run(self) -> None:
+        """Evaluate on the arrays in ``inputs`` (flat, column-major), writing ``outputs``."""
+        shapes = [(self.fun.size1_in(i), self.fun.size2_in(i)) for i in range(self.fun.n_in())]
+        out = self.fun.call([ca.DM(b.reshape(s, order="F")) for b, s in zip(self.inputs, shapes)])
+        for buf, o in zip(self.outputs, out):
+            buf[:] = np.asarray(o.full()).ravel(order="F")
 
 
 class _Compiled:
@@ -87,8 +97,8 @@ class _Compiled:
         for i in range(fun.n_in()):
             if not fun.sparsity_in(i).is_dense():
                 raise ValueError(f"input {i} of {name} is sparse; only dense functions are compiled")
-        self._in = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
-        self._out = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+        self._in = self.inputs = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+        self._out = self.outputs = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
         self.shapes_in = [(fun.size1_in(i), fun.size2_in(i)) for i in range(fun.n_in())]
         self.shapes_out = [(fun.size1_out(i), fun.size2_out(i)) for i in range(fun.n_out())]
         dp = ctypes.POINTER(ctypes.c_double)
@@ -109,10 +119,15 @@ class _Compiled:
             if a.size != buf.size:
                 raise ValueError(f"{self.name}: argument of shape {a.shape} given where {shape} is expected")
             buf[:] = a.ravel(order="F") if a.ndim == 2 else a.ravel()
-        if self._fn(self._arg, self._res, self._iw, self._w, self._mem) != 0:
-            raise FloatingPointError(f"compiled function {self.name} returned an error")
+        self.run()
         return [b.reshape(s, order="F").copy() if s[1] > 1 else b.copy()
                 for b, s in zip(self._out, self.shapes_out)]
+
+    def run(self) -> None:
+        """Evaluate on the arrays in ``inputs`` (flat, column-major), writing ``outputs``: the
+        allocation-free call for hot loops."""
+        if self._fn(self._arg, self._res, self._iw, self._w, self._mem) != 0:
+            raise FloatingPointError(f"compiled function {self.name} returned an error")
 
 
 def _build(source: str, tag: str) -> Path | None:

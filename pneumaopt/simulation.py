@@ -17,6 +17,12 @@ branch is fixed, chosen at the sub-step's start (Karnopp-style stick–slip, exa
 * end stops at 0 and L are hard and inelastic: the position is clipped and the velocity into the
   stop set to zero; a piston at a stop cannot break away into it.
 
+Flow laws with jumps (qi2019's choke ratio as printed) can hold a chamber pressure on the jump: when
+the rates on its two sides point at each other the pressure stays there (Filippov sliding) — the
+sub-step that crosses such a surface ends on it, and while the condition holds the pressure is
+frozen, just as a stuck piston is.  This keeps the integration first-order accurate only at the
+arrival and departure instants instead of chattering across the jump at every sub-step.
+
 The filter states of the pressure sensors (:mod:`pneumaopt.sensors`) are integrated alongside.
 Everything above is one CasADi function of the plant model (the same expressions every other role
 uses); it is compiled to C where a compiler exists (:mod:`pneumaopt.native`).
@@ -41,47 +47,127 @@ from .models import PlantModel, get_model
 from .native import compile_functions
 from .params import PlantParameters
 from .sensors import IDEAL, SensorModel
-from .valves import as_schedule, as_valve_array, check_grid, open_fractions
+from .valves import DelayLine, as_schedule, as_valve_array, check_grid, open_fractions
 
 #: periods per call of the compiled open-loop kernel
 CHUNK = 256
 
 
-def build_substep(model: PlantModel) -> ca.Function:
-    """One RK4 sub-step with fixed friction branch, stick–slip and end stops (see module doc).
+#: relative offset at which the rate on each side of a flow discontinuity is evaluated
+_SIDE = 1e-12
 
-    Inputs: ``z`` (6: y, v, pa, pb, pa_filtered, pb_filtered), ``u`` (4 open fractions), ``p``,
-    ``h`` [s], ``lock`` (1 = piston locked), ``wc`` (filter cut-off [rad/s]).  Output: ``z_next``.
-    """
+
+def _substep_parts(model: PlantModel):
+    """The SX building blocks of a sub-step (see :func:`build_substep`)."""
     z = ca.SX.sym("z", 6)
     u = ca.SX.sym("u", 4)
-    h = ca.SX.sym("h")
-    lock = ca.SX.sym("lock")
-    wc = ca.SX.sym("wc")
-    p = model.p
-    P = model.P
+    h, lock, wc, d = ca.SX.sym("h"), ca.SX.sym("lock"), ca.SX.sym("wc"), ca.SX.sym("d")
+    sel, hold = ca.SX.sym("sel", 2), ca.SX.sym("hold", 2)
+    p, P = model.p, model.P
+    surfaces = model.flow_discontinuities(P)
+
+    # -- regime at the start of a sub-step: friction branch, law branches, held pressures
     y, v = z[0], z[1]
     fnet = model.net_force(z[:4], P)
     fsp, fsn = model.static_band(P)
     d0 = ca.if_else(v > 0, 1, ca.if_else(v < 0, -1, ca.if_else(fnet > fsp, 1, ca.if_else(fnet < -fsn, -1, 0))))
     into_stop = ca.logic_or(ca.logic_and(y <= 0, d0 < 0), ca.logic_and(y >= P["stroke"], d0 > 0))
-    d = ca.if_else(ca.logic_or(lock > 0, into_stop), 0, d0)
+    d_out = ca.if_else(ca.logic_or(lock > 0, into_stop), 0, d0)
+    sel_out, hold_out = [], []
+    for c in (2, 3):
+        s_c, h_c = z[c], 0
+        for ps in surfaces:
+            hi, lo = ps * (1 + _SIDE), ps * (1 - _SIDE)
+            up = model.pressure_rates(ca.vertcat(*[hi if i == c else z[i] for i in range(4)]), u, P)[c - 2]
+            down = model.pressure_rates(ca.vertcat(*[lo if i == c else z[i] for i in range(4)]), u, P)[c - 2]
+            on = z[c] == ps
+            h_c = ca.logic_or(h_c, ca.logic_and(on, ca.logic_and(up < 0, down > 0)))
+            s_c = ca.if_else(on, ca.if_else(up > 0, hi, ca.if_else(down < 0, lo, hi)), s_c)
+        sel_out.append(s_c)
+        hold_out.append(h_c)
+    regime = ca.Function("regime", [z, u, p, lock], [d_out, ca.vertcat(*sel_out), ca.vertcat(*hold_out)],
+                         ["z", "u", "p", "lock"], ["d", "sel", "hold"])
+    on_any = 0
+    for c in (2, 3):
+        for ps in surfaces:
+            on_any = ca.logic_or(on_any, z[c] == ps)
+    on_surface = ca.Function("on_surface", [z, p], [on_any], ["z", "p"], ["on"])
 
+    # -- one RK4 step with every branch fixed
     def f(zz):
-        xd = model.rhs_branch(zz[:4], u, P, d)
-        return ca.vertcat(xd, wc * (zz[2:4] - zz[4:6]))
+        xd = model.rhs_branch(zz[:4], u, P, d, (sel[0], sel[1]))
+        dpa = ca.if_else(hold[0], 0.0, xd[2])
+        dpb = ca.if_else(hold[1], 0.0, xd[3])
+        return ca.vertcat(xd[0], xd[1], dpa, dpb, wc * (zz[2:4] - zz[4:6]))
 
     k1 = f(z)
     k2 = f(z + 0.5 * h * k1)
     k3 = f(z + 0.5 * h * k2)
     k4 = f(z + h * k3)
-    zn = z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    yn, vn = zn[0], zn[1]
+    rk4 = ca.Function("rk4_fixed", [z, u, p, h, d, sel, hold, wc], [z + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)],
+                      ["z", "u", "p", "h", "d", "sel", "hold", "wc"], ["z_next"])
+
+    # -- first crossing of a flow discontinuity within the step (theta = 2: none)
+    z1 = ca.SX.sym("z1", 6)
+    theta, hit, at = 2.0, [0, 0], [0.0, 0.0]
+    for c in (2, 3):
+        for ps in surfaces:
+            crossed = ca.logic_and(ca.logic_not(hold[c - 2]), (sel[c - 2] >= ps) != (z1[c] >= ps))
+            th = ca.fmin(ca.fmax((ps - z[c]) / (z1[c] - z[c]), 0.0), 1.0)
+            th = ca.if_else(crossed, th, 2.0)
+            first = th < theta
+            theta = ca.if_else(first, th, theta)
+            hit = [ca.if_else(first, 1 if cc == c else 0, hit[cc - 2]) for cc in (2, 3)]
+            at = [ca.if_else(ca.logic_and(first, cc == c), ps, at[cc - 2]) for cc in (2, 3)]
+    crossing = ca.Function("crossing", [z, z1, p, sel, hold], [theta, ca.vertcat(*hit), ca.vertcat(*at)],
+                           ["z", "z1", "p", "sel", "hold"], ["theta", "hit", "at"])
+
+    # -- after the step: reversals end at rest, hard inelastic end stops
+    yn, vn = z1[0], z1[1]
     vn = ca.if_else(d * vn < 0, 0.0, vn)
     below, above = yn < 0, yn > P["stroke"]
     vn = ca.if_else(ca.logic_or(ca.logic_and(below, vn < 0), ca.logic_and(above, vn > 0)), 0.0, vn)
     yn = ca.if_else(below, 0.0, ca.if_else(above, P["stroke"], yn))
-    out = ca.vertcat(yn, vn, zn[2:])
+    finish = ca.Function("finish", [z1, p, d], [ca.vertcat(yn, vn, z1[2:])], ["z", "p", "d"], ["z_next"])
+
+    # -- the common case as one SX function: no pressure on a surface at the start
+    zz, uu, pp, hh, ll, ww = (ca.SX.sym(n, k) for n, k in
+                              (("z", 6), ("u", 4), ("p", p.numel()), ("h", 1), ("lock", 1), ("wc", 1)))
+    dd = regime(zz, uu, pp, ll)[0]
+    s0, h0 = zz[2:4], ca.DM.zeros(2)
+    zn = rk4(zz, uu, pp, hh, dd, s0, h0, ww)
+    special = ca.logic_or(on_surface(zz, pp), crossing(zz, zn, pp, s0, h0)[0] <= 1) if surfaces else 0
+    plain = ca.Function("plain", [zz, uu, pp, hh, ll, ww], [finish(zn, pp, dd), special],
+                        ["z", "u", "p", "h", "lock", "wc"], ["z_next", "special"]).expand()
+    return regime, rk4, crossing, finish, plain
+
+
+def build_substep(model: PlantModel) -> ca.Function:
+    """One sub-step: regime at its start, an RK4 step with every branch fixed, a split at the first
+    crossing of a flow discontinuity (evaluated only when one happens), then stops and end stops.
+
+    Inputs: ``z`` (6: y, v, pa, pb, pa_filtered, pb_filtered), ``u`` (4 open fractions), ``p``,
+    ``h`` [s], ``lock`` (1 = piston locked), ``wc`` (filter cut-off [rad/s]).  Output: ``z_next``.
+    """
+    regime, rk4, crossing, finish, plain = _substep_parts(model)
+    if not model.flow_discontinuities(model.P):
+        return plain
+    z = ca.MX.sym("z", 6)
+    u = ca.MX.sym("u", 4)
+    p = ca.MX.sym("p", model.p.numel())
+    h, lock, wc = ca.MX.sym("h"), ca.MX.sym("lock"), ca.MX.sym("wc")
+    d, sel, hold = regime(z, u, p, lock)
+    z1 = rk4(z, u, p, h, d, sel, hold, wc)
+    theta, hit, at = crossing(z, z1, p, sel, hold)
+    # split path: integrate to the crossing, land on the surface, re-decide, integrate the rest
+    zm = rk4(z, u, p, theta * h, d, sel, hold, wc)
+    zm = ca.vertcat(zm[0], zm[1], ca.if_else(hit[0], at[0], zm[2]), ca.if_else(hit[1], at[1], zm[3]), zm[4:])
+    _, sel2, hold2 = regime(zm, u, p, lock)
+    z2 = rk4(zm, u, p, (1 - theta) * h, d, sel2, hold2, wc)
+    careful = ca.Function("careful", [z, u, p, h, lock, wc],
+                          [finish(ca.if_else(theta <= 1, z2, z1, True), p, d)])
+    zp, special = plain(z, u, p, h, lock, wc)
+    out = ca.if_else(special, careful(z, u, p, h, lock, wc), zp, True)
     return ca.Function("substep", [z, u, p, h, lock, wc], [out], ["z", "u", "p", "h", "lock", "wc"], ["z_next"])
 
 
@@ -292,23 +378,28 @@ class Simulator:
                               f"period {self.Ts:g} s.")
         t = np.arange(n) * self.Ts
         y_ref = np.asarray(reference(t), dtype=float)
+        if y_ref.shape != t.shape or not np.isfinite(y_ref).all():
+            raise DataError("the reference must give one finite position [m] per sample time.")
         x0 = self.initial_state(y0, x0)
         pr = self.params
-        cmd = np.zeros((n * cells, 4), dtype=np.int8)
+        line = DelayLine(n * cells, g, pr.tau_open, pr.tau_close, self.h)
         Z = np.empty((n + 1, 6))
         Z[0] = np.concatenate([x0, x0[2:4]])
-        rng = self.sensors.generator()
         s = self.sensors
-        wc = s.omega_c
         filt = s.pressure_cutoff > 0
+        noise = s.noise(s.generator(), (n, 2))
         n_calls = -(-n // per_ctrl)
         compute = np.empty(n_calls)
         statuses = []
         ok, msg = True, ""
         ctrl_cells = per_ctrl * cells
         call = 0
-        step_fn = self._period
-        noise = s.noise(rng, (n, 2))
+        kern = self._period
+        bz, bU, bp, bh, block, bwc = kern.inputs
+        bp[:] = self._p
+        bh[0], block[0], bwc[0] = self.h, 0.0, s.omega_c
+        out = kern.outputs[0]
+        nsub = self.substeps
         for k in range(n):
             zk = Z[k]
             if k % per_ctrl == 0:
@@ -323,17 +414,16 @@ class Simulator:
                 compute[call] = time.perf_counter() - t0
                 statuses.append(getattr(controller, "status", "ok"))
                 call += 1
-                sched = as_schedule(command, ctrl_cells)
-                end = min(k * cells + ctrl_cells, n * cells)
-                cmd[k * cells:end] = sched[: end - k * cells]
-            U = open_fractions(cmd[: (k + 1) * cells], g, pr.tau_open, pr.tau_close, self.h,
-                               k * self.substeps, self.substeps)
-            zn = step_fn(zk, U.T, self._p, self.h, 0.0, wc)[0]
-            if not np.isfinite(zn).all():
+                line.write(k * cells, as_schedule(command, ctrl_cells))
+            bz[:] = zk
+            bU[:] = line.fractions(k * nsub, nsub).ravel()
+            kern.run()
+            if not np.isfinite(out).all():
                 ok, msg = False, f"the simulation diverged (non-finite state) at t = {(k + 1) * self.Ts:.4f} s"
                 Z[k + 1:] = np.nan
                 break
-            Z[k + 1] = zn
+            Z[k + 1] = out
+        cmd = line.commands
         X = Z[:n]
         y = s.quantise(X[:, 0])
         pa = (X[:, 4] if filt else X[:, 2]) + noise[:, 0]

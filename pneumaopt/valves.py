@@ -132,6 +132,50 @@ def _fractions_general(grid, r, do, dc, start, count):
     return np.clip(out, 0.0, 1.0)
 
 
+class DelayLine:
+    """Open fractions of the four valves, sub-step by sub-step, for commands that arrive one
+    control period at a time (the closed loop).
+
+    g, tau_open, tau_close, h : as in :func:`open_fractions`;  cells : command grid length.
+    Write commands into ``commands`` (cells × 4) as they are decided; :meth:`fractions` then gives
+    the open fractions of sub-steps whose delayed commands are all known.
+    """
+
+    def __init__(self, cells: int, g: float, tau_open: float, tau_close: float, h: float):
+        self.commands = np.zeros((cells, 4), dtype=np.int8)
+        self.g, self.tau_open, self.tau_close, self.h = g, tau_open, tau_close, h
+        r, do, dc = (float(_snap(np.array(v / h))) for v in (g, tau_open, tau_close))
+        self.aligned = r.is_integer() and do.is_integer() and dc.is_integer()
+        if self.aligned:
+            self._r, self._do, self._dc = int(r), int(do), int(dc)
+            self._up = np.zeros((cells * self._r, 4))  # commands up-sampled to the sub-step grid
+        self._back = int(np.ceil(max(tau_open, tau_close) / g)) + 2
+
+    def write(self, start: int, schedule: np.ndarray) -> None:
+        """Set the commands of cells ``start .. start+len(schedule)-1``."""
+        stop = min(start + schedule.shape[0], self.commands.shape[0])
+        self.commands[start:stop] = schedule[: stop - start]
+        if self.aligned:
+            self._up[start * self._r: stop * self._r] = np.repeat(schedule[: stop - start], self._r, axis=0)
+
+    def fractions(self, start: int, count: int) -> np.ndarray:
+        """(count, 4) open fractions of sub-steps ``start .. start+count-1``."""
+        if self.aligned:
+            out = np.zeros((count, 4))
+            a, b = start - self._do, start - self._dc
+            lo = max(0, -min(a, b))  # sub-steps whose delayed commands lie before t = 0 stay closed
+            if lo < count:
+                np.multiply(self._up[a + lo: a + count], self._up[b + lo: b + count], out=out[lo:])
+            return out
+        first = max(0, int(np.floor(start * self.h / self.g)) - self._back)
+        last = int(np.ceil((start + count) * self.h / self.g)) + 1
+        window = self.commands[first:last]
+        shift = first * self.g / self.h
+        return open_fractions(window, self.g, self.tau_open, self.tau_close, self.h,
+                              start - int(round(shift)), count) if float(shift).is_integer() else \
+            open_fractions(self.commands[:last], self.g, self.tau_open, self.tau_close, self.h, start, count)
+
+
 def check_grid(period: float, g: float, what: str = "command grid") -> int:
     """Number of grid cells per sampling period; raises unless ``g`` divides ``period``
     and ``g ≤ period``."""

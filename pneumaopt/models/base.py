@@ -88,9 +88,13 @@ class PlantModel:
                                        ["x", "u", "p", "v_eps"], ["xdot"])
 
     # ---- laws the plant modules supply --------------------------------------------------------
-    def valve_flows(self, pa, pb, P):
+    def valve_flows(self, pa, pb, P, sel=None):
         """Signed mass flows [kg/s] of the four valves when fully open: m1 supply→A, m2 A→exhaust,
-        m3 supply→B, m4 B→exhaust (positive in the named direction)."""
+        m3 supply→B, m4 B→exhaust (positive in the named direction).
+
+        ``sel = (pa_sel, pb_sel)``, when given, are the chamber pressures that choose the branch of a
+        piecewise law with jumps (see :meth:`flow_discontinuities`); the values are computed at
+        ``pa``, ``pb``.  The simulator fixes the branch over a sub-step this way."""
         raise NotImplementedError
 
     def friction_moving(self, v, direction: int, P):
@@ -101,6 +105,11 @@ class PlantModel:
     def static_band(self, P):
         """``(fs_pos, fs_neg)`` [N]: the piston at rest is held while −fs_neg < net force < fs_pos."""
         raise NotImplementedError
+
+    def flow_discontinuities(self, P) -> list:
+        """Chamber pressures [Pa] at which the valve flow laws jump (none for continuous laws).
+        The simulator treats a chamber pressure held on such a surface (Filippov sliding) exactly."""
+        return []
 
     # ---- derived expressions ------------------------------------------------------------------
     def volumes(self, y, P):
@@ -126,10 +135,10 @@ class PlantModel:
         w = 0.5 * (1.0 + ca.tanh(v / v_eps))
         return w * self.friction_moving(v, 1, P) + (1.0 - w) * self.friction_moving(v, -1, P)
 
-    def pressure_rates(self, x, u, P):
-        """``(dpa, dpb)`` [Pa/s] for valve openings ``u``."""
+    def pressure_rates(self, x, u, P, sel=None):
+        """``(dpa, dpb)`` [Pa/s] for valve openings ``u`` (``sel``: see :meth:`valve_flows`)."""
         y, v, pa, pb = x[0], x[1], x[2], x[3]
-        m1, m2, m3, m4 = self.valve_flows(pa, pb, P)
+        m1, m2, m3, m4 = self.valve_flows(pa, pb, P, sel)
         ma = u[0] * m1 - u[1] * m2
         mb = u[2] * m3 - u[3] * m4
         va, vb = self.volumes(y, P)
@@ -143,10 +152,11 @@ class PlantModel:
         acc = (self.net_force(x, P) - ff) / P["mass"]
         return ca.vertcat(x[1], acc, dpa, dpb)
 
-    def rhs_branch(self, x, u, P, direction):
+    def rhs_branch(self, x, u, P, direction, sel=None):
         """The right-hand side the simulator integrates over one step in which the friction branch
-        is fixed: ``direction`` (symbolic, +1 / −1 moving, 0 stuck: y and v frozen)."""
-        dpa, dpb = self.pressure_rates(x, u, P)
+        is fixed: ``direction`` (symbolic, +1 / −1 moving, 0 stuck: y and v frozen); ``sel`` fixes
+        the branches of flow laws with jumps (see :meth:`valve_flows`)."""
+        dpa, dpb = self.pressure_rates(x, u, P, sel)
         ff = ca.if_else(direction > 0, self.friction_moving(x[1], 1, P), self.friction_moving(x[1], -1, P))
         moving = direction != 0
         acc = ca.if_else(moving, (self.net_force(x, P) - ff) / P["mass"], 0.0)

@@ -21,7 +21,7 @@ class Lin2021Model(PlantModel):
     name = "lin2021"
     params_cls = Lin2021Parameters
 
-    def valve_flows(self, pa, pb, P):
+    def valve_flows(self, pa, pb, P, sel=None):  # continuous laws: no branch to fix
         b, c = P["b_crit"], P["cs_rho"]
 
         def subsonic(r):

@@ -9,6 +9,9 @@ Both are signed beyond their range (DESIGN §3.1): the filling flow reverses (ch
 ``P > Ps`` and the discharging flow reverses (atmosphere → chamber) when ``P < P0``, each by the
 mirror of its law.  The square root uses the laminar band of :data:`~pneumaopt.models.base.LAMINAR_RATIO`.
 As printed (``c_choked = 2.65e-8``) both laws are discontinuous at the choke ratio 0.53; this is kept.
+A chamber whose expansion or compression asks for a flow between the two sides of a jump holds its
+pressure on the jump (a sliding mode); the simulator resolves it exactly
+(:func:`pneumaopt.simulation.build_substep`).
 
 Friction (eq. 19): direction-dependent Stribeck + Coulomb + viscous::
 
@@ -22,7 +25,7 @@ from __future__ import annotations
 import casadi as ca
 
 from ..params import Qi2019Parameters
-from .base import PlantModel, laminar_sqrt, signed
+from .base import PlantModel, laminar_sqrt
 
 #: choke ratio of eqs. 16–17
 CHOKE_RATIO = 0.53
@@ -32,18 +35,26 @@ class Qi2019Model(PlantModel):
     name = "qi2019"
     params_cls = Qi2019Parameters
 
-    def valve_flows(self, pa, pb, P):
-        def fill_law(p_up, p_down):
-            return ca.if_else(p_down < CHOKE_RATIO * p_up, P["c_choked"] * p_up,
-                              P["c_fill"] * laminar_sqrt(p_up, p_down))
-
-        def dis_law(p_up, p_down):
-            return ca.if_else(p_down < CHOKE_RATIO * p_up, P["c_choked"] * p_up,
-                              P["c_dis"] * (p_up - p_down))
-
+    def valve_flows(self, pa, pb, P, sel=None):
         ps, p0 = P["p_supply"], P["p_atm"]
-        return (signed(fill_law, ps, pa), signed(dis_law, pa, p0),
-                signed(fill_law, ps, pb), signed(dis_law, pb, p0))
+        sa, sb = (pa, pb) if sel is None else sel
+
+        def flow(law, p_from, p_to, chamber_is_from, p_sel):
+            # choke test on the selector pressure, value at the true pressures; signed by the
+            # direction of the pressure difference (continuous: the flow vanishes there)
+            q_from, q_to = (p_sel, p_to) if chamber_is_from else (p_from, p_sel)
+            fwd = law(p_from, p_to, q_to < CHOKE_RATIO * q_from)
+            rev = -law(p_to, p_from, q_from < CHOKE_RATIO * q_to)
+            return ca.if_else(p_from >= p_to, fwd, rev)
+
+        def fill_law(p_up, p_down, choked):
+            return ca.if_else(choked, P["c_choked"] * p_up, P["c_fill"] * laminar_sqrt(p_up, p_down))
+
+        def dis_law(p_up, p_down, choked):
+            return ca.if_else(choked, P["c_choked"] * p_up, P["c_dis"] * (p_up - p_down))
+
+        return (flow(fill_law, ps, pa, False, sa), flow(dis_law, pa, p0, True, sa),
+                flow(fill_law, ps, pb, False, sb), flow(dis_law, pb, p0, True, sb))
 
     def friction_moving(self, v, direction, P):
         if direction > 0:
@@ -52,3 +63,8 @@ class Qi2019Model(PlantModel):
 
     def static_band(self, P):
         return P["fs_pos"], P["fs_neg"]
+
+    def flow_discontinuities(self, P):
+        # choke ratio of the filling law (forward, reverse) and of the discharging law (forward, reverse)
+        ps, p0 = P["p_supply"], P["p_atm"]
+        return [CHOKE_RATIO * ps, ps / CHOKE_RATIO, p0 / CHOKE_RATIO, CHOKE_RATIO * p0]
