@@ -58,16 +58,11 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from .errors import DataError, LogError
+from .valves import MODE_VALVES, modes_to_valves, valves_to_modes
 
 __all__ = ["Log", "read_log", "write_log", "MODE_VALVES", "VALVE_COLUMNS", "COLUMN_ORDER",
            "modes_to_valves", "valves_to_modes"]
 
-#: mode -> valve commands (v1, v2, v3, v4); seed 001 eq. 1 (1 extend +y, 2 retract, 3 all closed)
-MODE_VALVES: dict[int, tuple[int, int, int, int]] = {
-    1: (1, 0, 0, 1),
-    2: (0, 1, 1, 0),
-    3: (0, 0, 0, 0),
-}
 #: the valve command columns, in valve order
 VALVE_COLUMNS: tuple[str, ...] = ("v1", "v2", "v3", "v4")
 #: float columns that a :class:`Log` holds as fields (besides ``t``)
@@ -85,70 +80,6 @@ JITTER = 0.01
 
 _FIX_SEPARATORS = "export with '.' as the decimal separator and ',' as the field separator"
 _MAX_SHOWN = 80  # characters of a line shown in a message
-
-# mode lookup tables: valve code v1*8 + v2*4 + v3*2 + v4 -> mode (0: not a mode)
-_VALVE_TABLE = np.zeros((4, 4), dtype=np.int8)
-for _m, _v in MODE_VALVES.items():
-    _VALVE_TABLE[_m] = _v
-_CODE_TO_MODE = np.zeros(16, dtype=np.int64)
-for _m, _v in MODE_VALVES.items():
-    _CODE_TO_MODE[_v[0] * 8 + _v[1] * 4 + _v[2] * 2 + _v[3]] = _m
-
-
-# ------------------------------------------------------------------------------------------------
-# mode <-> valves
-# ------------------------------------------------------------------------------------------------
-def modes_to_valves(modes) -> np.ndarray:
-    """Valve commands of modes.
-
-    modes : int array_like, any shape — modes in {1, 2, 3} (integer-valued floats are accepted)
-
-    Returns an int8 array of shape ``modes.shape + (4,)`` holding (v1, v2, v3, v4) in {0, 1}.
-    Raises :class:`DataError` for a value that is not one of the three modes.
-    """
-    arr = np.asarray(modes)
-    if arr.dtype.kind not in "iuf":
-        raise DataError(f"modes must be numbers in {{1, 2, 3}}, got an array of dtype {arr.dtype}. "
-                        f"Pass integers: 1 = v1+v4 open, 2 = v2+v3 open, 3 = all closed.")
-    bad = ~np.isin(arr, (1, 2, 3))
-    if bad.any():
-        idx = np.unravel_index(int(np.flatnonzero(bad)[0]), arr.shape) if arr.ndim else ()
-        raise DataError(f"mode must be 1, 2 or 3 (1 = v1+v4 open, 2 = v2+v3 open, 3 = all closed), "
-                        f"got {arr[idx].item()!r} at index {tuple(int(i) for i in idx)}. "
-                        f"Use the valve-level representation (4 commands) for other patterns.")
-    return _VALVE_TABLE[arr.astype(np.int64)]
-
-
-def valves_to_modes(valves) -> np.ndarray | int | None:
-    """Modes of valve commands, or ``None`` when some pattern is not a mode.
-
-    valves : array_like of shape (..., 4) — commands (v1, v2, v3, v4) in {0, 1}
-
-    Returns an int64 array of shape ``valves.shape[:-1]`` (a plain ``int`` for one pattern of shape
-    (4,)) with values in {1, 2, 3}; ``None`` if any pattern is not one of :data:`MODE_VALVES` (for
-    example a PWM or differential-switching log where v1 and v3 are open together).
-    Raises :class:`DataError` for a wrong shape or a command outside {0, 1}.
-    """
-    arr = np.asarray(valves)
-    if arr.ndim == 0 or arr.shape[-1] != 4:
-        raise DataError(f"valve commands must have shape (..., 4) for v1..v4, got shape {arr.shape}. "
-                        f"Stack the four commands as the last axis.")
-    if arr.dtype.kind not in "biuf":
-        raise DataError(f"valve commands must be 0 or 1, got an array of dtype {arr.dtype}.")
-    bad = ~np.isin(arr, (0, 1))
-    if bad.any():
-        idx = np.unravel_index(int(np.flatnonzero(bad)[0]), arr.shape)
-        raise DataError(f"valve commands must be 0 (closed) or 1 (open), got {arr[idx].item()!r} at index "
-                        f"{tuple(int(i) for i in idx)}.")
-    a = arr.astype(np.int64)
-    codes = a[..., 0] * 8 + a[..., 1] * 4 + a[..., 2] * 2 + a[..., 3]
-    modes = _CODE_TO_MODE[codes]
-    if np.any(modes == 0):
-        return None
-    if modes.ndim == 0:
-        return int(modes)
-    return modes
-
 
 # ------------------------------------------------------------------------------------------------
 # where a value came from (for error messages)
@@ -276,7 +207,7 @@ def _check_values(cols: Mapping[str, np.ndarray], src) -> None:
     # -- mode and valves agree
     if has_valves and "mode" in cols:
         valves = np.stack([cols[v] for v in VALVE_COLUMNS], axis=1)
-        expected = _VALVE_TABLE[cols["mode"].astype(np.int64)]
+        expected = modes_to_valves(cols["mode"])
         bad = np.flatnonzero(np.any(valves != expected, axis=1))
         if bad.size:
             i = int(bad[0])

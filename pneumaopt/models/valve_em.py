@@ -36,9 +36,9 @@ Equations as implemented (``mu_a`` = ``mu_air``, ``mu_f = core_mu_r·mu_a``)
 * free-wheel: when the MOSFET turns off, the coil current flows on through a free-wheel diode across
   the coil (assumption below): ``V_coil = −v_freewheel`` while ``I > 0``; the diode blocks reverse
   current, so ``I`` stays at 0 once it gets there.
-* hard stops: the spool travel is limited to ``[0, x_max]`` (seat and stop).  A spool at a stop and
-  pushed into it stays there (``x' = x'' = 0``); an impact is inelastic (the simulator sets the
-  velocity to 0 and the position to the stop).
+* hard stops: the spool travel is limited to ``[0, x_max]`` (seat and stop).  A spool resting on a
+  stop and pushed into it stays there (``x' = x'' = 0``); an impact is inelastic (the simulator
+  locates it within the step and sets the velocity to 0 and the position to the stop).
 
 Typos of the printed equations resolved here
 --------------------------------------------
@@ -79,35 +79,41 @@ What the model gives with the Table 1 values — and why it is far from 5 ms / 2
 ----------------------------------------------------------------------------------
 Table 1 gives ``N = 1.05e4`` turns on ``A_r = 8.5e-5 m²`` with an iron path that is worth
 ``L_f/110 = 0.91 mm`` of air.  Eq. 7 then gives ``l = 7.60 H`` with the valve closed (gap 0.64 mm)
-and ``l = 12.95 H`` fully open, so the coil's time constant ``l/r`` is 0.76–1.3 s, and at the
-steady 2.4 A the flux density would be ~20–50 T (iron saturates near 2 T, which the linear circuit
-of eqs. 2–7 ignores) and the magnetic force ~28–82 kN against a 10–13 N spring.  Consequences,
-with the assumptions above (``valve_timing()``, ``p_in = 3e5 Pa``, ``dt = 1e-5 s``):
+and ``l = 12.95 H`` fully open, so the coil's time constant ``l/r`` is 0.76–1.3 s; at the steady
+2.37 A the flux density would be 20–34 T (iron saturates near 2 T, which the linear magnetic
+circuit of eqs. 2–7 ignores) and the magnetic force 28–80 kN against a 10–13 N spring.  With the
+assumptions above, ``valve_timing()`` at ``p_in = 3e5 Pa`` gives:
 
-* opening: the spool starts to move when the current reaches the pull-in current of ~44 mA, after
-  ~14 ms (the volt-seconds ``N·phi_pull ≈ 0.34 V·s`` the coil needs at 24 V), and reaches its stop
-  ~1 ms later: ``t_open ≈ 15 ms`` — three times the paper's 5 ms but of the right order;
-* closing after a long on-time: the current must fall from 2.4 A to the ~30 mA that the spring can
-  overcome at ``x_max``, through the free-wheel diode with the 1.3 s time constant:
-  ``t_close ≈ 4 s`` — three orders of magnitude above the paper's 2 ms;
-* closing after a short pulse (``valve_timing(t_on=...)``; the paper's valves are switched within
-  20 ms periods, so the current never approaches 2.4 A): much less flux has to decay, and the
-  release takes tens of milliseconds.
+* opening: the spool leaves its seat when the current reaches the pull-in current of 43.9 mA, at
+  14.0 ms (the coil must first build the flux linkage ``l·I_pull ≈ 0.33 Wb`` at ~24 V), and is fully
+  open at **16.5 ms** (peak current 45.4 mA) — three times the paper's 5 ms, but of its order;
+* closing after a long command (from the steady 2.37 A): the current has to fall to the release
+  current of 29.8 mA through the free-wheel diode with the 1.3 s time constant; the spool leaves its
+  stop after 4.14 s and is seated at **4.19 s** — three orders of magnitude above the paper's 2 ms.
+  The last 49 ms are a slow return: the diode keeps the flux nearly constant, and at constant flux
+  the magnetic force does not weaken as the gap opens;
+* closing after a 20 ms command (``valve_timing(t_on=0.02)``; the paper's valves are switched within
+  20 ms periods, so the current never gets near 2.37 A): first motion 85.6 ms, closed 134 ms.
 
-No choice of the omitted values fixes the closing time: with the Table 1 inductance any free-wheel
-clamp up to the SSR's 60 V rating still needs hundreds of milliseconds, and a lower supply voltage
-slows the opening to the same order.  The supply voltage (24 V, the valve's rating) and the
-relative-permeability reading (``mu_f = 110·mu_0``) are therefore kept at their most defensible
-values and the result is reported as it is; the inductance the table implies is the reason, most
-likely through the turn count (``l`` scales with ``N²``: about 1e3 turns would give a 76–130 mH coil,
-typical of a small 24 V valve).  The pure-delay valve of the default plant remains the reference.
+No choice of the omitted values brings the closing near 2 ms.  A Zener clamp of 36 V, the largest a
+60 V SSR allows at 24 V (``v_freewheel = 36.7``), still gives 637 ms; a lower supply voltage slows the
+opening and barely shortens the closing (12 V: 32 ms / 3.3 s), a higher one does the reverse.  So the
+supply voltage (24 V, the valve's rating), the plain diode (the usual practice) and the reading
+``mu_f = 110·mu_0`` (the only dimensionally sound one) are kept at their most defensible values and
+the result is reported as it is.  The cause is the inductance the table implies, most likely through
+the turn count: ``l`` scales with ``N²``, and ``turns = 1.05e3`` (not the default) would give a
+76–130 mH coil, typical of a small 24 V valve, with 2.6 ms opening and 26 ms closing (6.3 ms with the
+36 V clamp).  The pure-delay valve of the default plant remains the reference.
 
 Use
 ---
 ``valve_em_function()`` returns the CasADi ``Function`` ``valve_em_xdot(x, u, p, p_in)``;
-``simulate_valve`` integrates a command with a fixed-step RK4 and the hard stops (default step
-1e-5 s; halving it changes the timings by far less than 0.1 ms, see the tests); ``valve_timing``
-reports the opening and closing times.
+``simulate_valve`` integrates a command with a fixed-step RK4 (default step 1e-5 s, 1/500 of the
+spool's 5.1 ms natural period ``2·pi·sqrt(m_j/k_s)``) in which impacts on the stops and departures from
+them are located inside the step, so the timings converge with the RK4 order: halving the step
+changes them by less than 1e-8 s (see the tests); ``valve_timing`` reports the opening and closing
+times; ``inductance``, ``magnetic_force``, ``mosfet_drop``, ``steady_current``, ``pull_in_current``,
+``release_current`` and ``opening_fraction`` evaluate the same formulas numerically.
 """
 from __future__ import annotations
 
@@ -368,6 +374,10 @@ def valve_em_function() -> ca.Function:
     u    : gate command, 0 (off) or 1 (on)
     p    : parameters in :meth:`ValveEMParameters.keys` order (``params.to_vector()``)
     p_in : inlet pressure [Pa abs]
+
+    A spool resting on a stop (velocity exactly 0) and pushed into it is held there; a moving spool
+    is free, so an integrator of this function alone must handle the impacts on the stops (as
+    :func:`simulate_valve` does) or it lets the spool travel beyond them.
     """
     x, u, p, p_in = _symbols()
     xdot, _, _ = _ode(_P(p), x, u, p_in)
@@ -492,8 +502,9 @@ class ValveSimulation:
     current  : coil current [A];  position : spool travel [m];  velocity : spool velocity [m/s]
     opening  : opening fraction x/x_max [1];  command : gate command applied from each sample on [0/1]
     pos_raw  : spool position of each step before the hard stops were applied [m] (``pos_raw[0] = x[0]``)
-    p_in     : inlet pressure [Pa abs];  dt : the requested step [s]
-    success, status, message : ``True``/``0``/"ok" unless the run produced non-finite values
+    p_in     : inlet pressure [Pa abs];  dt : the requested step [s];  params : the parameters used
+    success, status, message : ``True``/``0``/"ok" (a run that produces non-finite values raises
+               :class:`~pneumaopt.errors.SolverError` instead)
     """
 
     t: np.ndarray
@@ -512,10 +523,10 @@ class ValveSimulation:
 
 
 def _check_run_args(p_in, dt):
-    if isinstance(p_in, bool) or not isinstance(p_in, (int, float, np.floating)) or not math.isfinite(p_in) \
-            or p_in < 0:
+    if isinstance(p_in, bool) or not isinstance(p_in, (int, float, np.floating, np.integer)) \
+            or not math.isfinite(p_in) or p_in < 0:
         raise ConfigError(f"p_in must be a finite absolute pressure >= 0 [Pa], got {p_in!r}.")
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not math.isfinite(dt) \
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)) or not math.isfinite(dt) \
             or not 0 < dt <= 1e-3:
         raise ConfigError(f"dt must satisfy 0 < dt <= 1e-3 s (the spool's period is ~5 ms), got {dt!r}.")
 
@@ -790,6 +801,11 @@ def valve_timing(params: "ValveEMParameters | None" = None, p_in: float = 3e5, *
     common = dict(i_steady=i_ss, i_pull_in=i_pull, i_release=i_rel,
                   inductance_closed=inductance(params, 0.0), inductance_open=inductance(params, P.x_max),
                   t_on=None if t_on is None else float(t_on), p_in=float(p_in), dt=float(dt))
+
+    if i_ss <= i_pull:   # a seated spool sees a current rising monotonically towards i_ss: never opens
+        return ValveTiming(inf, inf, inf, inf, i_ss, success=False, status=1,
+                           message=f"the valve never opens: steady current {i_ss:.4g} A <= pull-in current "
+                                   f"{i_pull:.4g} A", **common)
 
     # opening, from rest
     run = _Runner(params, p_in, dt, np.zeros(3))
