@@ -30,7 +30,7 @@ def _replay(args) -> int:
     from .valves import valves_to_modes
 
     params = load_plant(args.plant)
-    log = read_log(args.commands, require=())
+    log = read_log(args.commands, require=(), stroke=params.stroke)
     period = float(f"{(log.t[-1] - log.t[0]) / (log.n - 1):.12g}")  # uniform within 1 %: the mean step
     substeps = max(1, math.ceil(period / args.max_step - 1e-9))
     sensors = SensorModel.bench(args.seed) if args.sensors == "bench" else IDEAL

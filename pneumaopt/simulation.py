@@ -151,7 +151,8 @@ def build_substep(model: PlantModel) -> ca.Function:
     """
     regime, rk4, crossing, finish, plain = _substep_parts(model)
     if not model.flow_discontinuities(model.P):
-        return plain
+        zz = [ca.SX.sym(n, plain.size1_in(i)) for i, n in enumerate(plain.name_in())]
+        return ca.Function("substep", zz, [plain(*zz)[0]], plain.name_in(), ["z_next"])
     z = ca.MX.sym("z", 6)
     u = ca.MX.sym("u", 4)
     p = ca.MX.sym("p", model.p.numel())

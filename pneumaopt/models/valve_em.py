@@ -95,7 +95,7 @@ assumptions above, ``valve_timing()`` at ``p_in = 3e5 Pa`` gives:
 * closing after a 20 ms command (``valve_timing(t_on=0.02)``; the paper's valves are switched within
   20 ms periods, so the current never gets near 2.37 A): first motion 85.6 ms, closed 134 ms.
 
-No choice of the omitted values brings the closing near 2 ms.  A Zener clamp of 36 V, the largest a
+No choice of the omitted values brings the closing near 2 ms.  A Zener clamp of 36 V, about the largest a
 60 V SSR allows at 24 V (``v_freewheel = 36.7``), still gives 637 ms; a lower supply voltage slows the
 opening and barely shortens the closing (12 V: 32 ms / 3.3 s), a higher one does the reverse.  So the
 supply voltage (24 V, the valve's rating), the plain diode (the usual practice) and the reading

@@ -1,0 +1,171 @@
+"""The symbolic plant models against the seeds' formulas, and physical invariants of the simulator."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from pneumaopt.models import GAMMA, LAMINAR_RATIO, get_model
+from pneumaopt.params import load_plant
+from pneumaopt.simulation import Simulator
+
+QI = load_plant("qi2019")
+LIN = load_plant("lin2021")
+
+
+def _flows(params, p_chamber):
+    m = get_model(params.MODEL)
+    out = m.flows([params.stroke / 2, 0.0, p_chamber, p_chamber], params.to_vector())
+    return [float(v) for v in out]
+
+
+# ---- flow laws against the seeds' equations ----------------------------------------------------
+def _qi_fill(P, q=QI):  # seed 001 eq. 16
+    return q.c_choked * q.p_supply if q.p_supply > P / 0.53 else q.c_fill * np.sqrt(q.p_supply - P)
+
+
+def _qi_dis(P, q=QI):  # seed 001 eq. 17
+    return q.c_choked * P if P > q.p_atm / 0.53 else q.c_dis * (P - q.p_atm)
+
+
+def _iso(p_up, p_down, q=LIN):  # seed 000 eq. 17 with T0/T = 1
+    r = p_down / p_up
+    if r <= q.b_crit:
+        return q.cs_rho * p_up
+    return q.cs_rho * p_up * np.sqrt(1 - ((r - q.b_crit) / (1 - q.b_crit)) ** 2)
+
+
+@pytest.mark.parametrize("P", [1.0e5, 1.5e5, 1.9e5, 2.5e5, 3.17e5, 3.19e5, 4.5e5, 5.9e5])
+def test_qi2019_flows_are_eqs_16_17(P):
+    m1, m2, m3, m4 = _flows(QI, P)
+    assert m1 == pytest.approx(_qi_fill(P), rel=1e-12)  # same algebra
+    assert m3 == pytest.approx(_qi_fill(P), rel=1e-12)
+    assert m2 == pytest.approx(_qi_dis(P), rel=1e-12, abs=1e-18)
+    assert m4 == pytest.approx(_qi_dis(P), rel=1e-12, abs=1e-18)
+
+
+def test_qi2019_keeps_the_printed_discontinuity_at_the_choke_ratio():
+    below, above = _flows(QI, 0.53 * 6e5 * (1 - 1e-9))[0], _flows(QI, 0.53 * 6e5 * (1 + 1e-9))[0]
+    assert below == pytest.approx(2.65e-8 * 6e5) and above == pytest.approx(1.7e-6 * np.sqrt(6e5 * 0.47), rel=1e-6)
+    assert below / above > 10  # c_choked = 2.65e-8 as printed: a factor ~17 jump
+
+
+@pytest.mark.parametrize("P", [1.05e5, 1.5e5, 2.0e5, 2.5e5, 2.9e5])
+def test_lin2021_flows_are_eq_17(P):
+    m1, m2, m3, m4 = _flows(LIN, P)
+    assert m1 == pytest.approx(_iso(LIN.p_supply, P), rel=1e-12)
+    assert m2 == pytest.approx(_iso(P, LIN.p_atm), rel=1e-12)
+    assert (m3, m4) == (m1, m2)
+
+
+@pytest.mark.parametrize("params", [QI, LIN], ids=["qi2019", "lin2021"])
+def test_mass_flow_signs(params):
+    ps, p0 = params.p_supply, params.p_atm
+    for P in np.linspace(0.4 * p0, 1.5 * ps, 97):
+        m1, m2, m3, m4 = _flows(params, P)
+        assert np.sign(m1) == np.sign(ps - P) and np.sign(m3) == np.sign(ps - P)
+        assert np.sign(m2) == np.sign(P - p0) and np.sign(m4) == np.sign(P - p0)
+    # laminar band: continuous through zero at equal pressures
+    eps = ps * (1 - LAMINAR_RATIO) / 10
+    assert abs(_flows(params, ps - eps)[0] + _flows(params, ps + eps)[0]) < 1e-3 * abs(_flows(params, ps - eps)[0])
+
+
+def test_friction_is_eq_19():
+    m = get_model("qi2019")
+    p = QI.to_vector()
+    Aa = QI.area_a
+
+    def ff(v, pa=2e5, pb=2e5):
+        return float(m.forces([0.3, v, pa, pb], p)[1])
+
+    for v in (0.01, 0.2, 0.8):
+        assert ff(v) == pytest.approx(81 + (54 - 81) * np.exp(-(v / 0.37) ** 2) + 7.9 * v, rel=1e-12)
+        assert ff(-v) == pytest.approx(-(78 + (48 - 78) * np.exp(-(v / 0.36) ** 2)) - 23 * v, rel=1e-12)
+    # at rest: holds the net force inside the band, breakaway force beyond it
+    assert ff(0.0, pa=2e5 + 30 / Aa) == pytest.approx(30.0, rel=1e-9)
+    assert ff(0.0, pa=2e5 - 30 / Aa) == pytest.approx(-30.0, rel=1e-9)
+    assert ff(0.0, pa=2e5 + 100 / Aa) == 54.0
+    assert ff(0.0, pa=2e5 - 100 / Aa) == -48.0
+
+
+# ---- invariants of the simulated plant ----------------------------------------------------------
+def test_lin2021_fixed_chamber_with_both_valves_open_settles_at_the_equilibrium():
+    """Seed 000 §5.2: chamber B with its charging and discharging valves open: P_b = 2.431e5 Pa."""
+    sim = Simulator(LIN)
+    cmd = np.zeros((2000, 4), dtype=int)
+    cmd[:, 2] = cmd[:, 3] = 1  # v3 (supply→B) and v4 (B→exhaust)
+    res = sim.run(cmd, locked=True)
+    pb_end = res.x[-1, 3]
+    # the model's own equilibrium: inflow = outflow, from the model's flow function
+    own = brentq(lambda P: _flows(LIN, P)[2] - _flows(LIN, P)[3], 1.5e5, 2.9e5, xtol=1e-6)
+    # and from the printed eq. 17 (an oracle outside the code under test)
+    printed = brentq(lambda P: _iso(LIN.p_supply, P) - _iso(P, LIN.p_atm), 1.5e5, 2.9e5, xtol=1e-6)
+    assert own == pytest.approx(printed, rel=1e-9)
+    assert own == pytest.approx(2.42e5, rel=2e-3)
+    assert pb_end == pytest.approx(own, rel=5e-3)       # within 0.5 % of the model's equilibrium
+    assert pb_end == pytest.approx(2.431e5, rel=1e-2)   # within 1 % of the paper's measurement
+    assert np.ptp(res.x[-200:, 3]) < 1.0                # settled: < 1 Pa over the last 0.2 s
+    assert np.all(res.x[:, 0] == res.x[0, 0])           # the piston is locked
+
+
+@pytest.mark.parametrize("params", [QI.replace(fs_pos=0, fs_neg=0, fc_pos=0, fc_neg=0, cv_pos=0, cv_neg=0),
+                                    LIN.replace(damping=0.0)], ids=["qi2019", "lin2021"])
+def test_closed_valves_without_friction_conserve_p_v_gamma(params):
+    sim = Simulator(params)
+    L = params.stroke
+    x0 = [0.4 * L, 0.0, 2.0e5, 1.2e5]
+    res = sim.run(np.full(500, 3), x0=x0)  # 0.5 s, all valves closed
+    y, pa, pb = res.x[:, 0], res.x[:, 2], res.x[:, 3]
+    assert np.ptp(y) > 0.05 * L and y.min() > 0 and y.max() < L  # it oscillates, never at a stop
+    va = params.area_a * y + params.v_dead_a
+    vb = params.area_b * (L - y) + params.v_dead_b
+    for inv in (pa * va ** GAMMA, pb * vb ** GAMMA):
+        # RK4 at h = 0.1 ms conserves the adiabatic invariant to its truncation error
+        assert np.max(np.abs(inv / inv[0] - 1)) < 1e-6
+
+
+@pytest.mark.parametrize("params", [QI, LIN], ids=["qi2019", "lin2021"])
+def test_chamber_on_the_supply_approaches_ps_and_never_exceeds_it(params):
+    cmd = np.zeros((3000, 4), dtype=int)
+    cmd[:, 0] = 1  # v1 alone: supply → A
+    res = Simulator(params).run(cmd, locked=True)
+    pa = res.x[:, 2]
+    assert np.all(pa <= params.p_supply)
+    assert np.all(np.diff(pa) >= 0)
+    assert pa[-1] == pytest.approx(params.p_supply, rel=1e-3)
+    assert np.all(res.x[:, 3] == params.p_atm)  # chamber B untouched
+
+
+def _at_rest_with_force(params, f_net):
+    pb = 2.0e5
+    pa = (f_net + pb * params.area_b - params.f_ext) / params.area_a
+    return [0.3, 0.0, pa, pb]
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_stick_slip_band(sign):
+    sim = Simulator(QI)
+    band = QI.fs_pos if sign > 0 else QI.fs_neg
+    inside = sim.run(np.full(300, 3), x0=_at_rest_with_force(QI, sign * (band - 0.01)))
+    assert np.all(inside.x[:, 0] == 0.3) and np.all(inside.x[:, 1] == 0.0)  # exactly still
+    outside = sim.run(np.full(300, 3), x0=_at_rest_with_force(QI, sign * (band + 0.01)))
+    moved = outside.x[:, 0] - 0.3
+    assert sign * moved[5] > 0 and np.all(sign * moved >= 0)
+
+
+def test_end_stops_are_hard_and_inelastic():
+    sim = Simulator(QI)
+    modes = np.r_[np.full(800, 1), np.full(800, 2)]
+    res = sim.run(modes, y0=0.5)
+    y, v = res.x[:, 0], res.x[:, 1]
+    assert y.min() >= 0 and y.max() <= QI.stroke
+    at_stop = y == QI.stroke
+    assert at_stop[:800].sum() > 100            # it reaches the stop and stays there
+    assert np.all(v[at_stop] == 0.0)            # inelastic: no velocity at the stop
+    assert y[-1] < QI.stroke - 0.05             # and leaves it when driven back
+
+
+def test_locked_piston_does_not_move():
+    res = Simulator(QI).run(np.full(200, 1), y0=0.3, locked=True)
+    assert np.all(res.x[:, 0] == 0.3) and np.all(res.x[:, 1] == 0.0)
+    assert res.x[-1, 2] > 3e5
