@@ -247,6 +247,23 @@ class SimResult:
             cols["y_ref"] = self.y_ref
         return cols
 
+    def to_log(self, *, meta=None):
+        """The run as a :class:`~pneumaopt.logs.Log` (validated, ready for ``write_log``)."""
+        from .logs import Log
+        return Log.from_columns(self.log_columns(), meta=meta)
+
+    def metrics(self) -> dict[str, float]:
+        """The metrics of DESIGN §6 on the measured position; SPS counts every toggle of the
+        command grid (edges inside a sampling period included)."""
+        from .metrics import compute_metrics, sps
+        if self.y_ref is None:
+            raise DataError("metrics need a reference: run the simulation closed loop, or compute them with "
+                            "pneumaopt.metrics.compute_metrics(t, y_ref, y, valves).")
+        out = compute_metrics(self.t, self.y_ref, self.y, self.valves)
+        m = self.commands.shape[0]
+        out["sps"] = sps(np.arange(m) * self.grid, self.commands) if m >= 2 else out["sps"]
+        return out
+
 
 class Simulator:
     """Simulates one plant; holds no problem data beyond the plant and the integration settings.
@@ -295,13 +312,27 @@ class Simulator:
             raise DataError(f"initial pressures must be absolute and > 0 Pa, got pa={x0[2]:g}, pb={x0[3]:g}.")
         return x0
 
-    def _measure(self, X, rng):
+    def _noise(self, n: int) -> np.ndarray:
+        """(n, 2) pressure noise of a run of n samples, from the seeded generator."""
+        return self.sensors.noise(self.sensors.generator(), (n, 2))
+
+    def _measure(self, z, noise):
+        """What the sensors read from kernel state(s) ``z`` (…, 6) with ``noise`` (…, 2)."""
         s = self.sensors
-        y = s.quantise(X[:, 0])
-        pa = X[:, 4] if s.pressure_cutoff > 0 else X[:, 2]
-        pb = X[:, 5] if s.pressure_cutoff > 0 else X[:, 3]
-        noise = s.noise(rng, (X.shape[0], 2))
-        return y, pa + noise[:, 0], pb + noise[:, 1]
+        pa, pb = (z[..., 4], z[..., 5]) if s.pressure_cutoff > 0 else (z[..., 2], z[..., 3])
+        return s.quantise(z[..., 0]), pa + noise[..., 0], pb + noise[..., 1]
+
+    def _result(self, Z, cmd, g, cells, n, ok, msg, **extra) -> SimResult:
+        X = Z[:n]
+        y, pa, pb = self._measure(X, self._noise(n))
+        valves = cmd[np.minimum(np.arange(n) * cells, cmd.shape[0] - 1)]
+        return SimResult(t=np.arange(n) * self.Ts, x=X[:, :4].copy(), x_end=Z[n, :4].copy(), y=y, pa=pa, pb=pb,
+                         commands=cmd, grid=g, valves=valves, ps=self.params.p_supply, success=ok,
+                         status="ok" if ok else "diverged", message=msg, model=self.params.MODEL, **extra)
+
+    @staticmethod
+    def _diverged(t: float) -> str:
+        return f"the simulation diverged (non-finite state) at t = {t:.4f} s"
 
     # ---- open loop -----------------------------------------------------------------------------
     def run(self, commands, *, y0: float | None = None, x0=None, grid: float | None = None,
@@ -340,21 +371,11 @@ class Simulator:
             Z[done + 1: done + 1 + k] = out[:, :k].T
             if not np.isfinite(out[:, :k]).all():
                 bad = done + 1 + int(np.argmax(~np.isfinite(out[:, :k]).all(axis=0)))
-                ok, msg = False, f"the simulation diverged (non-finite state) at t = {bad * self.Ts:.4f} s"
+                ok, msg = False, self._diverged(bad * self.Ts)
                 Z[bad:] = np.nan
                 break
             done += k
         return self._result(Z, cmd, g, cells, n, ok, msg)
-
-    def _result(self, Z, cmd, g, cells, n, ok, msg, **extra):
-        rng = self.sensors.generator()
-        X = Z[:n]
-        y, pa, pb = self._measure(X, rng)
-        idx = np.minimum(np.arange(n) * cells, cmd.shape[0] - 1)
-        valves = cmd[idx]
-        return SimResult(t=np.arange(n) * self.Ts, x=X[:, :4].copy(), x_end=Z[n, :4].copy(), y=y, pa=pa, pb=pb,
-                         commands=cmd, grid=g, valves=valves, ps=self.params.p_supply, success=ok,
-                         status="ok" if ok else "diverged", message=msg, model=self.params.MODEL, **extra)
 
     # ---- closed loop ---------------------------------------------------------------------------
     def run_closed_loop(self, controller: Controller, reference: Callable[[np.ndarray], np.ndarray],
@@ -386,9 +407,7 @@ class Simulator:
         line = DelayLine(n * cells, g, pr.tau_open, pr.tau_close, self.h)
         Z = np.empty((n + 1, 6))
         Z[0] = np.concatenate([x0, x0[2:4]])
-        s = self.sensors
-        filt = s.pressure_cutoff > 0
-        noise = s.noise(s.generator(), (n, 2))
+        noise = self._noise(n)
         n_calls = -(-n // per_ctrl)
         compute = np.empty(n_calls)
         statuses = []
@@ -398,15 +417,14 @@ class Simulator:
         kern = self._period
         bz, bU, bp, bh, block, bwc = kern.inputs
         bp[:] = self._p
-        bh[0], block[0], bwc[0] = self.h, 0.0, s.omega_c
+        bh[0], block[0], bwc[0] = self.h, 0.0, self.sensors.omega_c
         out = kern.outputs[0]
         nsub = self.substeps
         for k in range(n):
             zk = Z[k]
             if k % per_ctrl == 0:
-                meas = Measurement(t=float(t[k]), y=float(s.quantise(zk[0])),
-                                   pa=float((zk[4] if filt else zk[2]) + noise[k, 0]),
-                                   pb=float((zk[5] if filt else zk[3]) + noise[k, 1]),
+                ym, pam, pbm = self._measure(zk, noise[k])
+                meas = Measurement(t=float(t[k]), y=float(ym), pa=float(pam), pb=float(pbm),
                                    ps=pr.p_supply, y_ref=float(y_ref[k]))
                 if k == 0:
                     controller.reset(meas, reference)
@@ -420,16 +438,9 @@ class Simulator:
             bU[:] = line.fractions(k * nsub, nsub).ravel()
             kern.run()
             if not np.isfinite(out).all():
-                ok, msg = False, f"the simulation diverged (non-finite state) at t = {(k + 1) * self.Ts:.4f} s"
+                ok, msg = False, self._diverged((k + 1) * self.Ts)
                 Z[k + 1:] = np.nan
                 break
             Z[k + 1] = out
-        cmd = line.commands
-        X = Z[:n]
-        y = s.quantise(X[:, 0])
-        pa = (X[:, 4] if filt else X[:, 2]) + noise[:, 0]
-        pb = (X[:, 5] if filt else X[:, 3]) + noise[:, 1]
-        valves = cmd[np.arange(n) * cells]
-        return SimResult(t=t, x=X[:, :4].copy(), x_end=Z[n, :4].copy(), y=y, pa=pa, pb=pb, commands=cmd, grid=g,
-                         valves=valves, ps=pr.p_supply, y_ref=y_ref, success=ok, status="ok" if ok else "diverged",
-                         message=msg, compute_s=compute[:call], statuses=statuses, model=pr.MODEL)
+        return self._result(Z, line.commands, g, cells, n, ok, msg, y_ref=y_ref, compute_s=compute[:call],
+                            statuses=statuses)

@@ -194,3 +194,19 @@ def test_bad_inputs():
 
     with pytest.raises(ConfigError, match="multiple of the sampling period"):
         sim.run_closed_loop(Slow(), lambda t: t * 0 + 0.3, 0.1)
+
+
+def test_result_as_log_and_metrics(tmp_path):
+    from pneumaopt.logs import write_log
+    from pneumaopt.metrics import sps_from_modes
+    sc = get_scenario("multistep")
+    res = Simulator(QI).run_closed_loop(Relay(), lambda t: sc.reference(t, QI), sc.duration,
+                                        y0=sc.initial_position(QI))
+    log = res.to_log(meta={"plant": "qi2019"})
+    back = read_log(write_log(tmp_path / "run.csv", log), stroke=QI.stroke)
+    assert back == log and np.array_equal(back.y, res.y)
+    m = res.metrics()
+    modes = back.modes
+    # SPS on the fine command grid equals eqs. (39)-(40) on the 1 kHz modes (no sub-sample edges)
+    assert m["sps"] == pytest.approx(sps_from_modes(modes, 1e-3), rel=1e-12)
+    assert 0 < m["itae"] < m["itae_global"] and m["rmse"] > 0

@@ -1,0 +1,72 @@
+"""Compiled CasADi functions: content-keyed cache, fallback without a compiler or on failure."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pneumaopt import native
+
+
+def _fun(scale=2.0, name="f"):
+    x = ca.SX.sym("x", 3)
+    M = ca.SX.sym("M", 2, 3)
+    return ca.Function(name, [x, M], [scale * ca.sin(x), ca.mtimes(M, x)], ["x", "M"], ["y", "z"])
+
+
+def test_compiled_call_matches_casadi_and_is_cached_by_content(tmp_path, monkeypatch):
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    if native.compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    (call,) = native.compile_functions([_fun()], "t1")
+    assert call.compiled
+    x, M = np.array([0.1, -0.2, 0.3]), np.arange(6.0).reshape(2, 3)
+    y, z = call(x, M)
+    ref = _fun()(x, M)
+    assert np.allclose(y, np.array(ref[0]).ravel(), rtol=1e-15, atol=0)  # same algebra, no fast-math
+    assert np.allclose(z, np.array(ref[1]).ravel(), rtol=1e-15, atol=0)
+    libs = sorted(tmp_path.glob("t1_*.so"))
+    assert len(libs) == 1
+    stamp = libs[0].stat().st_mtime_ns
+    native.compile_functions([_fun()], "t1")           # same content: reused, not rebuilt
+    assert libs[0].stat().st_mtime_ns == stamp and len(list(tmp_path.glob("t1_*.so"))) == 1
+    native.compile_functions([_fun(3.0)], "t1")        # other content: another library
+    assert len(list(tmp_path.glob("t1_*.so"))) == 2
+
+
+def test_allocation_free_run_uses_the_input_buffers(tmp_path, monkeypatch):
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    for call in (native.compile_functions([_fun()], "t2")[0], native.compile_functions([_fun()], "t2", native=False)[0]):
+        call.inputs[0][:] = [0.5, 0.0, -0.5]
+        call.inputs[1][:] = np.arange(6.0)           # column-major 2×3
+        call.run()
+        assert np.allclose(call.outputs[0], 2 * np.sin([0.5, 0.0, -0.5]), rtol=1e-15)
+        M = np.arange(6.0).reshape(3, 2).T
+        assert np.allclose(call.outputs[1], M @ np.array([0.5, 0.0, -0.5]), rtol=1e-15)
+
+
+def test_no_compiler_falls_back_to_the_interpreted_path(tmp_path, monkeypatch):
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "compiler", lambda: None)
+    (call,) = native.compile_functions([_fun()], "t3")
+    assert not call.compiled and not list(tmp_path.glob("*.so"))
+    y, z = call([0.1, 0.2, 0.3], np.ones((2, 3)))
+    assert np.allclose(z, [0.6, 0.6])
+
+
+def test_env_switch_disables_compilation(tmp_path, monkeypatch):
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    monkeypatch.setenv("PNEUMAOPT_NATIVE", "0")
+    (call,) = native.compile_functions([_fun()], "t4")
+    assert not call.compiled
+
+
+def test_compiler_failure_warns_and_falls_back(tmp_path, monkeypatch):
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    broken = tmp_path / "broken-cc"
+    broken.write_text("#!/bin/sh\necho 'cc: fatal error: out of memory' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    monkeypatch.setattr(native, "compiler", lambda: str(broken))
+    with pytest.warns(RuntimeWarning, match="out of memory"):
+        (call,) = native.compile_functions([_fun()], "t5")
+    assert not call.compiled
