@@ -1,4 +1,6 @@
-"""Controllers: the shared protocol (:mod:`.base`); one module per controller."""
-from .base import Controller, Measurement
+"""Controllers: the shared protocol, settings and registry (:mod:`.base`); one module per controller."""
+from .base import (REGISTRY, BackwardDifference, Controller, ControllerBase, ControllerConfig, Measurement,
+                   Settings, controller_class, load_controller, setting)
 
-__all__ = ["Controller", "Measurement"]
+__all__ = ["REGISTRY", "BackwardDifference", "Controller", "ControllerBase", "ControllerConfig", "Measurement",
+           "Settings", "controller_class", "load_controller", "setting"]

@@ -1,4 +1,4 @@
-"""The controller protocol the simulator calls (the controllers themselves live one module each).
+"""The controller protocol, settings objects, the velocity estimator and the controller registry.
 
 A controller is built from a plant parameter set and a settings object, then::
 
@@ -9,12 +9,24 @@ A controller is built from a plant parameter set and a settings object, then::
 :class:`Measurement` — what a real bench measures at that instant, nothing else — and returns a
 mode (1, 2, 3), four valve booleans, or an (m, 4) array of valve commands splitting its period into
 m equal parts (for PWM-type controllers; each part must be at least the simulator's edge grid).
-After each step, ``status`` may hold a short text (e.g. ``"fallback"``), recorded per step.
+After each step, ``status`` holds a short text (``"ok"``, or e.g. ``"fallback"``), recorded per step
+by the simulator together with the compute time of ``step``.
+
+Settings are frozen dataclasses whose fields are declared with :func:`setting` (unit, source in the
+seeds, bounds); unknown keys are rejected with a suggestion, and they round-trip through TOML.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Protocol, runtime_checkable
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Callable, ClassVar, Mapping, Protocol, runtime_checkable
+
+import numpy as np
+import tomli_w
+
+from ..errors import ConfigError, suggest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,7 +57,217 @@ class Controller(Protocol):
     status: str
 
     def reset(self, measurement: Measurement, reference: Callable[[float], float] | None = None) -> None:
-        """Forget all history; ``reference(t)`` [m] may be used for preview."""
+        """Forget all history; ``reference(t)`` [m] (vectorised) may be used for preview."""
 
     def step(self, measurement: Measurement):
         """The command for the period starting at ``measurement.t``."""
+
+
+# ---- settings ------------------------------------------------------------------------------------
+def setting(default, unit: str, source: str, doc: str, *, low: float | None = None,
+            high: float | None = None, strict: bool = False, integer: bool = False):
+    """Declare one controller setting: its default (the seed's value), unit, source, meaning and
+    valid range (``strict``: the value must exceed ``low``; ``integer``: a whole number)."""
+    value = int(default) if integer else float(default)
+    return dataclasses.field(default=value, metadata={"unit": unit, "source": source, "doc": doc, "low": low,
+                                                      "high": high, "strict": strict, "integer": integer})
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Base of the controllers' settings; subclasses set ``CONTROLLER`` and declare fields."""
+
+    CONTROLLER: ClassVar[str] = ""
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def meta(cls, key: str) -> Mapping[str, Any]:
+        for f in dataclasses.fields(cls):
+            if f.name == key:
+                return f.metadata
+        raise ConfigError(f"unknown setting '{key}' for controller '{cls.CONTROLLER}'." + suggest(key, cls.keys()))
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            m = f.metadata
+            value = getattr(self, f.name)
+            where = f"setting '{f.name}' of controller '{self.CONTROLLER}'"
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ConfigError(f"{where} must be a number [{m['unit']}], got {value!r}.")
+            if not math.isfinite(float(value)):
+                raise ConfigError(f"{where} must be finite, got {value!r}.")
+            if m["integer"]:
+                if float(value) != int(value):
+                    raise ConfigError(f"{where} must be a whole number, got {value!r}.")
+                value = int(value)
+            else:
+                value = float(value)
+            object.__setattr__(self, f.name, value)
+            low, high = m["low"], m["high"]
+            if low is not None and (value <= low if m["strict"] else value < low):
+                raise ConfigError(f"{where} must be {'>' if m['strict'] else '>='} {low:g} [{m['unit']}], "
+                                  f"got {value!r}.")
+            if high is not None and value > high:
+                raise ConfigError(f"{where} must be <= {high:g} [{m['unit']}], got {value!r}.")
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field checks; subclasses extend."""
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {k: getattr(self, k) for k in self.keys()}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, base: "Settings | None" = None, where: str = ""):
+        """Build from a mapping; keys left out keep ``base``'s (default: the seed's) values."""
+        for k in values:
+            if k not in cls.keys():
+                loc = f" in {where}" if where else ""
+                raise ConfigError(f"unknown setting '{k}'{loc} for controller '{cls.CONTROLLER}'."
+                                  + suggest(k, cls.keys()))
+        start = (base or cls()).to_dict()
+        start.update(values)
+        return cls(**start)
+
+    def replace(self, **changes):
+        return self.from_dict(changes, base=self)
+
+    def describe(self) -> str:
+        return "\n".join(f"{f.name:<12} {getattr(self, f.name)!r:>12} {f.metadata['unit']:<8} {f.metadata['source']}"
+                         for f in dataclasses.fields(self))
+
+
+# ---- velocity estimation ---------------------------------------------------------------------------
+class BackwardDifference:
+    """Velocity from the measured position by the backward difference of seed 001 Algorithm 1,
+    step 1: ``v̂(t_k) = (y(t_k) − y(t_k − T)) / T`` with ``T`` the controller period.  With the 0.01 mm
+    encoder at 1 kHz its resolution is 10 mm/s.  The first call (no previous sample) gives 0."""
+
+    def __init__(self, period: float):
+        self.period = period
+        self._y = None
+
+    def reset(self, y: float) -> None:
+        self._y = y
+
+    def __call__(self, y: float) -> float:
+        v = 0.0 if self._y is None else (y - self._y) / self.period
+        self._y = y
+        return v
+
+
+# ---- the base class and the registry ---------------------------------------------------------------
+class ControllerBase:
+    """Common plumbing: plant parameters, settings, ``period`` and ``status``."""
+
+    name: ClassVar[str] = ""
+    settings_cls: ClassVar[type[Settings]] = Settings
+
+    def __init__(self, params, settings: Settings | Mapping[str, Any] | None = None):
+        self.params = params
+        if settings is None:
+            settings = self.settings_cls()
+        elif isinstance(settings, Mapping):
+            settings = self.settings_cls.from_dict(settings)
+        elif not isinstance(settings, self.settings_cls):
+            raise ConfigError(f"controller '{self.name}' takes {self.settings_cls.__name__}, got "
+                              f"{type(settings).__name__}.")
+        self.settings = settings
+        self.status = "ok"
+        self.period = float(getattr(settings, "period", 1e-3))
+
+    def reset(self, measurement: Measurement, reference=None) -> None:
+        self.status = "ok"
+
+    def step(self, measurement: Measurement):  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+#: controller name -> "module:Class" (imported on first use: one module per controller)
+REGISTRY: dict[str, str] = {
+    "relay": "pneumaopt.controllers.relay:Relay",
+    "smc3": "pneumaopt.controllers.smc3:SMC3",
+    "dvmpc1": "pneumaopt.controllers.dvmpc1:DVMPC1",
+    "dvmpc2": "pneumaopt.controllers.dvmpc2:DVMPC2",
+    "smc-ds": "pneumaopt.controllers.smc_ds:SMCDS",
+    "pid-ds": "pneumaopt.controllers.pid_ds:PIDDS",
+    "pid-pwm": "pneumaopt.controllers.pid_pwm:PIDPWM",
+}
+
+
+def register(name: str, target: str) -> None:
+    """Add a controller to the registry (``target`` = "package.module:Class")."""
+    REGISTRY[name] = target
+
+
+def controller_class(name: str):
+    """The class of controller ``name``."""
+    if name not in REGISTRY:
+        raise ConfigError(f"unknown controller {name!r}." + suggest(name, REGISTRY))
+    module, cls = REGISTRY[name].split(":")
+    import importlib
+    return getattr(importlib.import_module(module), cls)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """A controller config: its name and settings (and, for exported configs, provenance)."""
+
+    name: str
+    settings: Settings
+    provenance: dict = dataclasses.field(default_factory=dict)
+    source: str = ""
+
+    def build(self, params):
+        return controller_class(self.name)(params, self.settings)
+
+    def to_toml(self) -> str:
+        doc: dict[str, Any] = {"controller": {"name": self.name, "settings": self.settings.to_dict()}}
+        if self.provenance:
+            doc["provenance"] = dict(self.provenance)
+        return tomli_w.dumps(doc)
+
+
+def parse_controller_toml(text: str, where: str) -> ControllerConfig:
+    """Parse a controller config: ``[controller] name = "..."`` and a ``settings`` table."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc}). A controller config holds [controller] with "
+                          f"name = \"smc3\" and a settings table.") from None
+    for k in doc:
+        if k not in ("controller", "provenance"):
+            raise ConfigError(f"{where}: unknown top-level key '{k}'." + suggest(k, ("controller", "provenance")))
+    ctrl = doc.get("controller")
+    if not isinstance(ctrl, dict) or "name" not in ctrl:
+        raise ConfigError(f"{where}: missing [controller] table with a name, e.g. [controller] name = \"dvmpc2\".")
+    for k in ctrl:
+        if k not in ("name", "settings"):
+            raise ConfigError(f"{where}: unknown key '{k}' in [controller]." + suggest(k, ("name", "settings")))
+    cls = controller_class(str(ctrl["name"]))
+    values = ctrl.get("settings", {})
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: [controller] settings must be a table of key = number.")
+    try:
+        settings = cls.settings_cls.from_dict(values, where=where)
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+    return ControllerConfig(str(ctrl["name"]), settings, dict(doc.get("provenance", {})), where)
+
+
+def load_controller(spec, params=None) -> ControllerConfig:
+    """A controller config from a name (default settings) or a TOML file path."""
+    text = str(spec)
+    if text in REGISTRY:
+        return ControllerConfig(text, controller_class(text).settings_cls(), {}, text)
+    path = Path(text)
+    if path.suffix.lower() == ".toml" or path.exists():
+        if not path.is_file():
+            raise ConfigError(f"controller config '{path}' does not exist. Give a controller name "
+                              f"({', '.join(sorted(REGISTRY))}) or a config TOML file.")
+        return parse_controller_toml(path.read_text(encoding="utf-8"), str(path))
+    raise ConfigError(f"unknown controller {text!r}: neither a controller name nor a .toml file." + suggest(text, REGISTRY))

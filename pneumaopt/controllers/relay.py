@@ -2,55 +2,45 @@
 
 Not from the seeds: it is the baseline used to exercise the closed-loop simulator and to make the
 shipped command files.  Each period it estimates the velocity by the backward difference of the
-measured position (the estimator of seed 001 Algorithm 1, step 1), forms the predicted error
-``e = y_ref − (y + t_lead·v̂)`` and commands mode 1 (extend) when ``e > band``, mode 2 (retract)
-when ``e < −band`` and mode 3 (all closed) otherwise.
+measured position (:class:`~pneumaopt.controllers.base.BackwardDifference`), forms the predicted
+error ``e = y_ref − (y + t_lead·v̂)`` and commands mode 1 (extend) when ``e > band``, mode 2
+(retract) when ``e < −band`` and mode 3 (all closed) otherwise.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
 
-from ..errors import ConfigError
-from .base import Measurement
+from .base import BackwardDifference, ControllerBase, Measurement, Settings, setting
 
 
 @dataclasses.dataclass(frozen=True)
-class RelaySettings:
-    """period : float — controller period [s];  band : float — dead band [m];
-    t_lead : float — velocity lead time [s]."""
+class RelaySettings(Settings):
+    """Settings of the relay controller."""
 
-    period: float = 1e-3
-    band: float = 1e-3
-    t_lead: float = 0.03
+    CONTROLLER = "relay"
 
-    def __post_init__(self):
-        for name in ("period", "band", "t_lead"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"relay setting '{name}' must be a finite number >= 0, got {v!r}.")
-        if self.period <= 0:
-            raise ConfigError(f"relay setting 'period' must be > 0 s, got {self.period!r}.")
+    period: float = setting(1e-3, "s", "sampling period of seed 001 Table 1", "controller period", low=0, strict=True)
+    band: float = setting(1e-3, "m", "choice", "dead band on the predicted error", low=0)
+    t_lead: float = setting(0.03, "s", "choice", "velocity lead time", low=0)
 
 
-class Relay:
+class Relay(ControllerBase):
     """Three-mode relay controller (see module doc)."""
 
-    def __init__(self, params=None, settings: RelaySettings | None = None):
-        self.settings = settings or RelaySettings()
-        self.period = self.settings.period
-        self.status = "ok"
-        self._y_prev = None
+    name = "relay"
+    settings_cls = RelaySettings
+
+    def __init__(self, params=None, settings=None):
+        super().__init__(params, settings)
+        self._vel = BackwardDifference(self.period)
 
     def reset(self, measurement: Measurement, reference=None) -> None:
-        self._y_prev = measurement.y
-        self.status = "ok"
+        super().reset(measurement, reference)
+        self._vel.reset(measurement.y)
 
     def step(self, m: Measurement) -> int:
         s = self.settings
-        v_hat = (m.y - self._y_prev) / self.period
-        self._y_prev = m.y
-        e = m.y_ref - (m.y + s.t_lead * v_hat)
+        e = m.y_ref - (m.y + s.t_lead * self._vel(m.y))
         if e > s.band:
             return 1
         if e < -s.band:
