@@ -1,0 +1,42 @@
+"""``dvmpc1`` — discrete-valued MPC with one move (seed 001 §3.2).
+
+Exhaustive search over the three modes, each held over the whole horizon ``Np``, cost (23)
+``Σ e²`` (in mm²), predictions by Algorithm 1 (see :mod:`pneumaopt.controllers.predictor`), and the
+zero-order hold of ``max(τ_open, τ_close)``.  Default ``Np = 61``: the paper's NOMAD-tuned value.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from .base import ControllerBase, Measurement, Settings, setting
+from .predictor import MAX_PLAN, ModeMPC
+
+
+@dataclasses.dataclass(frozen=True)
+class DVMPC1Settings(Settings):
+    """Settings of DVMPC1."""
+
+    CONTROLLER = "dvmpc1"
+
+    n_p: int = setting(61, "samples", "seed 001 §4 (N_p)", "prediction horizon", low=1, high=MAX_PLAN - 64,
+                       integer=True)
+    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+
+
+class DVMPC1(ModeMPC, ControllerBase):
+    """DVMPC1 (see module doc)."""
+
+    name = "dvmpc1"
+    settings_cls = DVMPC1Settings
+
+    def __init__(self, params, settings=None, *, native=None):
+        ControllerBase.__init__(self, params, settings)
+        self._setup(params, self.period, native)
+
+    def reset(self, measurement: Measurement, reference=None) -> None:
+        ControllerBase.reset(self, measurement, reference)
+        self._reset_mpc(measurement, reference)
+
+    def step(self, m: Measurement) -> int:
+        # one move of Np samples, cost (23): no PITAE, no PSPS, no Lyapunov constraint
+        return self._mpc_step(m, 1, self.settings.n_p, 0.0, 0.0, 0.0, 0.0, False)

@@ -1,0 +1,53 @@
+"""``dvmpc2`` — discrete-valued MPC with move blocking and sorted depth-first search (seed 001 §3.3).
+
+``n_moves`` blocks of ``n_delta`` samples (``Np = n_moves·n_delta``), cost (30) with PITAE and PSPS
+terms, Lyapunov constraint (38) with a flagged fallback, predictions by Algorithm 1 from the same
+CasADi plant model as the simulator (see :mod:`pneumaopt.controllers.predictor` for the details and
+the decisions where the paper is ambiguous).  Defaults: the paper's NOMAD-tuned values (§4).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from ..errors import ConfigError
+from .base import ControllerBase, Measurement, Settings, setting
+from .predictor import MAX_MOVES, MAX_PLAN, ModeMPC
+
+
+@dataclasses.dataclass(frozen=True)
+class DVMPC2Settings(Settings):
+    """Settings of DVMPC2 (cost terms in mm as the paper writes them)."""
+
+    CONTROLLER = "dvmpc2"
+
+    n_moves: int = setting(4, "1", "seed 001 §4 (N_m)", "number of moves (blocks)", low=1, high=MAX_MOVES, integer=True)
+    n_delta: int = setting(32, "samples", "seed 001 §4 (N_delta)", "samples per move", low=1, integer=True)
+    lambda1: float = setting(0.0269, "mm/(s*mm)", "seed 001 §4 (lambda_1), eq. 30", "weight of PITAE", low=0)
+    lambda2: float = setting(2.50, "mm^2*s", "seed 001 §4 (lambda_2), eq. 30", "weight of PSPS", low=0)
+    v_threshold: float = setting(93.3, "mm^2", "seed 001 §4 (V_threshold), eq. 38", "Lyapunov threshold", low=0)
+    d: float = setting(1.94e-5, "s^2", "seed 001 §4 (d), eq. 38", "weight of the velocity error in V", low=0)
+    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+
+    def _check(self):
+        if self.n_moves * self.n_delta > MAX_PLAN - 64:
+            raise ConfigError(f"DVMPC2 horizon n_moves*n_delta = {self.n_moves * self.n_delta} samples exceeds the "
+                              f"search's limit of {MAX_PLAN - 64}; lower n_delta or n_moves.")
+
+
+class DVMPC2(ModeMPC, ControllerBase):
+    """DVMPC2 (see module doc).  ``native``: force the compiled (True) or reference (False) search."""
+
+    name = "dvmpc2"
+    settings_cls = DVMPC2Settings
+
+    def __init__(self, params, settings=None, *, native=None):
+        ControllerBase.__init__(self, params, settings)
+        self._setup(params, self.period, native)
+
+    def reset(self, measurement: Measurement, reference=None) -> None:
+        ControllerBase.reset(self, measurement, reference)
+        self._reset_mpc(measurement, reference)
+
+    def step(self, m: Measurement) -> int:
+        s = self.settings
+        return self._mpc_step(m, s.n_moves, s.n_delta, s.lambda1, s.lambda2, s.d, s.v_threshold, True)
