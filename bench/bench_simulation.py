@@ -162,39 +162,30 @@ def valve_intervals(valves: np.ndarray, g: float, tau_open: float, tau_close: fl
 
     valves : (N, 4) commands on the grid of period ``g`` (row j on [j·g, (j+1)·g); off before 0,
              the last row holds to ``T``).  A valve is open at t when its command was on at both
-             t − τ_open and t − τ_close: each on-run [a, b) of a command opens the valve on
-             [a + τ_open, b + τ_close), or never if that is empty.
+             t − τ_open and t − τ_close, so its state can change only at a command edge plus
+             τ_open or plus τ_close; between those instants it is evaluated by that rule.
     Returns (edges, states): interval k is [edges[k], edges[k+1]) with open states ``states[k]`` (4,).
     """
-    def snap(t):  # put an edge that is a grid point (to rounding) exactly on it
-        j = round(t / g)
-        return j * g if abs(t - j * g) <= 1e-9 * g else t
-
-    opens = []
-    edges = {0.0, T}
     n = valves.shape[0]
-    for i in range(4):
-        c = np.concatenate(([0], valves[:, i].astype(np.int64), [valves[-1, i]]))
-        d = np.diff(c)
-        ups = np.flatnonzero(d > 0)
-        downs = np.flatnonzero(d < 0)
-        ivs = []
-        for a in ups:
-            later = downs[downs > a]
-            b = later[0] if later.size else None
-            t_on = snap(a * g + tau_open)
-            t_off = T if b is None or b >= n else snap(b * g + tau_close)
-            if t_off > t_on and t_on < T:
-                ivs.append((t_on, min(t_off, T)))
-                edges.update((t_on, min(t_off, T)))
-        opens.append(ivs)
-    e = np.array(sorted(x for x in edges if 0.0 <= x <= T))
+    cmd = valves.astype(np.int64)
+
+    def command_at(t):  # commands at times t (off before 0, the last row held)
+        j = np.floor(t / g + 1e-9).astype(np.int64)
+        out = cmd[np.clip(j, 0, n - 1)]
+        out[j < 0] = 0
+        return out
+
+    def snap(t):  # put edges that are grid points (to rounding) exactly on them
+        j = np.rint(t / g)
+        return np.where(np.abs(t - j * g) <= 1e-9 * g, j * g, t)
+
+    rows = np.flatnonzero(np.any(np.diff(np.vstack([np.zeros((1, 4), np.int64), cmd]), axis=0) != 0, axis=1))
+    cmd_edges = rows * g
+    e = np.unique(snap(np.concatenate(([0.0, T], cmd_edges + tau_open, cmd_edges + tau_close))))
+    e = e[(e >= 0.0) & (e <= T)]
     mids = 0.5 * (e[:-1] + e[1:])
-    states = np.zeros((mids.size, 4), dtype=np.int8)
-    for i, ivs in enumerate(opens):
-        for a, b in ivs:
-            states[(mids >= a) & (mids < b), i] = 1
-    # merge neighbours with the same state (an edge of one valve that another valve does not see)
+    states = (command_at(mids - tau_open) * command_at(mids - tau_close)).astype(np.int8)
+    # merge neighbours with the same state
     keep = np.concatenate(([True], np.any(states[1:] != states[:-1], axis=1)))
     return np.concatenate((e[:-1][keep], [T])), states[keep]
 

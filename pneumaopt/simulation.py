@@ -33,6 +33,7 @@ position and 0.3 % RMS in pressure of a run at ``h = 0.01 ms`` (see ``tests/test
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import time
 from functools import lru_cache
@@ -420,27 +421,33 @@ class Simulator:
         bh[0], block[0], bwc[0] = self.h, 0.0, self.sensors.omega_c
         out = kern.outputs[0]
         nsub = self.substeps
-        for k in range(n):
-            zk = Z[k]
-            if k % per_ctrl == 0:
-                ym, pam, pbm = self._measure(zk, noise[k])
-                meas = Measurement(t=float(t[k]), y=float(ym), pa=float(pam), pb=float(pbm),
-                                   ps=pr.p_supply, y_ref=float(y_ref[k]))
-                if k == 0:
-                    controller.reset(meas, reference)
-                t0 = time.perf_counter()
-                command = controller.step(meas)
-                compute[call] = time.perf_counter() - t0
-                statuses.append(getattr(controller, "status", "ok"))
-                call += 1
-                line.write(k * cells, as_schedule(command, ctrl_cells))
-            bz[:] = zk
-            bU[:] = line.fractions(k * nsub, nsub).ravel()
-            kern.run()
-            if not np.isfinite(out).all():
-                ok, msg = False, self._diverged((k + 1) * self.Ts)
-                Z[k + 1:] = np.nan
-                break
-            Z[k + 1] = out
+        gc_was_enabled = gc.isenabled()
+        gc.disable()  # a real-time loop does not stop for the garbage collector: step times stay honest
+        try:
+            for k in range(n):
+                zk = Z[k]
+                if k % per_ctrl == 0:
+                    ym, pam, pbm = self._measure(zk, noise[k])
+                    meas = Measurement(t=float(t[k]), y=float(ym), pa=float(pam), pb=float(pbm),
+                                       ps=pr.p_supply, y_ref=float(y_ref[k]))
+                    if k == 0:
+                        controller.reset(meas, reference)
+                    t0 = time.perf_counter()
+                    command = controller.step(meas)
+                    compute[call] = time.perf_counter() - t0
+                    statuses.append(getattr(controller, "status", "ok"))
+                    call += 1
+                    line.write(k * cells, as_schedule(command, ctrl_cells))
+                bz[:] = zk
+                bU[:] = line.fractions(k * nsub, nsub).ravel()
+                kern.run()
+                if not np.isfinite(out).all():
+                    ok, msg = False, self._diverged((k + 1) * self.Ts)
+                    Z[k + 1:] = np.nan
+                    break
+                Z[k + 1] = out
+        finally:
+            if gc_was_enabled:
+                gc.enable()
         return self._result(Z, line.commands, g, cells, n, ok, msg, y_ref=y_ref, compute_s=compute[:call],
                             statuses=statuses)

@@ -39,17 +39,25 @@ Timing (seed 000 eqs. 26–30)
 * Bounds (26): ``T_o1 + T_o2 ≤ T_r ≤ T_t − T_o1 − T_o2``, and also ``T_r ≤ T_t − T_s`` so that the
   charging pulse fits in its period (the same bound when ``T_s`` is eq. 27; on qi2019 with
   ``T_s = 7 ms`` and delays 4 + 1 ms it is the tighter one: 13 ms instead of 15 ms).
-* **Below the minimum**: a computed ``0 < T_r < T_o1 + T_o2`` is *rounded up* to the minimum (status
-  ``"min-pulse"``); the pattern "stop" is used only for ``u = 0`` (eq. 38) and inside the controller's
-  error band.  Reasoning: the minimum opening time of the valve means that no shorter differential
-  pulse exists, so the realisable increments are ``{0} ∪ [Ṗ·T_min, Ṗ·T_max]``; the controller asked
-  for a non-zero change in a definite direction, and the smallest realisable one is the closest
-  *action*.  Commanding "stop" instead would create a second, state-dependent dead band: at rest
-  near the target on lin2021 (mid-stroke, ``Ṗ ≈ 3.5e6 Pa/s`` at ``P_b``) the minimum increment is
-  ``≈ 25 kPa``, which the sliding-mode law of seed 000 (``σ = 35``, ``ε = 5``, ``k = 50``) only asks
-  for beyond ``≈ 2.5 mm`` of error — the piston would stop there, although seed 000 §3.4 gives
-  ``e_min`` (1 mm) the role of the accuracy limit.  Over-delivery is bounded by one minimum increment
-  per period, which the feedback corrects in the next period.
+* **Below the minimum**: the valves' minimum opening and closing times leave a gap in what one
+  period can deliver: the realisable increments are ``{0} ∪ [Ṗ·T_r,min, Ṗ·T_r,max]``.  A computed
+  ``0 < T_r < T_r,min`` is replaced by the *nearest* realisable one: ``T_r,min`` (status
+  ``"min-pulse"``) when ``T_r ≥ T_r,min / 2``, else "stop" (all valves closed, status
+  ``"below-min"``) — the quantiser that makes the delivered increment closest to the requested one
+  and biases it neither up nor down.  The alternatives are biased, with consequences one can work
+  out beforehand on lin2021 (mid-stroke, ``Ṗ ≈ 3.5e6 Pa/s`` near ``P_b``, so ``Ṗ·T_r,min ≈ 25 kPa``,
+  i.e. 11 N on A_1, ≈ 2 mm of travel in one 20 ms period):
+
+  - always rounding up over-delivers every small request by up to a whole minimum increment; the
+    excess must be undone by an opposite pulse, itself at least a minimum increment — a limit
+    cycle of a few mm about the target that never enters a 1 mm band reliably;
+  - always stopping under-delivers and creates a second, state-dependent dead band: at rest near
+    the target the sliding-mode law of seed 000 (σ 35, ε 5, k 50) asks for ``m_p·(ε + k·σ·e)/A_1``,
+    which reaches 25 kPa only beyond ``e ≈ 2.4 mm`` — the piston would stay there, although seed
+    000 §3.4 gives ``e_min`` (1 mm) the role of the accuracy limit.
+
+  Stopping (all valves closed) is the right "zero": it keeps both chambers' air, whereas a forward
+  or backward pattern also drives the chambers' pressures towards ``P_b`` during ``T_s``.
 * A computed ``T_r`` above the maximum is cut to the maximum (status ``"saturated"``); so is a
   charging rate ``Ṗ ≤ 0`` (the chamber at or above the supply pressure: no ``T_r`` reaches ``|ΔP|``).
 * **Grid**: edges lie on the 0.1 ms grid (:data:`EDGE_GRID`).  ``T_s`` and ``T_r`` are rounded to the
@@ -202,8 +210,8 @@ class DSDecision:
     rate      : the charging rate Ṗ of the chamber charged [Pa/s] (NaN for stop)
     t_sync    : T_s applied [s] (0 for stop)
     t_diff    : T_r applied [s] (0 for stop)
-    status    : "ok", "min-pulse" (T_r rounded up to its minimum), "saturated" (cut to its maximum)
-                or "stop"
+    status    : "ok", "min-pulse" (T_r raised to its minimum), "below-min" (too small a request:
+                stop), "saturated" (T_r cut to its maximum) or "stop" (u = 0)
     """
 
     direction: int
@@ -289,16 +297,16 @@ class DSModulator:
 
     def diff_cells(self, dp: float, rate: float) -> tuple[int, str]:
         """``T_r`` in grid cells for ``|dp|`` [Pa] at charging rate ``rate`` [Pa/s] (eq. 29, bounds of
-        eq. 26, nearest cell) and the status ``"ok"``, ``"min-pulse"`` or ``"saturated"``."""
+        eq. 26, nearest cell) and the status: ``"ok"``, ``"saturated"`` (cut to the maximum),
+        ``"min-pulse"`` (raised to the minimum) or ``"below-min"`` (0 cells: the period is "stop")."""
         if not rate > 0.0:
             return self.r_max, "saturated"
         raw = abs(dp) / rate / EDGE_GRID
         if raw >= self.r_max:
             return self.r_max, "saturated"
-        n = int(math.floor(raw + 0.5))
-        if n < self.r_min:
-            return self.r_min, "min-pulse"
-        return n, "ok"
+        if raw < self.r_min:
+            return (self.r_min, "min-pulse") if 2.0 * raw >= self.r_min else (0, "below-min")
+        return max(int(math.floor(raw + 0.5)), self.r_min), "ok"
 
     def dp_max(self, rate: float) -> float:
         """The largest |ΔP| [Pa] one period delivers at charging rate ``rate`` [Pa/s] (``T_r`` max)."""
@@ -325,6 +333,9 @@ class DSModulator:
         direction = FORWARD if dp > 0.0 else BACKWARD
         rate = rate_a if dp > 0.0 else rate_b
         n, status = self.diff_cells(dp, rate)
+        if n == 0:
+            self.last = DSDecision(STOP, float(dp), rate, 0.0, 0.0, status)
+            return self._stop.copy()
         self.last = DSDecision(direction, float(dp), rate, self.s_cells * EDGE_GRID, n * EDGE_GRID, status)
         return table2_schedule(direction, self.s_cells, n, self.m)
 

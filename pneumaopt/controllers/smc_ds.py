@@ -31,7 +31,7 @@ Once per period ``T_t`` (20 ms):
    ``Γ > W``: approaching the target fast) eq. (40) gives ``u < 0``, and only charging chamber B
    realises it.  The equations (40)–(41) are taken over the sentence.
 8. ``T_r`` from ``|u|`` and the valve schedule by the DS modulator
-   (:class:`~pneumaopt.controllers.ds.DSModulator`; its status ``"ok"``, ``"min-pulse"`` or
+   (:class:`~pneumaopt.controllers.ds.DSModulator`; its status ``"ok"``, ``"min-pulse"``, ``"below-min"``,
    ``"saturated"``, or ``"stop"`` for ``u = 0``, becomes the controller's).
 
 The defaults are seed 000 §5.1's experiment (Table 3): ``T_t`` 20 ms, ``T_s`` 7 ms, σ 35, ε 5,
