@@ -265,12 +265,16 @@ def solve_ivp_replay(P, modes, y0: float, *, rtol: float, atol, budget_s: float)
 # accuracy
 # ------------------------------------------------------------------------------------------------
 def errors(x, ref) -> dict:
-    """RMS position error [mm] and RMS relative pressure error [%] (both chambers pooled),
-    and the largest position error [mm]."""
+    """RMS position error [mm] and RMS relative pressure error [%] (both chambers pooled), the
+    largest position error [mm], and the RMS velocity [mm/s] on the samples where the reference
+    piston is stuck (v = 0 exactly): a creep that shows mishandled stiction."""
     dy = (x[:, 0] - ref[:, 0]) * 1e3
     rel = (x[:, 2:4] - ref[:, 2:4]) / ref[:, 2:4]
+    stuck = ref[:, 1] == 0.0
+    creep = float(1e3 * np.sqrt(np.mean(x[stuck, 1] ** 2))) if stuck.any() else 0.0
     return {"rms_position_mm": float(np.sqrt(np.mean(dy ** 2))), "max_position_mm": float(np.max(np.abs(dy))),
-            "rms_pressure_pct": float(100 * np.sqrt(np.mean(rel ** 2)))}
+            "rms_pressure_pct": float(100 * np.sqrt(np.mean(rel ** 2))),
+            "rms_velocity_when_stuck_mm_s": creep, "stuck_samples": int(stuck.sum())}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -280,8 +284,8 @@ def main(argv=None) -> int:
     ap.add_argument("--reps-interpreted", type=int, default=3, help="repetitions, interpreted (default 3)")
     ap.add_argument("--ivp-budget", type=float, default=120.0,
                     help="wall-time budget [s] of the solve_ivp run at the stated tolerances (default 120)")
-    ap.add_argument("--ivp-loose-budget", type=float, default=30.0,
-                    help="wall-time budget [s] of the loose-tolerance solve_ivp run (default 30)")
+    ap.add_argument("--ivp-loose-budget", type=float, default=60.0,
+                    help="wall-time budget [s] of the loose-tolerance solve_ivp run (default 60)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results_simulation.json"))
     args = ap.parse_args(argv)
 
@@ -359,6 +363,12 @@ def main(argv=None) -> int:
     pn_med = next(r["median_s"] for r in open_rows if r["model"] == "qi2019" and r["path"] == "compiled")
     acc_pn = errors(pn, x_ref)
     print(f"reference: pneumaopt substeps=100 (h = 0.01 ms), {t_fine:.2f} s wall", flush=True)
+    # how converged is the reference? the same algorithm at h = 1 us on the first 2 s
+    n_chk = 2000
+    finer = Simulator(params, substeps=1000).run(modes[:n_chk], y0=0.2).x
+    ref_check = errors(x_ref[:n_chk], finer)
+    print(f"reference check: substeps=100 vs substeps=1000 on the first {n_chk * G:g} s: RMS y "
+          f"{ref_check['rms_position_mm']:.2e} mm, RMS p {ref_check['rms_pressure_pct']:.2e} %", flush=True)
 
     ivp_rows = []
     for label, rtol, atol, budget in (("solve_ivp RK45 rtol=1e-6", 1e-6, [1e-7, 1e-6, 1.0, 1.0], args.ivp_budget),
@@ -385,7 +395,8 @@ def main(argv=None) -> int:
         state = "complete" if out["complete"] else (f"STOPPED at the budget after {covered:.3f} s simulated "
                                                     f"({nd} samples complete); 20 s time extrapolated")
         print(f"  {state}; wall {out['wall_s']:.1f} s, {out['nfev']} RHS calls", flush=True)
-    results["solve_ivp"] = {"rows": ivp_rows, "reference": {"substeps": 100, "h_s": 1e-5, "wall_s": t_fine},
+    results["solve_ivp"] = {"rows": ivp_rows, "reference": {"substeps": 100, "h_s": 1e-5, "wall_s": t_fine,
+                                                            "check_vs_substeps_1000_first_2s": ref_check},
                             "pneumaopt_default": {"substeps": 10, "h_s": 1e-4, "median_s": pn_med,
                                                   "accuracy_20s": acc_pn},
                             "end_stops": "clipped between constant-valve intervals (y into [0, L], velocity "
@@ -405,20 +416,23 @@ def main(argv=None) -> int:
           f"-> {c['sim_s_per_wall_s']:.1f} simulated s per wall s ({c['us_per_period']:.0f} us per 1 ms period)")
     print("Accuracy against pneumaopt at substeps=100 (h = 0.01 ms); qi2019, 20 s:")
     print(f"  {'integrator':<34} {'wall s (20 s)':>14} {'pneumaopt faster by':>20} {'RMS y mm':>9} "
-          f"{'max y mm':>9} {'RMS p %':>8}  samples")
-    print(f"  {'pneumaopt RK4 h=0.1 ms':<34} {pn_med:>14.3f} {'1':>20} {acc_pn['rms_position_mm']:>9.4f} "
-          f"{acc_pn['max_position_mm']:>9.4f} {acc_pn['rms_pressure_pct']:>8.4f}  {modes.size}")
+          f"{'max y mm':>9} {'RMS p %':>8} {'creep mm/s':>10}  samples")
+
+    def acc_cols(a):
+        return (f"{a['rms_position_mm']:>9.4f} {a['max_position_mm']:>9.4f} {a['rms_pressure_pct']:>8.4f} "
+                f"{a['rms_velocity_when_stuck_mm_s']:>10.4f}")
+
+    print(f"  {'pneumaopt RK4 h=0.1 ms':<34} {pn_med:>14.3f} {'1':>20} {acc_cols(acc_pn)}  {modes.size}")
     for r in ivp_rows:
         wall = f"{r['wall_s_for_20s']:.1f}{'*' if r['extrapolated'] else ''}"
         a = r.get("accuracy_ivp")
-        acc = (f"{a['rms_position_mm']:>9.4f} {a['max_position_mm']:>9.4f} {a['rms_pressure_pct']:>8.4f}"
-               if a else f"{'-':>9} {'-':>9} {'-':>8}")
+        acc = acc_cols(a) if a else f"{'-':>9} {'-':>9} {'-':>8} {'-':>10}"
         print(f"  {r['label']:<34} {wall:>14} {r['speed_ratio_pneumaopt_over_ivp']:>20.0f} {acc}  "
               f"{r['samples_done']}")
         if a and r["extrapolated"]:
             b = r["accuracy_pneumaopt_same_samples"]
-            print(f"  {'  pneumaopt on the same samples':<34} {'':>14} {'':>20} {b['rms_position_mm']:>9.4f} "
-                  f"{b['max_position_mm']:>9.4f} {b['rms_pressure_pct']:>8.4f}  {r['samples_done']}")
+            print(f"  {'  pneumaopt on the same samples':<34} {'':>14} {'':>20} {acc_cols(b)}  {r['samples_done']}")
+    print("  creep: RMS velocity on the samples where the reference piston is stuck (v = 0).")
     if any(r["extrapolated"] for r in ivp_rows):
         print("  * stopped at its wall-time budget; the 20 s wall time is extrapolated linearly from the "
               "simulated time covered, accuracy is over the samples completed.")

@@ -6,6 +6,7 @@ fix), 1 for a run that failed (e.g. a diverged simulation; what was computed is 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -66,6 +67,54 @@ def _plot(args) -> int:
     return 0
 
 
+def _simulate(args) -> int:
+    from .compare import jsonable, run_scenario
+    from .logs import write_log
+    from .plotting import FORMATS, plot_log
+
+    if args.plot is not None and Path(args.plot).suffix.lower() not in FORMATS:
+        raise DataError(f"--plot {args.plot!r}: unsupported figure format {Path(args.plot).suffix or '(no suffix)'!r}; "
+                        f"expected one of {', '.join(FORMATS)}. Give the figure file one of these suffixes.")
+    run = run_scenario(args.plant, args.controller, args.scenario, mass=args.mass, sensors=args.sensors,
+                       seed=args.seed)
+    log = run.log() if (args.out or args.plot) else None
+    written = {}
+    if args.out and log is not None:
+        written["log"] = str(write_log(_out_path(args.out), log))
+    if args.plot and log is not None and log.n >= 2:
+        title = f"{run.config.name} on {run.plant}, {run.scenario.label}"
+        written["plot"] = str(plot_log(log, _out_path(args.plot), title=title))
+    if args.json:
+        doc = run.summary()
+        doc.update({"log": written.get("log"), "plot": written.get("plot")})
+        print(json.dumps(jsonable(doc), allow_nan=False))
+    else:
+        text = run.format()
+        for key in ("log", "plot"):
+            if key in written:
+                text += f"\n  {key + ' written':<22} {written[key]}"
+        print(text)
+    if not run.success:
+        kept = f"; the {run.n_valid} samples before it are in {written['log']}" if "log" in written else ""
+        raise SolverError(f"{run.config.name} on {run.plant}, scenario {run.scenario.label}: {run.message}{kept}")
+    return 0
+
+
+def _compare(args) -> int:
+    from .compare import compare, jsonable
+
+    res = compare(args.table, out=args.out, sensors=args.sensors, seed=args.seed)
+    if args.json:
+        print(json.dumps(jsonable(res.to_dict()), allow_nan=False))
+    else:
+        print(res.format())
+    if not res.success:
+        failures = res.failures()
+        raise SolverError(f"{len(failures)} run(s) failed, first: {failures[0]}; their rows hold NaN metrics"
+                          + (f" and their logs what was computed, in {args.out}" if args.out else ""))
+    return 0
+
+
 def _out_path(out: str) -> Path:
     path = Path(out)
     if path.parent and not path.parent.exists():
@@ -103,6 +152,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", help="CSV log (DESIGN §4)")
     p.add_argument("--out", required=True, help="figure file (.png, .pdf or .svg)")
     p.set_defaults(func=_plot)
+
+    s = sub.add_parser("simulate", help="run a controller closed loop through a scenario",
+                       description="Closed-loop simulation of a controller on a plant through a named scenario "
+                                   "(its start position and duration). The controller is built from the plant as "
+                                   "given; --mass changes only the simulated plant's mass (the controller keeps "
+                                   "its model: the mass-mismatch test). Prints the metrics (DESIGN §6), the "
+                                   "per-step compute time and the controller's step statuses.")
+    s.add_argument("--plant", required=True, help="preset name (qi2019, lin2021) or plant TOML file")
+    s.add_argument("--controller", required=True, metavar="CTRL",
+                   help="controller name with default settings (smc3, dvmpc1, dvmpc2, smc-ds, pid-ds, pid-pwm, "
+                        "relay) or a config TOML ([controller] name = ... and a settings table)")
+    s.add_argument("--scenario", default="multistep", metavar="NAME",
+                   help="multistep (default), step30, randsteps, sine02 or sine1 (DESIGN §7)")
+    s.add_argument("--mass", type=float, default=None, metavar="KG", help="moving mass of the simulated plant [kg] "
+                                                            "(default: the plant's)")
+    s.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
+                   help="sensor model: ideal, or the seed 001 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
+                        "low-pass)")
+    s.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
+    s.add_argument("--out", default=None, metavar="CSV", help="write the run's log (CSV, DESIGN §4)")
+    s.add_argument("--plot", default=None, metavar="FIG", help="write a figure of the run (.png, .pdf or .svg)")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
+    s.set_defaults(func=_simulate)
+
+    c = sub.add_parser("compare", help="the seeds' comparison tables in simulation, beside the papers' numbers",
+                       description="Runs seed 001 Table 2 (SMC3, DVMPC1, DVMPC2 on qi2019, multistep, masses "
+                                   "2.14 / 3.36 / 0.95 kg with the controllers' model at 2.14 kg) and/or seed 000 "
+                                   "Table 3 (SMC-DS, PID-DS, PID-PWM on lin2021: step30, sine02, sine1) with each "
+                                   "controller's default settings, prints them beside the papers' numbers, checks "
+                                   "the orderings the seeds claim and reports compute times.")
+    c.add_argument("--table", choices=("qi2019", "lin2021", "all"), default="all",
+                   help="qi2019: seed 001 Table 2; lin2021: seed 000 Table 3; all (default): both")
+    c.add_argument("--out", default=None, metavar="DIR", help="directory for table2_qi2019.csv, table3_lin2021.csv, the figures "
+                                               "and every run's log (created if missing; default: write nothing)")
+    c.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
+                   help="sensor model: ideal, or the seed 001 bench")
+    c.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
+    c.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
+    c.set_defaults(func=_compare)
     return parser
 
 
@@ -110,12 +198,13 @@ def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if getattr(args, "func", None) is None:
-            raise DataError("pneumaopt: a command is required: replay, plot (see 'pneumaopt --help')")
+            raise DataError("pneumaopt: a command is required: replay, plot, simulate, compare "
+                            "(see 'pneumaopt --help')")
         if getattr(args, "max_step", 1.0) is not None and not (0 < getattr(args, "max_step", 1.0) < math.inf):
             raise DataError(f"pneumaopt: --max-step must be a positive number of seconds, got {args.max_step!r}")
         return args.func(args)
     except SolverError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
         return 1
     except (DataError, PneumaOptError) as exc:
         print(f"error: {_one_line(exc)}", file=sys.stderr)

@@ -5,14 +5,14 @@ module turns it into the (m, 4) valve schedule of that period on the 0.1 ms edge
 (``m = T_t / 0.1 ms``), exactly as seed 000 Table 2.  Every valve that is open starts at the
 beginning of the period:
 
-===========  ==============  =====  ==============
-valve        forward (u > 0)  stop   backward (u < 0)
-===========  ==============  =====  ==============
-v1 supply→A  T_s + T_r        0      T_t
-v2 A→exhaust T_s              0      T_t
-v3 supply→B  T_t              0      T_s + T_r
-v4 B→exhaust T_t              0      T_s
-===========  ==============  =====  ==============
+============  ===============  ====  ================
+valve         forward (u > 0)  stop  backward (u < 0)
+============  ===============  ====  ================
+v1 supply→A   T_s + T_r        0     T_t
+v2 A→exhaust  T_s              0     T_t
+v3 supply→B   T_t              0     T_s + T_r
+v4 B→exhaust  T_t              0     T_s
+============  ===============  ====  ================
 
 Forward charges chamber A for the differential time ``T_r`` after both of its valves were open for
 the synchronised time ``T_s``, while both valves of chamber B stay open (its pressure tends to the
@@ -273,6 +273,9 @@ class DSModulator:
         self._p[:] = params.to_vector()
         self._ra, self._rb = self._rates.outputs
         self._stop = table2_schedule(STOP, 0, 0, self.m)
+        # every schedule this modulator can send, built once: [direction (0 fwd, 1 back), T_r cells]
+        self._table = np.stack([np.stack([table2_schedule(d, self.s_cells, r, self.m) for r in range(self.r_max + 1)])
+                                for d in (FORWARD, BACKWARD)])
         self.last = DSDecision(STOP, 0.0, math.nan, 0.0, 0.0, "stop")
 
     # ---- timing --------------------------------------------------------------------------------
@@ -337,7 +340,7 @@ class DSModulator:
             self.last = DSDecision(STOP, float(dp), rate, 0.0, 0.0, status)
             return self._stop.copy()
         self.last = DSDecision(direction, float(dp), rate, self.s_cells * EDGE_GRID, n * EDGE_GRID, status)
-        return table2_schedule(direction, self.s_cells, n, self.m)
+        return self._table[0 if direction == FORWARD else 1, n].copy()
 
 
 __all__ = ["SAMPLE_PERIOD", "EDGE_GRID", "FORWARD", "STOP", "BACKWARD", "cells", "check_period",

@@ -18,7 +18,6 @@ report status ``"short-pulse"``; a saturated duty (``|u_pid| ≥ 1``) reports ``
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 

@@ -88,6 +88,41 @@ def reference_derivatives(reference, t: float, h: float = REF_STEP) -> tuple[flo
     return float((fwd + back) / (2.0 * h)), float((fwd - back) / (h * h))
 
 
+class ReferencePreview:
+    """The reference's derivatives at controller instants, from values on the grid ``k·h`` evaluated
+    in blocks of ``block`` samples (one vectorised call of the reference per block instead of one
+    per step).  Instants off the grid fall back to :func:`reference_derivatives`.
+
+    reference : vectorised ``reference(t) -> y_ref`` [m], or ``None`` (derivatives 0)
+    h         : stencil and grid step [s]
+    """
+
+    def __init__(self, reference, h: float = REF_STEP, block: int = 4096):
+        self.reference, self.h, self.block = reference, float(h), int(block)
+        self._k0 = 0
+        self._values = np.empty(0)
+
+    def derivatives(self, t: float) -> tuple[float, float]:
+        """``(ẏ0 [m/s], ÿ0 [m/s²])`` at ``t`` [s], as :func:`reference_derivatives`."""
+        if self.reference is None:
+            return 0.0, 0.0
+        x = t / self.h
+        k = round(x)
+        if abs(x - k) > 1e-6:
+            return reference_derivatives(self.reference, t, self.h)
+        i = k - 1 - self._k0
+        if i < 0 or i + 3 > self._values.size:
+            self._k0 = k - 1
+            grid = np.arange(self._k0, self._k0 + self.block + 3) * self.h
+            self._values = np.asarray(self.reference(grid), dtype=float)
+            i = 0
+        r0, r1, r2 = self._values[i], self._values[i + 1], self._values[i + 2]
+        back, fwd = r1 - r0, r2 - r1
+        if (back == 0.0) != (fwd == 0.0):
+            return 0.0, 0.0
+        return float((fwd + back) / (2.0 * self.h)), float((fwd - back) / (self.h * self.h))
+
+
 class SMCDS(ControllerBase):
     """Sliding mode control with differential switching (see the module docs).
 
@@ -107,7 +142,7 @@ class SMCDS(ControllerBase):
         self.modulator = DSModulator(params, s.period, s.t_sync, self.name)
         self.plant = PlantTerms.of(params)
         self._vel = BackwardDifference(self.period)
-        self._reference = None
+        self._preview = ReferencePreview(None)
         self._g_pos = self.plant.area_a / self.plant.mass
         self._g_neg = self.plant.area_b / self.plant.mass
         self.last: dict = {}
@@ -115,7 +150,7 @@ class SMCDS(ControllerBase):
     def reset(self, measurement: Measurement, reference=None) -> None:
         super().reset(measurement, reference)
         self._vel.reset(measurement.y)
-        self._reference = reference
+        self._preview = ReferencePreview(reference)
         self.last = {}
 
     def step(self, m: Measurement) -> np.ndarray:
@@ -126,7 +161,7 @@ class SMCDS(ControllerBase):
             self.status = "stop-band"
             self.last = {"e": e, "v": v}
             return self.modulator.stop()
-        yd, ydd = reference_derivatives(self._reference, m.t)
+        yd, ydd = self._preview.derivatives(m.t)
         ed = yd - v
         s = ed + st.sigma * e
         sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
@@ -140,4 +175,4 @@ class SMCDS(ControllerBase):
         return command
 
 
-__all__ = ["SMCDS", "SMCDSSettings", "reference_derivatives"]
+__all__ = ["SMCDS", "SMCDSSettings", "ReferencePreview", "reference_derivatives"]
