@@ -209,3 +209,14 @@ def test_bad_settings_give_clear_errors(name, values, match):
     cls = controller_class(name)
     with pytest.raises(ConfigError, match=match):
         cls.settings_cls.from_dict(values)
+
+
+@pytest.mark.parametrize("prev", [1, 2, 3])
+def test_equal_costs_keep_the_previous_mode(prev, fast):
+    """With a horizon shorter than the opening delay no candidate can open a valve: all three
+    costs are equal and the search keeps the mode already applied instead of switching."""
+    base = _random_problems(1, seed=11, n_moves=1, n_delta=3)[0]
+    pr = dataclasses.replace(base, hist=np.array([3, 3, 3, prev]), lambda1=0.0, lambda2=0.0, lyapunov=False)
+    for search in (fast, ReferenceSearch("qi2019")):
+        res = search.solve(pr, QI.to_vector())
+        assert res.seq == (prev,)

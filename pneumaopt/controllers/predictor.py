@@ -23,7 +23,7 @@ Sequences of ``n_moves`` modes, each held for ``n_delta`` samples (``Np = n_move
 sequence satisfies it the best unconstrained sequence is returned, flagged as a fallback.
 
 The sorted depth-first search predicts the three children of a node, explores them cheapest first
-and prunes a child whose partial cost is not below the best feasible cost found so far.  This is
+(on equal cost the previous mode first — no switch for nothing — then the lower mode) and prunes a child whose partial cost is not below the best feasible cost found so far.  This is
 exact — every term is non-negative and accumulates along the horizon — and before any feasible leaf
 is found nothing is pruned, so the fallback is exact too.
 
@@ -183,7 +183,8 @@ class ReferenceSearch:
                 c, xk = run_block(m, k, x)
                 kids[k] = (partial + c + psps * _switches(prev, k), xk)
                 st["nodes"] += 1
-            order = sorted((1, 2, 3), key=lambda k: (kids[k][0], k))
+            # cheapest first; ties: keep the previous mode (no switch), then the lower mode
+            order = sorted((1, 2, 3), key=lambda k: (kids[k][0], k != prev, k))
             for k in order:
                 if pr.prune and st["best"] is not None and kids[k][0] >= st["best"][0]:
                     break

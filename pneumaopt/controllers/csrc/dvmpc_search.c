@@ -102,6 +102,11 @@ static void dv_leaf(dv_ctx *c, const double *x, double cost) {
     }
 }
 
+static int dv_before(const double *cs, long long prev, long long a, long long b) {
+    long long ra = (a != prev) * 4 + a, rb = (b != prev) * 4 + b;
+    return cs[a] < cs[b] || (cs[a] == cs[b] && ra < rb);
+}
+
 static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial) {
     double xs[4][4], cs[4];
     long long order[3] = {1, 2, 3}, a, b, k;
@@ -114,9 +119,10 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
         cs[k] = partial + dv_block(c, m, k, x, xs[k]) + psps * dv_switches(prev, k);
         c->nodes++;
     }
-    /* stable insertion sort of the three children by partial cost (ties: lower mode first) */
+    /* insertion sort of the three children by partial cost; ties: keep the previous mode (no
+     * switch), then the lower mode */
     for (a = 1; a < 3; ++a)
-        for (b = a; b > 0 && cs[order[b]] < cs[order[b - 1]]; --b) {
+        for (b = a; b > 0 && dv_before(cs, prev, order[b], order[b - 1]); --b) {
             long long t = order[b]; order[b] = order[b - 1]; order[b - 1] = t;
         }
     for (a = 0; a < 3; ++a) {
