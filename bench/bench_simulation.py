@@ -23,6 +23,10 @@ What it measures
    ``solve_ivp`` run that exceeds its wall-time budget is stopped; its speed is then extrapolated
    from the simulated time it covered, and its accuracy is computed on the samples it completed
    (pneumaopt's accuracy is given on the same samples too).  The output says when this happened.
+   It runs twice: at the stated tolerances (rtol 1e-6, atol [1e-7 m, 1e-6 m/s, 1 Pa, 1 Pa]) and,
+   to show what looser tolerances buy, at rtol 1e-3, atol [1e-5, 1e-4, 100, 100].  The reference
+   is the same algorithm as pneumaopt's default (same treatment of stiction and of the flow jump),
+   so it measures discretisation error; its own convergence is checked against substeps=1000.
 4. A results table on stdout and the same as JSON (with machine information and date).
 """
 from __future__ import annotations

@@ -47,11 +47,12 @@ def _replay(args) -> int:
     meta = {"source": "pneumaopt replay (simulated)", "plant": str(args.plant), "model": params.MODEL,
             "commands": str(args.commands), "sampling_period_s": repr(period), "substeps": str(substeps),
             "sensors": args.sensors, "locked": str(bool(args.locked)).lower()}
-    if not res.success:
-        n_ok = int(np.argmax(~np.isfinite(res.x).all(axis=1))) if not np.isfinite(res.x).all() else res.t.size
-        cols = {k: v[:n_ok] for k, v in cols.items()}
-        meta["status"] = res.message
     out = _out_path(args.out)
+    if not res.success:
+        if res.n_valid < 2:
+            raise SolverError(f"{res.message}; fewer than 2 samples before it, so no log was written to {out}")
+        cols = {k: v[:res.n_valid] for k, v in cols.items()}
+        meta["status"] = res.message
     write_log(out, cols, meta=meta)
     if not res.success:
         raise SolverError(f"{res.message}; the {len(cols['t'])} samples before it are in {out}")
@@ -115,10 +116,15 @@ def _compare(args) -> int:
     return 0
 
 
-def _out_path(out: str) -> Path:
+def _out_path(out) -> Path:
+    """The output path, its folder created if needed (a folder that cannot be made is bad input)."""
     path = Path(out)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.parent.exists():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DataError(f"cannot create the output folder '{path.parent}': {exc.strerror or exc}. "
+                            f"Choose an --out path in a folder you can write to.") from None
     return path
 
 

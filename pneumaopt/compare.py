@@ -286,9 +286,8 @@ class RunResult:
 
     @property
     def n_valid(self) -> int:
-        """Number of samples before the first non-finite state (all of them for a good run)."""
-        bad = ~np.isfinite(self.result.x).all(axis=1)
-        return int(np.argmax(bad)) if bad.any() else int(self.result.t.size)
+        """Number of samples before the first diverged state (all of them for a good run)."""
+        return self.result.n_valid
 
     def metrics(self) -> dict[str, float]:
         """The metrics of DESIGN §6 (:meth:`SimResult.metrics`); all NaN for a diverged run."""

@@ -37,6 +37,8 @@ class SensorModel:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"sensor setting '{name}' must be a finite number >= 0, got {value!r}.")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"sensor noise seed must be an integer >= 0, got {self.seed!r}.")
 
     @classmethod
     def bench(cls, seed: int = 0) -> "SensorModel":

@@ -248,6 +248,12 @@ class SimResult:
             cols["y_ref"] = self.y_ref
         return cols
 
+    @property
+    def n_valid(self) -> int:
+        """Samples before the first diverged state (all of them for a run that succeeded)."""
+        bad = ~np.isfinite(self.x).all(axis=1)
+        return int(np.argmax(bad)) if bad.any() else int(self.t.size)
+
     def to_log(self, *, meta=None):
         """The run as a :class:`~pneumaopt.logs.Log` (validated, ready for ``write_log``)."""
         from .logs import Log
@@ -333,7 +339,12 @@ class Simulator:
 
     @staticmethod
     def _diverged(t: float) -> str:
-        return f"the simulation diverged (non-finite state) at t = {t:.4f} s"
+        return f"the simulation diverged (non-finite state or a pressure <= 0) at t = {t:.4f} s"
+
+    @staticmethod
+    def _physical(z: np.ndarray) -> np.ndarray:
+        """Per state (columns of a 6×k array, or one 6-vector): finite, with both pressures > 0."""
+        return np.isfinite(z).all(axis=0) & (z[2] > 0) & (z[3] > 0)
 
     # ---- open loop -----------------------------------------------------------------------------
     def run(self, commands, *, y0: float | None = None, x0=None, grid: float | None = None,
@@ -370,8 +381,9 @@ class Simulator:
             Uc[: k * self.substeps] = U[done * self.substeps:(done + k) * self.substeps]
             out = self._chunk(Z[done], Uc.T, self._p, self.h, lock, wc)[0]
             Z[done + 1: done + 1 + k] = out[:, :k].T
-            if not np.isfinite(out[:, :k]).all():
-                bad = done + 1 + int(np.argmax(~np.isfinite(out[:, :k]).all(axis=0)))
+            good = self._physical(out[:, :k])
+            if not good.all():
+                bad = done + 1 + int(np.argmax(~good))
                 ok, msg = False, self._diverged(bad * self.Ts)
                 Z[bad:] = np.nan
                 break
@@ -441,7 +453,7 @@ class Simulator:
                 bz[:] = zk
                 bU[:] = line.fractions(k * nsub, nsub).ravel()
                 kern.run()
-                if not np.isfinite(out).all():
+                if not self._physical(out):
                     ok, msg = False, self._diverged((k + 1) * self.Ts)
                     Z[k + 1:] = np.nan
                     break

@@ -396,11 +396,6 @@ def test_diverged_run_exits_1_and_keeps_the_samples_before(tmp_path, capsys):
     assert "diverged" in log.meta["status"]
 
 
-@pytest.mark.xfail(strict=True, reason="pneumaopt/cli.py _replay: a run whose pressures blow up to large negative "
-                                       "values while staying finite is reported as success by the simulator; the CLI "
-                                       "then fails validating its own output log ('<log>, column pa: pressure must be "
-                                       "> 0 ... looks like gauge pressure'), exits 2 and writes nothing, instead of "
-                                       "exit 1 with the samples before the failure written")
 def test_unstable_run_with_negative_pressures_is_a_failed_run(tmp_path, capsys):
     plant = tmp_path / "leaky.toml"
     plant.write_text('model = "qi2019"\n[parameters]\nc_fill = 1e3\n')  # RK4 at h = 0.1 ms is unstable
@@ -411,9 +406,6 @@ def test_unstable_run_with_negative_pressures_is_a_failed_run(tmp_path, capsys):
     assert code == 1 and out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason="pneumaopt/cli.py _replay/SensorModel: a negative --seed reaches "
-                                       "numpy.random.PCG64, whose ValueError escapes main() (traceback, exit 1) "
-                                       "instead of exit 2 with one line")
 def test_negative_seed_is_bad_input(tmp_path, capsys):
     code = run(replay_argv(COMMANDS, tmp_path / "out.csv", "--sensors", "bench", "--seed", "-1"))
     assert code == 2
@@ -421,9 +413,6 @@ def test_negative_seed_is_bad_input(tmp_path, capsys):
     assert "--seed" in line or "seed" in line
 
 
-@pytest.mark.xfail(strict=True, reason="pneumaopt/cli.py _out_path: mkdir of an output directory that cannot be "
-                                       "created (a parent is a file, or no permission) raises OSError, which escapes "
-                                       "main() (traceback, exit 1) instead of exit 2 with one line")
 @pytest.mark.parametrize("command", ["replay", "plot"])
 def test_output_directory_that_cannot_be_created(tmp_path, capsys, shipped_replay, command):
     blocker = tmp_path / "file.txt"

@@ -38,6 +38,9 @@ def read_plant(spec: "str | Path | PlantParameters") -> PlantFile:
         path = preset_path(text_spec)
         return parse_plant_toml(path.read_text(), where=f"preset '{text_spec}' ({path})", registry=MODELS)
     if path.suffix.lower() == ".toml" or path.exists():
+        if path.is_dir():
+            raise ConfigError(f"plant file '{path}' is a folder, not a TOML file. Give a preset name "
+                              f"({', '.join(PRESETS)}) or the path of a plant TOML file.")
         if not path.is_file():
             raise ConfigError(f"plant file '{path}' does not exist. Give a preset name "
                               f"({', '.join(PRESETS)}) or the path of a plant TOML file.")
