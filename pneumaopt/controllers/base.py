@@ -18,15 +18,14 @@ seeds, bounds); unknown keys are rejected with a suggestion, and they round-trip
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from pathlib import Path
 from typing import Any, Callable, ClassVar, Mapping, Protocol, runtime_checkable
 
-import numpy as np
 import tomli_w
 
 from ..errors import ConfigError, suggest
+from ..fieldset import FieldSet, number
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,77 +66,20 @@ class Controller(Protocol):
 def setting(default, unit: str, source: str, doc: str, *, low: float | None = None,
             high: float | None = None, strict: bool = False, integer: bool = False):
     """Declare one controller setting: its default (the seed's value), unit, source, meaning and
-    valid range (``strict``: the value must exceed ``low``; ``integer``: a whole number)."""
-    value = int(default) if integer else float(default)
-    return dataclasses.field(default=value, metadata={"unit": unit, "source": source, "doc": doc, "low": low,
-                                                      "high": high, "strict": strict, "integer": integer})
+    valid range (see :func:`pneumaopt.fieldset.number`)."""
+    return number(default, unit, source, doc, low=low, high=high, strict=strict, integer=integer)
 
 
 @dataclasses.dataclass(frozen=True)
-class Settings:
+class Settings(FieldSet):
     """Base of the controllers' settings; subclasses set ``CONTROLLER`` and declare fields."""
 
+    KIND: ClassVar[str] = "setting"
     CONTROLLER: ClassVar[str] = ""
 
     @classmethod
-    def keys(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def meta(cls, key: str) -> Mapping[str, Any]:
-        for f in dataclasses.fields(cls):
-            if f.name == key:
-                return f.metadata
-        raise ConfigError(f"unknown setting '{key}' for controller '{cls.CONTROLLER}'." + suggest(key, cls.keys()))
-
-    def __post_init__(self):
-        for f in dataclasses.fields(self):
-            m = f.metadata
-            value = getattr(self, f.name)
-            where = f"setting '{f.name}' of controller '{self.CONTROLLER}'"
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ConfigError(f"{where} must be a number [{m['unit']}], got {value!r}.")
-            if not math.isfinite(float(value)):
-                raise ConfigError(f"{where} must be finite, got {value!r}.")
-            if m["integer"]:
-                if float(value) != int(value):
-                    raise ConfigError(f"{where} must be a whole number, got {value!r}.")
-                value = int(value)
-            else:
-                value = float(value)
-            object.__setattr__(self, f.name, value)
-            low, high = m["low"], m["high"]
-            if low is not None and (value <= low if m["strict"] else value < low):
-                raise ConfigError(f"{where} must be {'>' if m['strict'] else '>='} {low:g} [{m['unit']}], "
-                                  f"got {value!r}.")
-            if high is not None and value > high:
-                raise ConfigError(f"{where} must be <= {high:g} [{m['unit']}], got {value!r}.")
-        self._check()
-
-    def _check(self) -> None:
-        """Cross-field checks; subclasses extend."""
-
-    def to_dict(self) -> dict[str, float | int]:
-        return {k: getattr(self, k) for k in self.keys()}
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any], *, base: "Settings | None" = None, where: str = ""):
-        """Build from a mapping; keys left out keep ``base``'s (default: the seed's) values."""
-        for k in values:
-            if k not in cls.keys():
-                loc = f" in {where}" if where else ""
-                raise ConfigError(f"unknown setting '{k}'{loc} for controller '{cls.CONTROLLER}'."
-                                  + suggest(k, cls.keys()))
-        start = (base or cls()).to_dict()
-        start.update(values)
-        return cls(**start)
-
-    def replace(self, **changes):
-        return self.from_dict(changes, base=self)
-
-    def describe(self) -> str:
-        return "\n".join(f"{f.name:<12} {getattr(self, f.name)!r:>12} {f.metadata['unit']:<8} {f.metadata['source']}"
-                         for f in dataclasses.fields(self))
+    def owner(cls) -> str:
+        return f"controller '{cls.CONTROLLER}'"
 
 
 # ---- velocity estimation ---------------------------------------------------------------------------

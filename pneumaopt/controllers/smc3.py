@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 
 from ..models import get_model
 from ..native import compile_functions

@@ -121,7 +121,7 @@ import dataclasses
 import functools
 import math
 import tomllib
-from typing import Any, ClassVar, Mapping, Sequence
+from typing import ClassVar, Sequence
 
 import casadi as ca
 import numpy as np
@@ -129,6 +129,7 @@ import tomli_w
 
 from ..errors import ConfigError, SolverError, suggest
 from ..params.base import param
+from ..fieldset import FieldSet
 
 __all__ = ["ValveEMParameters", "ValveSimulation", "ValveTiming", "valve_em_function", "simulate_valve",
            "valve_timing", "inductance", "magnetic_force", "mosfet_drop", "steady_current",
@@ -141,10 +142,15 @@ _SEED = "seed 000 Table 1"
 
 
 @dataclasses.dataclass(frozen=True)
-class ValveEMParameters:
+class ValveEMParameters(FieldSet):
     """Parameters of the electromechanical valve model (SI units; field order = CasADi ``p`` order)."""
 
+    KIND: ClassVar[str] = "parameter"
     MODEL: ClassVar[str] = "valve_em"
+
+    @classmethod
+    def owner(cls) -> str:
+        return f"model '{cls.MODEL}'"
 
     turns: float = param(1.05e4, "1", f"{_SEED} (N)", "number of solenoid turns", low=0, strict=True)
     resistance: float = param(10.0, "ohm", f"{_SEED} (r)", "coil resistance", low=0, strict=True)
@@ -177,86 +183,11 @@ class ValveEMParameters:
     mu_air: float = param(4e-7 * math.pi, "H/m", "assumption: air as vacuum, mu_0",
                           "permeability of air nu_a", low=0, strict=True)
 
-    # ---- keys and metadata ------------------------------------------------------------------
-    @classmethod
-    def keys(cls) -> tuple[str, ...]:
-        """The parameter keys in the fixed CasADi vector order."""
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def meta(cls, key: str) -> Mapping[str, Any]:
-        """Unit, source, doc and bounds of one key."""
-        for f in dataclasses.fields(cls):
-            if f.name == key:
-                return f.metadata
-        raise ConfigError(f"unknown parameter '{key}' for model '{cls.MODEL}'." + suggest(key, cls.keys()))
-
-    @classmethod
-    def index(cls, key: str) -> int:
-        """Position of ``key`` in the parameter vector."""
-        keys = cls.keys()
-        if key not in keys:
-            raise ConfigError(f"unknown parameter '{key}' for model '{cls.MODEL}'." + suggest(key, keys))
-        return keys.index(key)
-
-    # ---- validation ---------------------------------------------------------------------------
-    def __post_init__(self):
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise ConfigError(f"parameter '{f.name}' of model '{self.MODEL}' must be a number "
-                                  f"[{f.metadata['unit']}], got {value!r}.")
-            value = float(value)
-            object.__setattr__(self, f.name, value)
-            if not math.isfinite(value):
-                raise ConfigError(f"parameter '{f.name}' of model '{self.MODEL}' must be finite, got {value!r}.")
-            low = f.metadata["low"]
-            if low is not None:
-                bad = value <= low if f.metadata["strict"] else value < low
-                if bad:
-                    rel = ">" if f.metadata["strict"] else ">="
-                    raise ConfigError(f"parameter '{f.name}' of model '{self.MODEL}' must be {rel} {low} "
-                                      f"[{f.metadata['unit']}], got {value!r}.")
+    def _check(self) -> None:
         if self.v_gate <= self.v_threshold:
             raise ConfigError(f"v_gate ({self.v_gate:g} V) must exceed v_threshold ({self.v_threshold:g} V) "
                               f"for model '{self.MODEL}', or the MOSFET never turns on; raise v_gate or "
                               f"lower v_threshold.")
-
-    # ---- conversions --------------------------------------------------------------------------
-    def to_dict(self) -> dict[str, float]:
-        """The parameters as ``{key: value}`` in vector order."""
-        return {k: getattr(self, k) for k in self.keys()}
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any], *, base: "ValveEMParameters | None" = None,
-                  where: str = "") -> "ValveEMParameters":
-        """Build from a mapping; keys left out take ``base``'s values (default: Table 1 + assumptions)."""
-        keys = cls.keys()
-        loc = f" in {where}" if where else ""
-        if not isinstance(values, Mapping):
-            raise ConfigError(f"the '{cls.MODEL}' parameters{loc} must be a table of key = number, "
-                              f"got {type(values).__name__}.")
-        for k in values:
-            if k not in keys:
-                raise ConfigError(f"unknown parameter '{k}'{loc} for model '{cls.MODEL}'." + suggest(str(k), keys))
-        start = (base or cls()).to_dict()
-        start.update(values)
-        return cls(**start)
-
-    def to_vector(self) -> np.ndarray:
-        """The parameters as a float vector in :meth:`keys` order (the CasADi ``p``)."""
-        return np.array([getattr(self, k) for k in self.keys()], dtype=float)
-
-    @classmethod
-    def from_vector(cls, vector) -> "ValveEMParameters":
-        vector = np.asarray(vector, dtype=float).ravel()
-        if vector.size != len(cls.keys()):
-            raise ConfigError(f"a '{cls.MODEL}' parameter vector has {len(cls.keys())} entries, got {vector.size}.")
-        return cls(**dict(zip(cls.keys(), vector.tolist())))
-
-    def replace(self, **changes) -> "ValveEMParameters":
-        """A copy with some parameters changed (validated)."""
-        return self.from_dict(changes, base=self)
 
     # ---- TOML ----------------------------------------------------------------------------------
     def to_toml(self) -> str:
@@ -283,11 +214,6 @@ class ValveEMParameters:
         except ConfigError as exc:
             msg = str(exc)
             raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from None
-
-    def describe(self) -> str:
-        """A table of key, value, unit and source, one line each."""
-        return "\n".join(f"{f.name:<15} {getattr(self, f.name):>12.6g} {f.metadata['unit']:<10} "
-                         f"{f.metadata['source']}" for f in dataclasses.fields(self))
 
 
 # ---- the physics, written once for floats, numpy arrays and CasADi symbols ------------------------
