@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from .base import ControllerBase, Measurement, Settings, setting
+from .base import Measurement, Settings, setting
 from .predictor import MAX_PLAN, ModeMPC
 
 
@@ -23,19 +23,11 @@ class DVMPC1Settings(Settings):
     period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
 
 
-class DVMPC1(ModeMPC, ControllerBase):
+class DVMPC1(ModeMPC):
     """DVMPC1 (see module doc)."""
 
     name = "dvmpc1"
     settings_cls = DVMPC1Settings
-
-    def __init__(self, params, settings=None, *, native=None):
-        ControllerBase.__init__(self, params, settings)
-        self._setup(params, self.period, native)
-
-    def reset(self, measurement: Measurement, reference=None) -> None:
-        ControllerBase.reset(self, measurement, reference)
-        self._reset_mpc(measurement, reference)
 
     def step(self, m: Measurement) -> int:
         # one move of Np samples, cost (23): no PITAE, no PSPS, no Lyapunov constraint

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 
 from ..errors import ConfigError
-from .base import ControllerBase, Measurement, Settings, setting
+from .base import Measurement, Settings, setting
 from .predictor import MAX_MOVES, MAX_PLAN, ModeMPC
 
 
@@ -34,19 +34,11 @@ class DVMPC2Settings(Settings):
                               f"search's limit of {MAX_PLAN - 64}; lower n_delta or n_moves.")
 
 
-class DVMPC2(ModeMPC, ControllerBase):
-    """DVMPC2 (see module doc).  ``native``: force the compiled (True) or reference (False) search."""
+class DVMPC2(ModeMPC):
+    """DVMPC2 (see module doc)."""
 
     name = "dvmpc2"
     settings_cls = DVMPC2Settings
-
-    def __init__(self, params, settings=None, *, native=None):
-        ControllerBase.__init__(self, params, settings)
-        self._setup(params, self.period, native)
-
-    def reset(self, measurement: Measurement, reference=None) -> None:
-        ControllerBase.reset(self, measurement, reference)
-        self._reset_mpc(measurement, reference)
 
     def step(self, m: Measurement) -> int:
         s = self.settings

@@ -43,6 +43,7 @@ import numpy as np
 
 from ..models import PlantModel, get_model
 from ..native import _build, generate_source, native_enabled
+from .base import BackwardDifference, ControllerBase
 
 #: valve openings of the modes (index 0 unused)
 _VALVES = np.array([[0, 0, 0, 0], [1, 0, 0, 1], [0, 1, 1, 0], [0, 0, 0, 0]], dtype=float)
@@ -264,9 +265,10 @@ def searcher(model_name: str, native: bool | None = None):
 
 
 # ---- the controllers built on the search ------------------------------------------------------------
-class ModeMPC:
+class ModeMPC(ControllerBase):
     """Shared part of DVMPC1 and DVMPC2: velocity estimate, history of applied modes, reference
-    preview, the zero-order hold and the call of the search.
+    preview, the zero-order hold and the call of the search.  ``native``: force the compiled (True)
+    or the reference (False) search; by default compiled where a C compiler exists.
 
     Zero-order hold (seed 001 §3.2): a newly commanded mode is held for ``max(τ_open, τ_close)``
     (rounded up to whole samples) before the search may change it, so that every commanded valve
@@ -276,8 +278,9 @@ class ModeMPC:
     reference is held over the horizon.  ``ẏ_d`` in V is the backward difference of the reference.
     """
 
-    def _setup(self, params, period: float, native):
-        from .base import BackwardDifference
+    def __init__(self, params, settings=None, *, native=None):
+        super().__init__(params, settings)
+        period = self.period
         self._search = searcher(params.MODEL, native)
         self._p = params.to_vector()
         self._ts = period
@@ -292,7 +295,8 @@ class ModeMPC:
     def compiled(self) -> bool:
         return self._search.compiled
 
-    def _reset_mpc(self, measurement, reference):
+    def reset(self, measurement, reference=None) -> None:
+        super().reset(measurement, reference)
         self._vel.reset(measurement.y)
         self._reference = reference
         self._ref_span = (0, 0)
