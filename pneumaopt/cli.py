@@ -197,7 +197,39 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
     c.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     c.set_defaults(func=_compare)
+
+    i = sub.add_parser("identify", help="fit plant parameters from CSV logs",
+                       description="Fit the free parameter groups of a plant from one or more bench logs "
+                                   "(DESIGN §8); writes a fitted plant TOML usable anywhere a PLANT is.")
+    i.add_argument("--plant", required=True, help="preset name or plant TOML fixing what is known (and bounds / "
+                                                  "starting values of the free parameters)")
+    i.add_argument("--log", action="append", required=True, metavar="CSV",
+                   help="a bench log (DESIGN §4); repeat for several experiments")
+    i.add_argument("--free", default="valve,friction",
+                   help="comma-separated groups to fit: valve, friction, volumes, mass (default valve,friction)")
+    i.add_argument("--out", required=True, help="fitted plant TOML")
+    i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
+    i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
+    i.set_defaults(func=_lazy("identification.cli"))
+
+    t = sub.add_parser("tune", help="run a constrained controller-tuning job",
+                       description="Tune a controller by blackbox optimisation of closed-loop simulations "
+                                   "(DESIGN §9). Re-running on an existing --out folder resumes the job.")
+    t.add_argument("job", metavar="JOB.toml", help="tuning job file")
+    t.add_argument("--out", default=None, metavar="DIR", help="output folder (default: next to the job file)")
+    t.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: the job's)")
+    t.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
+    t.set_defaults(func=_lazy("tuning.cli"))
     return parser
+
+
+def _lazy(module: str):
+    """Dispatch to ``module.run(args)``, imported only when the command runs: the core package never
+    imports ``identification`` or ``tuning``."""
+    def run(args) -> int:
+        import importlib
+        return importlib.import_module(module).run(args)
+    return run
 
 
 def main(argv=None) -> int:
