@@ -48,7 +48,7 @@ from .models import PlantModel, get_model
 from .native import compile_functions
 from .params import PlantParameters
 from .sensors import IDEAL, SensorModel
-from .valves import DelayLine, as_schedule, as_valve_array, check_grid, open_fractions
+from .valves import DelayLine, as_valve_array, check_grid, command_rows, open_fractions
 
 #: periods per call of the compiled open-loop kernel
 CHUNK = 256
@@ -343,8 +343,13 @@ class Simulator:
 
     @staticmethod
     def _physical(z: np.ndarray) -> np.ndarray:
-        """Per state (columns of a 6×k array, or one 6-vector): finite, with both pressures > 0."""
+        """Per state (columns of a 6×k array): finite, with both pressures > 0."""
         return np.isfinite(z).all(axis=0) & (z[2] > 0) & (z[3] > 0)
+
+    @staticmethod
+    def _physical_one(z: np.ndarray) -> bool:
+        """:meth:`_physical` for one state vector, without array temporaries (the closed-loop hot path)."""
+        return math.isfinite(z.sum()) and z[2] > 0 and z[3] > 0
 
     # ---- open loop -----------------------------------------------------------------------------
     def run(self, commands, *, y0: float | None = None, x0=None, grid: float | None = None,
@@ -449,11 +454,11 @@ class Simulator:
                     compute[call] = time.perf_counter() - t0
                     statuses.append(getattr(controller, "status", "ok"))
                     call += 1
-                    line.write(k * cells, as_schedule(command, ctrl_cells))
+                    line.write(k * cells, command_rows(command, ctrl_cells), ctrl_cells)
                 bz[:] = zk
                 bU[:] = line.fractions(k * nsub, nsub).ravel()
                 kern.run()
-                if not self._physical(out):
+                if not self._physical_one(out):
                     ok, msg = False, self._diverged((k + 1) * self.Ts)
                     Z[k + 1:] = np.nan
                     break

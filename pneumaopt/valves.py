@@ -103,16 +103,20 @@ def as_valve_array(commands) -> np.ndarray:
     return arr.astype(np.int8)
 
 
-def as_schedule(command, n_cells: int) -> np.ndarray:
-    """A controller's command for one control period as an ``n_cells``×4 int8 array.
+_MODE_ROWS = {m: np.array([v], dtype=np.int8) for m, v in MODE_VALVES.items()}
 
-    command : a mode (1, 2, 3), four valve booleans, or an array of shape (m, 4) whose rows split
-              the period into m equal parts (m must divide ``n_cells``).
+
+def command_rows(command, n_cells: int) -> np.ndarray:
+    """A controller's command for one control period as its (m, 4) int8 rows, m dividing ``n_cells``.
+
+    command : a mode (1, 2, 3) or four valve booleans (one row for the whole period), or an array of
+              shape (m, 4) whose rows split the period into m equal parts.
     """
     if isinstance(command, (int, np.integer)):
-        if int(command) not in MODE_VALVES:
+        rows = _MODE_ROWS.get(int(command))
+        if rows is None:
             raise DataError(f"mode {command!r} is not one of 1, 2, 3.")
-        return np.tile(np.array(MODE_VALVES[int(command)], dtype=np.int8), (n_cells, 1))
+        return rows
     arr = np.asarray(command)
     if arr.shape == (4,):
         arr = arr[None, :]
@@ -121,7 +125,7 @@ def as_schedule(command, n_cells: int) -> np.ndarray:
                         f"{n_cells}; got shape {arr.shape}.")
     if not np.isin(arr, (0, 1)).all():
         raise DataError("valve commands must be 0 (off) or 1 (on).")
-    return np.repeat(arr.astype(np.int8), n_cells // arr.shape[0], axis=0)
+    return arr.astype(np.int8)
 
 
 def _snap(a):
@@ -202,12 +206,20 @@ class DelayLine:
             self._up = np.zeros((cells * self._r, 4))  # commands up-sampled to the sub-step grid
         self._back = int(np.ceil(max(tau_open, tau_close) / g)) + 2
 
-    def write(self, start: int, schedule: np.ndarray) -> None:
-        """Set the commands of cells ``start .. start+len(schedule)-1``."""
-        stop = min(start + schedule.shape[0], self.commands.shape[0])
-        self.commands[start:stop] = schedule[: stop - start]
+    def write(self, start: int, schedule: np.ndarray, n: int | None = None) -> None:
+        """Set the commands of cells ``start .. start+n-1`` from ``schedule``: its rows split the
+        ``n`` cells (default ``len(schedule)``) into equal parts; cells past the end are dropped."""
+        n = schedule.shape[0] if n is None else n
+        stop = min(start + n, self.commands.shape[0])
+        if schedule.shape[0] == 1:  # one row for the whole period: broadcast, no copies
+            self.commands[start:stop] = schedule[0]
+            if self.aligned:
+                self._up[start * self._r: stop * self._r] = schedule[0]
+            return
+        full = np.repeat(schedule, n // schedule.shape[0], axis=0)[: stop - start]
+        self.commands[start:stop] = full
         if self.aligned:
-            self._up[start * self._r: stop * self._r] = np.repeat(schedule[: stop - start], self._r, axis=0)
+            self._up[start * self._r: stop * self._r] = np.repeat(full, self._r, axis=0)
 
     def fractions(self, start: int, count: int) -> np.ndarray:
         """(count, 4) open fractions of sub-steps ``start .. start+count-1``."""
