@@ -116,6 +116,23 @@ def _compare(args) -> int:
     return 0
 
 
+def _gap(args) -> int:
+    from .compare import jsonable
+    from .gap import gap_report
+
+    if args.samples < 1 or not (args.time_limit > 0):
+        raise DataError(f"pneumaopt gap: --samples must be >= 1 and --time-limit > 0, got {args.samples} and "
+                        f"{args.time_limit}")
+    rep = gap_report(args.plant, args.scenario, samples=args.samples, time_limit=args.time_limit)
+    if args.out:
+        rep.write(_out_path(Path(args.out) / "gap.json").parent)
+    if args.json:
+        print(json.dumps(jsonable(rep.summary()), allow_nan=False))
+    else:
+        print(rep.format())
+    return 0
+
+
 def _out_path(out) -> Path:
     """The output path, its folder created if needed (a folder that cannot be made is bad input)."""
     path = Path(out)
@@ -197,6 +214,19 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
     c.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
     c.set_defaults(func=_compare)
+
+    g = sub.add_parser("gap", help="how far DVMPC2's search is from the MINLP optimum (Bonmin)",
+                       description="Sample states from a closed-loop DVMPC2 run and solve each horizon problem "
+                                   "by DVMPC2's search, by Bonmin (move-blocked and free switching) and by "
+                                   "relaxation + rounding; report cost gaps, first-mode agreement, solve times "
+                                   "and solver statuses. Slow: seconds to minutes per state.")
+    g.add_argument("--plant", default="qi2019", help="preset name or plant TOML (default qi2019)")
+    g.add_argument("--scenario", default="multistep", help="scenario of the closed-loop run (default multistep)")
+    g.add_argument("--samples", type=int, default=8, help="states to sample (default 8)")
+    g.add_argument("--time-limit", type=float, default=20.0, help="wall-time cap of one Bonmin/IPOPT solve [s]")
+    g.add_argument("--out", default=None, metavar="DIR", help="write gap.json and the gap distribution gap.png")
+    g.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    g.set_defaults(func=_gap)
 
     i = sub.add_parser("identify", help="fit plant parameters from CSV logs",
                        description="Fit the free parameter groups of a plant from one or more bench logs "

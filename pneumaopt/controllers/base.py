@@ -137,6 +137,7 @@ REGISTRY: dict[str, str] = {
     "smc-ds": "pneumaopt.controllers.smc_ds:SMCDS",
     "pid-ds": "pneumaopt.controllers.pid_ds:PIDDS",
     "pid-pwm": "pneumaopt.controllers.pid_pwm:PIDPWM",
+    "mimpc": "pneumaopt.controllers.mimpc:MIMPC",
 }
 
 

@@ -122,6 +122,34 @@ def _switches(a: int, b: int) -> int:
     return 4 if {a, b} == {1, 2} else 2
 
 
+@lru_cache(maxsize=None)
+def _horizon_fn(model_name: str, n: int) -> ca.Function:
+    """``X = horizon(x0, U, p, ts)``: n prediction steps with valve openings U (4 × n)."""
+    step = build_pred_step(get_model(model_name))
+    x, U = ca.MX.sym("x", 4), ca.MX.sym("U", 4, n)
+    p, ts = ca.MX.sym("p", step.size1_in(2)), ca.MX.sym("ts")
+    return ca.Function("horizon", [x, U, p, ts], [step.mapaccum(n)(x, U, ca.repmat(p, 1, n), ca.repmat(ts, 1, n))])
+
+
+def evaluate_plan(model_name: str, pr: SearchProblem, plan, p) -> tuple[float, bool]:
+    """Cost (30) and whether (38) holds for a mode ``plan`` given per prediction step (length Np),
+    evaluated directly on the whole predicted horizon: the common yardstick for every solver."""
+    np_ = pr.n_moves * pr.n_delta
+    plan = np.asarray(plan, dtype=int)
+    full = np.concatenate([np.asarray(pr.hist, dtype=int), plan])
+    idx = len(pr.hist) + np.arange(np_)
+    U = _VALVES[full[idx - pr.d_open]] * _VALVES[full[idx - pr.d_close]]
+    X = np.array(_horizon_fn(model_name, np_)(pr.x0, U.T, p, pr.ts))
+    e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
+    modes = np.concatenate([[pr.last_mode], plan])
+    sw = sum(_switches(int(a), int(b)) for a, b in zip(modes[:-1], modes[1:]))
+    j = np.arange(1, np_ + 1)
+    cost = float(np.sum(e ** 2) + pr.lambda1 * np.sum(j * pr.ts * np.abs(e)) + pr.lambda2 * sw / (4 * np_ * pr.ts))
+    ee, eed = (pr.yref_end - X[0, -1]) * 1e3, (pr.vref_end - X[1, -1]) * 1e3
+    v_end = ee * ee + pr.d * eed * eed
+    return cost, bool(not pr.lyapunov or v_end < pr.v_now or v_end < pr.v_threshold)
+
+
 class ReferenceSearch:
     """The search in Python over CasADi functions (one CasADi call per predicted block)."""
 
@@ -281,7 +309,7 @@ class ModeMPC(ControllerBase):
     def __init__(self, params, settings=None, *, native=None):
         super().__init__(params, settings)
         period = self.period
-        self._search = searcher(params.MODEL, native)
+        self._search = self._make_search(params, native)
         self._p = params.to_vector()
         self._ts = period
         self.d_open = int(np.ceil(params.tau_open / period - 1e-9))
@@ -290,6 +318,11 @@ class ModeMPC(ControllerBase):
         self._n_hist = max(1, self.d_open, self.d_close)
         self._vel = BackwardDifference(period)
         self.last_result: SearchResult | None = None
+        self.last_problem: SearchProblem | None = None
+
+    def _make_search(self, params, native):
+        """The horizon solver: the move-blocked sorted DFS (a subclass may solve otherwise)."""
+        return searcher(params.MODEL, native)
 
     @property
     def compiled(self) -> bool:
@@ -344,6 +377,7 @@ class ModeMPC(ControllerBase):
                            lyapunov, True, np.array([m.y, v_hat, m.pa, m.pb]), self._hist.copy(), yref,
                            e_now * e_now + d * ed_now * ed_now, float(yref[-1]), vref_end)
         res = self._search.solve(pr, self._p)
+        self.last_problem = pr
         self.last_result = res
         mode = int(res.seq[0])
         self.status = "fallback" if res.fallback else "ok"

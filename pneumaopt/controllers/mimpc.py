@@ -1,0 +1,296 @@
+"""``mimpc`` — the DVMPC2 horizon problem as a mixed-integer NLP, solved by Bonmin (the optimality
+reference, slow), or relaxed and rounded.
+
+The problem is DVMPC2's (:mod:`pneumaopt.controllers.predictor`): the same Euler prediction of
+Algorithm 1 from the same CasADi model, the same cost (30), the same constraint (38), the same valve
+delays of commands already sent.  Only the search differs.
+
+Formulation
+-----------
+* The horizon is cut into *slots*: ``n_moves`` blocks of ``n_delta`` samples (move-blocked, exactly
+  DVMPC2's space), or — with ``free_switching = 1`` — slots of the zero-order hold
+  ``max(τ_open, τ_close)`` (4 samples on qi2019), so that the mode may change at every hold slot.
+* The mode of slot ``s`` is one-hot: binaries ``w[s, a]``, ``Σ_a w[s, a] = 1``.
+* Dynamics by outer convexification over the three valve patterns the delayed commands can give
+  (mode 1's, mode 2's, all closed): ``x_{i+1} = Σ_a c_a(i)·F_a(x_i)`` with
+  ``c_a(i) = w_a(i − d_open)·w_a(i − d_close)`` for a = 1, 2 (products of binaries; the history of
+  applied modes enters as constants) and ``c_3 = 1 − c_1 − c_2``; ``F_a`` is the Euler step with that
+  pattern's openings (single shooting from the measured state).
+* ``|e|`` of the PITAE term through slacks ``s_i ≥ ±e_i``; the PSPS switch count through slacks
+  ``t[s, q] ≥ ±(v_q(s) − v_q(s−1))`` on the valve states ``v_q(s) = Σ_a w[s, a]·V_a[q]`` (eq. 32
+  counts exactly the valve toggles), from the mode applied before.
+* (38) ``V_end < V(t_k) ∨ V_end < V_threshold`` is one bound ``V_end < max(V(t_k), V_threshold)``,
+  made strict by a relative margin of 1e-9.
+  When Bonmin finds no feasible point the problem is solved again without (38) and flagged as a
+  fallback, as DVMPC2 does.
+
+Solvers
+-------
+* ``relaxed = 0``: Bonmin (B-BB, shipped inside CasADi) on the binaries.  Bonmin is a local method on
+  this nonconvex problem: its status is reported per solve and failures are counted, never raised.
+* ``relaxed = 1``: the NLP relaxation (``w ∈ [0, 1]``) by IPOPT, then sum-up rounding of ``w`` slot
+  by slot (the mode with the largest accumulated deficit), which always gives a valid mode sequence.
+Start: by default the solvers start from DVMPC2's choice (one-hot, spread over the slots).  Eq. 19
+holds a stuck piston still, so where the piston is stuck the predicted position does not depend on
+the mode weights at all: from uniform weights (1/3 each) IPOPT then often stalls and reports the
+problem infeasible even when DVMPC2 holds a feasible sequence (``warm_start=False`` shows it).
+Every returned sequence is re-evaluated with :func:`~pneumaopt.controllers.predictor.evaluate_plan`
+so costs of all solvers compare on one yardstick.
+
+Speed: seconds per solve (see ``pneumaopt gap``) — a reference, not a real-time controller.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import os
+import sys
+import time
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ConfigError
+from ..models import get_model
+from .base import Measurement, Settings, setting
+from .predictor import (MAX_PLAN, _VALVES, ModeMPC, SearchProblem, SearchResult, build_pred_step, evaluate_plan,
+                        searcher)
+
+#: Bonmin/IPOPT options that keep the solvers quiet
+_QUIET = {"print_time": False, "bonmin.bb_log_level": 0, "bonmin.nlp_log_level": 0, "bonmin.lp_log_level": 0,
+          "bonmin.milp_log_level": 0, "bonmin.fp_log_level": 0, "bonmin.oa_log_level": 0,
+          "bonmin.print_level": 0}
+
+
+@dataclasses.dataclass(frozen=True)
+class MIMPCSettings(Settings):
+    """Settings of the MI-MPC reference (DVMPC2's, plus the formulation and solver choices)."""
+
+    CONTROLLER = "mimpc"
+
+    n_moves: int = setting(4, "1", "seed 001 §4 (N_m)", "number of moves (blocks)", low=1, integer=True)
+    n_delta: int = setting(32, "samples", "seed 001 §4 (N_delta)", "samples per move", low=1, integer=True)
+    lambda1: float = setting(0.0269, "mm/(s*mm)", "seed 001 §4 (lambda_1), eq. 30", "weight of PITAE", low=0)
+    lambda2: float = setting(2.50, "mm^2*s", "seed 001 §4 (lambda_2), eq. 30", "weight of PSPS", low=0)
+    v_threshold: float = setting(93.3, "mm^2", "seed 001 §4 (V_threshold), eq. 38", "Lyapunov threshold", low=0)
+    d: float = setting(1.94e-5, "s^2", "seed 001 §4 (d), eq. 38", "weight of the velocity error in V", low=0)
+    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+    free_switching: int = setting(0, "1", "choice", "1: a mode per zero-order-hold slot instead of per block",
+                                  low=0, high=1, integer=True)
+    relaxed: int = setting(0, "1", "choice", "1: NLP relaxation + sum-up rounding instead of Bonmin",
+                           low=0, high=1, integer=True)
+    time_limit: float = setting(60.0, "s", "choice", "wall-time limit of one solve", low=0, strict=True)
+
+    def _check(self):
+        if self.n_moves * self.n_delta > MAX_PLAN - 64:
+            raise ConfigError(f"MI-MPC horizon n_moves*n_delta = {self.n_moves * self.n_delta} samples is too long; "
+                              f"at most {MAX_PLAN - 64}.")
+
+
+@dataclasses.dataclass(frozen=True)
+class MinlpResult(SearchResult):
+    """A :class:`SearchResult` (``seq`` per slot, ``cost`` evaluated on the common yardstick) plus
+    ``status`` (the solver's return status), ``solve_s`` [s] and ``objective`` (the solver's own)."""
+
+    status: str = ""
+    solve_s: float = 0.0
+    objective: float = float("nan")
+    slot: int = 1
+
+
+@lru_cache(maxsize=None)
+def _problem(model_name: str, n_slots: int, slot: int, d_open: int, d_close: int, n_hist: int):
+    """The horizon NLP with the problem data as parameters (built once per shape)."""
+    model = get_model(model_name)
+    steps = [build_pred_step(model, _VALVES[a], f"pred_step{a}") for a in (1, 2, 3)]
+    np_ = n_slots * slot
+    n_p = model.p.numel()
+    W = ca.MX.sym("w", 3, n_slots)            # one-hot mode per slot
+    S = ca.MX.sym("s", np_)                   # |e| slacks
+    T = ca.MX.sym("t", 4, n_slots)            # valve toggle slacks
+    x0 = ca.MX.sym("x0", 4)
+    H = ca.MX.sym("hist", 3, n_hist)          # one-hot history of applied modes
+    yref = ca.MX.sym("yref", np_)
+    q = ca.MX.sym("q", 7)                     # lambda1, lambda2, ts, d, v_bound, yref_end, vref_end
+    p = ca.MX.sym("p", n_p)
+    lam1, lam2, ts, dw, v_bound, y_end, v_end_ref = (q[i] for i in range(7))
+
+    def onehot(i):
+        return H[:, n_hist + i] if i < 0 else W[:, i // slot]
+
+    x = x0
+    e_list = []
+    for i in range(np_):
+        a_o, a_c = onehot(i - d_open), onehot(i - d_close)
+        c1, c2 = a_o[0] * a_c[0], a_o[1] * a_c[1]
+        x = c1 * steps[0](x, p, ts) + c2 * steps[1](x, p, ts) + (1 - c1 - c2) * steps[2](x, p, ts)
+        e_list.append((yref[i] - x[0]) * 1e3)
+    e = ca.vertcat(*e_list)
+    j = ca.DM(np.arange(1, np_ + 1))
+    valves = ca.DM(_VALVES[1:4].T)            # 4 × 3: valve states of modes 1..3
+    prev = ca.mtimes(valves, H[:, n_hist - 1])
+    toggles = []
+    for s in range(n_slots):
+        v = ca.mtimes(valves, W[:, s])
+        toggles.append(v - prev)
+        prev = v
+    dv = ca.vertcat(*toggles)
+    tt = ca.vec(T)
+    f = ca.sumsqr(e) + lam1 * ca.dot(j * ts, S) + lam2 * ca.sum1(tt) / (4 * np_ * ts)
+    ee, eed = (y_end - x[0]) * 1e3, (v_end_ref - x[1]) * 1e3
+    v_end = ee * ee + dw * eed * eed
+    g = ca.vertcat(ca.sum1(W).T, S - e, S + e, tt - dv, tt + dv, v_end - v_bound)
+    xv = ca.vertcat(ca.vec(W), S, tt)
+    pv = ca.vertcat(x0, ca.vec(H), yref, q, p)
+    n_g = g.numel()
+    lbg = np.concatenate([np.ones(n_slots), np.zeros(2 * np_ + 8 * n_slots), [-np.inf]])
+    ubg = np.concatenate([np.ones(n_slots), np.full(2 * np_ + 8 * n_slots, np.inf), [0.0]])
+    discrete = [True] * (3 * n_slots) + [False] * (np_ + 4 * n_slots)
+    return {"nlp": {"x": xv, "p": pv, "f": f, "g": g}, "n_w": 3 * n_slots, "n_x": xv.numel(), "n_g": n_g,
+            "lbg": lbg, "ubg": ubg, "discrete": discrete}
+
+
+@lru_cache(maxsize=None)
+def _solver(model_name, n_slots, slot, d_open, d_close, n_hist, relaxed: bool, with_lyapunov: bool,
+            time_limit: float):
+    pb = _problem(model_name, n_slots, slot, d_open, d_close, n_hist)
+    nlp = dict(pb["nlp"])
+    if not with_lyapunov:
+        nlp["g"] = nlp["g"][:-1]
+    if relaxed:
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_cpu_time": time_limit,
+                "ipopt.hessian_approximation": "limited-memory"}
+        return ca.nlpsol("mimpc_relaxed", "ipopt", nlp, opts)
+    opts = dict(_QUIET, discrete=pb["discrete"])
+    opts.update({"bonmin.time_limit": time_limit, "bonmin.hessian_approximation": "limited-memory"})
+    return ca.nlpsol("mimpc_bonmin", "bonmin", nlp, opts)
+
+
+_LIBC = ctypes.CDLL(None)
+
+
+@contextlib.contextmanager
+def _silenced():
+    """Bonmin's node log ignores the log-level options that CasADi passes on: send the C-level
+    standard output to /dev/null while it runs (so that ``--json`` output stays one object)."""
+    sys.stdout.flush()
+    _LIBC.fflush(None)
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        _LIBC.fflush(None)  # what the C libraries buffered goes to /dev/null too
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def sum_up_rounding(w: np.ndarray) -> np.ndarray:
+    """Sum-up rounding of relaxed one-hot slots ``w`` (n_slots × 3, rows summing to 1): slot by slot
+    the mode whose accumulated relaxed share most exceeds its accumulated rounded share (ties: the
+    lower mode).  Returns the modes 1..3."""
+    acc = np.zeros(3)
+    modes = np.empty(w.shape[0], dtype=int)
+    for s in range(w.shape[0]):
+        acc += w[s]
+        a = int(np.argmax(acc))
+        modes[s] = a + 1
+        acc[a] -= 1.0
+    return modes
+
+
+class MinlpSearch:
+    """Solves :class:`SearchProblem` horizons as the MINLP (or relaxation + rounding) above.
+
+    model_name : plant model;  free_switching : one mode per ``hold`` samples instead of per block;
+    relaxed : IPOPT relaxation + sum-up rounding instead of Bonmin;  hold : ZOH slot [samples]."""
+
+    compiled = False
+
+    def __init__(self, model_name: str, *, free_switching: bool = False, relaxed: bool = False, hold: int = 4,
+                 time_limit: float = 60.0, warm_start: bool = True):
+        self.model_name, self.free_switching, self.relaxed = model_name, free_switching, relaxed
+        self.hold, self.time_limit, self.warm_start = hold, time_limit, warm_start
+
+    def _shape(self, pr: SearchProblem):
+        np_ = pr.n_moves * pr.n_delta
+        if not self.free_switching:
+            return pr.n_moves, pr.n_delta
+        if np_ % self.hold:
+            raise ConfigError(f"free switching needs the horizon ({np_} samples) to be a multiple of the "
+                              f"zero-order hold ({self.hold} samples).")
+        return np_ // self.hold, self.hold
+
+    def solve(self, pr: SearchProblem, p) -> MinlpResult:
+        n_slots, slot = self._shape(pr)
+        t0 = time.perf_counter()
+        hist = np.zeros((3, len(pr.hist)))
+        hist[np.asarray(pr.hist, dtype=int) - 1, np.arange(len(pr.hist))] = 1.0
+        v_bound = max(pr.v_now, pr.v_threshold)
+        v_bound -= 1e-9 * (1.0 + v_bound)  # (38) is strict: V_end equal to the bound is infeasible
+        q = [pr.lambda1, pr.lambda2, pr.ts, pr.d, v_bound, pr.yref_end, pr.vref_end]
+        pv = np.concatenate([pr.x0, hist.ravel(order="F"), pr.yref[:n_slots * slot], q, p])
+        pb = _problem(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist))
+        w0 = np.full((n_slots, 3), 1.0 / 3.0)
+        if self.warm_start:  # DVMPC2's choice, spread over the slots (see the module doc)
+            seq = np.repeat(searcher(self.model_name).solve(pr, p).seq, pr.n_delta)[::slot]
+            w0 = np.eye(3)[seq - 1]
+        x0 = np.concatenate([w0.ravel(), np.zeros(pb["n_x"] - 3 * n_slots)])
+        lbx = np.concatenate([np.zeros(3 * n_slots), np.full(pb["n_x"] - 3 * n_slots, -np.inf)])
+        ubx = np.concatenate([np.ones(3 * n_slots), np.full(pb["n_x"] - 3 * n_slots, np.inf)])
+        statuses, modes, objective, last_w = [], None, float("nan"), None
+        fallback = False
+        for with_lyapunov in ((True, False) if pr.lyapunov else (False,)):
+            lbg, ubg = (pb["lbg"], pb["ubg"]) if with_lyapunov else (pb["lbg"][:-1], pb["ubg"][:-1])
+            try:
+                with _silenced():  # building the solver prints IPOPT's banner, solving Bonmin's log
+                    solver = _solver(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist),
+                                     self.relaxed, with_lyapunov, self.time_limit)
+                    sol = solver(x0=x0, p=pv, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+                stats = solver.stats()
+            except RuntimeError as exc:  # a solver error is a status, never an exception in the loop
+                statuses.append(f"error: {exc}".splitlines()[0][:120])
+                continue
+            statuses.append(str(stats.get("return_status", "unknown")))
+            last_w = np.array(sol["x"][:3 * n_slots]).reshape(n_slots, 3)
+            if stats.get("success", False):
+                modes = sum_up_rounding(last_w) if self.relaxed else np.argmax(last_w, axis=1) + 1
+                objective = float(sol["f"])
+                fallback = pr.lyapunov and not with_lyapunov
+                break
+        if modes is None:
+            fallback = True
+            if last_w is not None and np.isfinite(last_w).all():
+                # an unconverged point still rounds to a valid sequence (its cost is evaluated below)
+                w = np.clip(last_w, 0.0, 1.0)
+                modes = sum_up_rounding(w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12))
+            else:  # nothing usable: keep the applied mode, flagged
+                modes = np.full(n_slots, pr.last_mode)
+        solve_s = time.perf_counter() - t0
+        cost, feasible = evaluate_plan(self.model_name, pr, np.repeat(modes, slot), p)
+        return MinlpResult(tuple(int(m) for m in modes), cost, feasible, 0, fallback, status="; ".join(statuses),
+                           solve_s=solve_s, objective=objective, slot=slot)
+
+
+class MIMPC(ModeMPC):
+    """MI-MPC reference controller (see module doc); ``last_result.status`` holds the solver status."""
+
+    name = "mimpc"
+    settings_cls = MIMPCSettings
+
+    def _make_search(self, params, native):
+        s = self.settings
+        hold = max(1, int(np.ceil(max(params.tau_open, params.tau_close) / s.period - 1e-9)))
+        return MinlpSearch(params.MODEL, free_switching=bool(s.free_switching), relaxed=bool(s.relaxed), hold=hold,
+                           time_limit=s.time_limit)
+
+    def step(self, m: Measurement) -> int:
+        s = self.settings
+        mode = self._mpc_step(m, s.n_moves, s.n_delta, s.lambda1, s.lambda2, s.d, s.v_threshold, True)
+        if self.status != "hold" and np.isnan(self.last_result.objective):
+            self.status = "solver-failed"  # no solve usable: the applied mode is kept
+        return mode
