@@ -2,7 +2,6 @@
 free-switching problem against the move-blocked one, relaxation + rounding, solver failures."""
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
