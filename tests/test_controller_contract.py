@@ -40,8 +40,13 @@ CONTRACT_XFAIL = {
 }
 
 
+#: the MI-MPC reference takes about a second per control step (tests/test_mimpc.py runs it on a
+#: short run); the 3 s contract would take an hour
+OFFLINE = {"mimpc"}
+
+
 def _cases():
-    for name in sorted(REGISTRY):
+    for name in sorted(set(REGISTRY) - OFFLINE):
         for plant in ("qi2019", "lin2021"):
             reason = CONTRACT_XFAIL.get((name, plant))
             marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
