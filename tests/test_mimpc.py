@@ -9,36 +9,12 @@ import pytest
 
 from pneumaopt.controllers.mimpc import MIMPC, MinlpSearch, sum_up_rounding
 from pneumaopt.controllers.predictor import SearchProblem, evaluate_plan, searcher
+from pneumaopt.gap import sample_problems
 from pneumaopt.params import load_plant
-from pneumaopt.scenarios import get_scenario
 from pneumaopt.simulation import Simulator
 
 QI = load_plant("qi2019")
 P = QI.to_vector()
-
-
-def _closed_loop_problems(n_moves, n_delta, count=6):
-    """Horizon problems met by a DVMPC2 of the given size on the multistep scenario (every 40th step)."""
-    from pneumaopt.controllers.dvmpc2 import DVMPC2
-
-    ctrl = DVMPC2(QI, {"n_moves": n_moves, "n_delta": n_delta})
-    sc = get_scenario("multistep")
-    problems = []
-
-    class Recorder:
-        period, status = ctrl.period, "ok"
-
-        def reset(self, m, reference=None):
-            ctrl.reset(m, reference)
-
-        def step(self, m):
-            out = ctrl.step(m)
-            if ctrl.status != "hold" and int(round(m.t * 1e3)) % 40 == 0 and len(problems) < count:
-                problems.append(ctrl.last_problem)
-            return out
-
-    Simulator(QI).run_closed_loop(Recorder(), lambda t: sc.reference(t, QI), 1.2, y0=0.2)
-    return problems
 
 
 def _enumerate(pr: SearchProblem):
@@ -52,7 +28,8 @@ def _enumerate(pr: SearchProblem):
 
 @pytest.fixture(scope="module")
 def problems():
-    return _closed_loop_problems(2, 8, 4) + _closed_loop_problems(3, 8, 4)
+    small = [sample_problems("qi2019", "multistep", {"n_moves": m, "n_delta": 8}, 4)[1] for m in (2, 3)]
+    return small[0] + small[1]
 
 
 @pytest.mark.parametrize("warm", [False, True], ids=["cold-start", "warm-start"])

@@ -53,9 +53,10 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ConfigError
+from .dvmpc2 import DVMPC2Settings
 from ..models import get_model
-from .base import Measurement, Settings, setting
-from .predictor import (MAX_PLAN, _VALVES, ModeMPC, SearchProblem, SearchResult, build_pred_step, evaluate_plan,
+from .base import Measurement, setting
+from .predictor import (_VALVES, ModeMPC, SearchProblem, SearchResult, build_pred_step, evaluate_plan,
                         searcher)
 
 #: Bonmin/IPOPT options that keep the solvers quiet
@@ -65,28 +66,17 @@ _QUIET = {"print_time": False, "bonmin.bb_log_level": 0, "bonmin.nlp_log_level":
 
 
 @dataclasses.dataclass(frozen=True)
-class MIMPCSettings(Settings):
-    """Settings of the MI-MPC reference (DVMPC2's, plus the formulation and solver choices)."""
+class MIMPCSettings(DVMPC2Settings):
+    """Settings of the MI-MPC reference: DVMPC2's (the same problem), plus the formulation and
+    solver choices."""
 
     CONTROLLER = "mimpc"
 
-    n_moves: int = setting(4, "1", "seed 001 §4 (N_m)", "number of moves (blocks)", low=1, integer=True)
-    n_delta: int = setting(32, "samples", "seed 001 §4 (N_delta)", "samples per move", low=1, integer=True)
-    lambda1: float = setting(0.0269, "mm/(s*mm)", "seed 001 §4 (lambda_1), eq. 30", "weight of PITAE", low=0)
-    lambda2: float = setting(2.50, "mm^2*s", "seed 001 §4 (lambda_2), eq. 30", "weight of PSPS", low=0)
-    v_threshold: float = setting(93.3, "mm^2", "seed 001 §4 (V_threshold), eq. 38", "Lyapunov threshold", low=0)
-    d: float = setting(1.94e-5, "s^2", "seed 001 §4 (d), eq. 38", "weight of the velocity error in V", low=0)
-    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
     free_switching: int = setting(0, "1", "choice", "1: a mode per zero-order-hold slot instead of per block",
                                   low=0, high=1, integer=True)
     relaxed: int = setting(0, "1", "choice", "1: NLP relaxation + sum-up rounding instead of Bonmin",
                            low=0, high=1, integer=True)
     time_limit: float = setting(60.0, "s", "choice", "wall-time limit of one solve", low=0, strict=True)
-
-    def _check(self):
-        if self.n_moves * self.n_delta > MAX_PLAN - 64:
-            raise ConfigError(f"MI-MPC horizon n_moves*n_delta = {self.n_moves * self.n_delta} samples is too long; "
-                              f"at most {MAX_PLAN - 64}.")
 
 
 @dataclasses.dataclass(frozen=True)
