@@ -246,8 +246,14 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Tune a controller by blackbox optimisation of closed-loop simulations "
                                    "(DESIGN §9). Re-running on an existing --out folder resumes the job.")
     t.add_argument("job", metavar="JOB.toml", help="tuning job file")
-    t.add_argument("--out", default=None, metavar="DIR", help="output folder (default: next to the job file)")
+    t.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: JOB.out in the current folder)")
     t.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: the job's)")
+    t.add_argument("--plant", default=None, help="tune on this plant instead of the job's (preset or plant TOML, "
+                                                 "e.g. one fitted by 'pneumaopt identify')")
+    t.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="Dask scheduler address (default: the job's, else $PNEUMAOPT_DASK_SCHEDULER)")
+    t.add_argument("--seconds", type=float, default=None, help="wall-time budget of this run [s]")
     t.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
     t.set_defaults(func=_lazy("tuning.cli"))
     return parser

@@ -1,0 +1,267 @@
+"""Running a tuning job: :func:`tune` (the function behind ``pneumaopt tune``) and :class:`TuneResult`.
+
+``tune(job, out)`` opens (or resumes) the output folder, runs the job's backend on a
+:class:`~tuning.problem.Problem` with the right executor, and writes the results:
+
+* ``OUT/journal.jsonl`` — every finished evaluation (:mod:`tuning.journal`);
+* ``OUT/job.json`` — the job's identity (hashes, the job text) for resuming;
+* ``OUT/history.csv``, ``OUT/convergence.png`` — one row per evaluation, the convergence plot;
+* ``OUT/tuned.toml`` — the best feasible point as a controller config (when there is one);
+* ``OUT/summary.json`` — what ``--json`` prints.
+
+Resuming: running the same job on an existing folder runs the backend again from its start with
+the same seed; every point already in the journal is served from it without running, so the
+search replays exactly up to where it was stopped and goes on from there.  A job killed at any
+moment (Ctrl-C, SIGTERM, SIGKILL) loses only the evaluations in flight and repeats none.
+
+The job is checked against the folder on resume by its *problem hash*: the SHA-256 of everything
+that decides which points are evaluated and what they give (plant parameters, controller, fixed
+settings, free parameters, scenarios, objective, constraints, backend and its options, seed).  A
+different problem in an existing folder is an error (exit 2: use another ``--out`` or delete the
+folder).  The budget (evaluations, seconds), the per-simulation timeout, the workers and the
+scheduler may change between runs — raising ``evaluations`` continues a finished job; the backends
+ask for the same points whatever the budget.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from pneumaopt.errors import ConfigError
+
+from .backends import get_backend
+from .export import best_record, convergence_figure, tuned_config, write_history, write_tuned
+from .job import Job
+from .journal import Journal
+from .pool import make_executor
+from .problem import Problem
+from .progress import Progress
+
+
+def problem_hash(job: Job) -> str:
+    """SHA-256 of the job's problem (see the module documentation)."""
+    doc = {"plant_model": job.plant_model, "plant_params": {k: repr(v) for k, v in job.plant_params.items()},
+           "controller": job.controller, "fixed": {k: repr(v) for k, v in sorted(job.fixed.items())},
+           "free": [dataclasses.asdict(f) for f in job.free],
+           "scenarios": [dataclasses.asdict(s) for s in job.scenarios], "objective": job.objective,
+           "aggregate": job.aggregate, "constraints": [dataclasses.asdict(c) for c in job.constraints],
+           "backend": job.backend, "seed": job.seed, "block": job.block, "barrier": job.barrier,
+           "penalty": job.penalty, "opportunistic": job.opportunistic}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+@dataclasses.dataclass
+class TuneResult:
+    """The outcome of a tuning job.
+
+    success     : a feasible point was found (``tuned.toml`` written); ``status`` 0 (found) or 1 (none)
+    message     : why the backend stopped
+    best        : the best feasible journal record (None if none)
+    x           : its free parameters by name; ``objective`` its objective; ``constraints`` its values
+    evaluations : evaluations in the journal; ``evaluated`` run in this invocation; ``served`` served
+                  from the journal; ``failed`` failed evaluations in the journal
+    start       : the record of the start point, if it was evaluated
+    wall_s      : wall time of this invocation [s]; ``workers``: the executor's workers
+    files       : name -> path of what was written; ``repaired``: what the journal repair did
+    """
+
+    success: bool
+    status: int
+    message: str
+    best: Mapping[str, Any] | None
+    evaluations: int
+    evaluated: int
+    served: int
+    failed: int
+    start: Mapping[str, Any] | None
+    wall_s: float
+    workers: int
+    files: dict[str, str]
+    repaired: str
+    job: Job
+
+    @property
+    def x(self):
+        return None if self.best is None else dict(self.best["x"])
+
+    @property
+    def objective(self):
+        return None if self.best is None else self.best["objective"]
+
+    @property
+    def constraints(self):
+        return None if self.best is None else dict(self.best["constraints"])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"success": self.success, "status": self.status, "message": self.message,
+                "job": self.job.path, "controller": self.job.controller, "backend": self.job.backend,
+                "seed": self.job.seed, "objective_metric": self.job.objective, "aggregate": self.job.aggregate,
+                "best": None if self.best is None else {
+                    "index": self.best["index"], "x": self.best["x"], "objective": self.best["objective"],
+                    "constraints": self.best["constraints"], "metrics": self.best["metrics"]},
+                "start": None if self.start is None else {
+                    "x": self.start["x"], "status": self.start["status"], "objective": self.start.get("objective"),
+                    "constraints": self.start.get("constraints"), "feasible": self.start.get("feasible")},
+                "evaluations": self.evaluations, "evaluated": self.evaluated, "served": self.served,
+                "failed": self.failed, "wall_s": self.wall_s, "workers": self.workers, "files": self.files,
+                "repaired": self.repaired}
+
+    def format(self) -> str:
+        job = self.job
+        lines = [f"tuning job {job.path}: {job.controller} on {job.plant}, backend {job.backend}, seed {job.seed}",
+                 f"  stopped: {self.message}",
+                 f"  evaluations: {self.evaluations} in the journal ({self.evaluated} run now, {self.served} served "
+                 f"from the journal, {self.failed} failed); {self.wall_s:.1f} s wall with {self.workers} worker(s)"]
+        if self.repaired:
+            lines.append(f"  journal repaired: {self.repaired}")
+        head = f"  {'':<12}" + "".join(f"{n:>14}" for n in job.names) + f"{job.objective:>14}" + "".join(
+            f"{c.label:>22}" for c in job.constraints)
+        lines.append(head)
+        for label, rec in (("start", self.start), ("best", self.best)):
+            if rec is None:
+                lines.append(f"  {label:<12}" + ("(not evaluated)" if label == "start" else "(no feasible point)"))
+                continue
+            row = f"  {label:<12}" + "".join(f"{rec['x'][n]:>14.6g}" for n in job.names)
+            if rec["status"] != "ok":
+                row += f"  failed: {rec['reason']}"
+            else:
+                row += f"{rec['objective']:>14.6g}" + "".join(f"{rec['constraints'][c.label]:>22.6g}" for c in job.constraints)
+                if not rec.get("feasible"):
+                    row += "  (infeasible)"
+            lines.append(row)
+        if self.best is not None:
+            lines.append("  per scenario (best): " + "; ".join(
+                f"{lab}: " + ", ".join(f"{k} {v:.4g}" for k, v in m.items() if k in (job.objective, *[c.metric for c in job.constraints]) and v is not None)
+                for lab, m in self.best["metrics"].items()))
+        for key, path in self.files.items():
+            lines.append(f"  {key + ' written':<22} {path}")
+        return "\n".join(lines)
+
+
+def _check_folder(job: Job, out: Path) -> bool:
+    """Write or check ``OUT/job.json``; True when resuming."""
+    ident = out / "job.json"
+    phash = problem_hash(job)
+    if ident.exists():
+        try:
+            doc = json.loads(ident.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{ident}: cannot be read ({exc}); it identifies the job of this output folder. "
+                              "Delete the folder to start afresh.") from None
+        if doc.get("problem_sha256") != phash:
+            raise ConfigError(f"output folder '{out}' holds a different tuning job ({doc.get('job')!r}, problem hash "
+                              f"{str(doc.get('problem_sha256'))[:12]}, here {phash[:12]}): only the budget, timeout and "
+                              "workers may change on resume. Use another --out folder or delete this one.")
+        return True
+    if (out / "journal.jsonl").exists():
+        raise ConfigError(f"output folder '{out}' has a journal.jsonl but no job.json, so the job it belongs to is "
+                          "unknown. Use another --out folder or delete this one.")
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = ident.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"job": job.path, "job_sha256": job.text_hash, "problem_sha256": phash},
+                              indent=1, sort_keys=True), encoding="utf-8")
+    tmp.replace(ident)
+    return False
+
+
+class _Terminated(BaseException):
+    pass
+
+
+def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: str | None = None,
+         evaluator: "Callable | str | None" = None, progress: bool = True, seconds: float | None = None,
+         plot: bool = True) -> TuneResult:
+    """Run (or resume) ``job`` writing into folder ``out``.
+
+    workers   : local worker processes (default: the job's); ``scheduler`` a Dask scheduler address
+                (default: the job's, else ``PNEUMAOPT_DASK_SCHEDULER``)
+    evaluator : replaces the closed-loop simulation of a task (a picklable top-level function or
+                "module:function"; see :mod:`tuning.evaluate`) — for testing the machinery
+    progress  : draw the progress bar on stderr; ``seconds`` overrides the job's wall-time budget
+    plot      : write ``convergence.png``
+    """
+    out = Path(out)
+    t0 = time.monotonic()
+    _check_folder(job, out)
+    journal = Journal(out / "journal.jsonl")
+    nworkers = int(workers if workers is not None else job.workers)
+    if nworkers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {nworkers}.")
+    bar = Progress(job, enabled=progress)
+    executor = make_executor(nworkers, scheduler or job.scheduler, evaluator, job.timeout)
+    problem = Problem(job, journal, executor, progress=bar.update, seconds=seconds)
+    old_term = None
+    if hasattr(signal, "SIGTERM") and _main_thread():
+        def on_term(signum, frame):
+            raise _Terminated()
+        old_term = signal.signal(signal.SIGTERM, on_term)
+    try:
+        message = get_backend(job.backend)(problem)
+    except _Terminated:
+        raise KeyboardInterrupt("terminated (SIGTERM)") from None
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+        bar.close()
+        executor.close()
+        journal.close()
+    records = sorted(journal.records, key=lambda r: r["index"])
+    if problem.mismatches:
+        message += (f" (warning: {problem.mismatches} point(s) served from the journal under another index: the "
+                    "search did not replay exactly)")
+    files = {"journal": str(out / "journal.jsonl")}
+    files["history"] = str(write_history(out / "history.csv", job, records))
+    if plot:
+        fig = convergence_figure(job, records)
+        fig.savefig(out / "convergence.png", dpi=110)
+        files["convergence"] = str(out / "convergence.png")
+    best = best_record(records)
+    if best is not None:
+        files["tuned"] = str(write_tuned(out / "tuned.toml", tuned_config(job, best, evaluations=len(records))))
+    start_key = None
+    from .evaluate import eval_key
+    try:
+        sx = {f.name: (float(int(round(f.start))) if f.integer else f.start) for f in job.free}
+        start_key = eval_key(sx, job.names)
+    except (TypeError, ValueError):
+        pass
+    start = next((r for r in records if r["key"] == start_key), None)
+    res = TuneResult(success=best is not None, status=0 if best is not None else 1,
+                     message=message or "finished", best=best, evaluations=len(records),
+                     evaluated=problem.evaluated, served=problem.served,
+                     failed=sum(1 for r in records if r["status"] != "ok"), start=start,
+                     wall_s=time.monotonic() - t0, workers=getattr(executor, "workers", nworkers), files=files,
+                     repaired=journal.repaired, job=job)
+    from pneumaopt.compare import jsonable
+    summary = out / "summary.json"
+    summary.write_text(json.dumps(jsonable(res.to_dict()), indent=1, sort_keys=True, allow_nan=False), encoding="utf-8")
+    res.files["summary"] = str(summary)
+    return res
+
+
+def _main_thread() -> bool:
+    import threading
+    return threading.current_thread() is threading.main_thread()
+
+
+def tune_file(job_path: "str | Path", out: "str | Path | None" = None, *, plant: "str | Path | None" = None,
+              **options) -> TuneResult:
+    """Load the job file ``job_path`` (with its plant replaced by ``plant`` if given — e.g. a plant
+    fitted by ``pneumaopt identify``) and :func:`tune` it into ``out`` (default
+    ``<job name without .toml>.out`` in the current folder).  The step the main workflow chains between
+    identification and simulation: ``tune_file("data/job_smc3.toml", "out/tune", plant="out/fitted.toml")``
+    then ``pneumaopt simulate --plant out/fitted.toml --controller out/tune/tuned.toml``."""
+    from .job import load_job
+    job_path = Path(job_path)
+    if out is None:
+        from .cli import default_out
+        out = default_out(job_path)
+    return tune(load_job(job_path, plant=plant), out, **options)
