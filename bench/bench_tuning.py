@@ -24,12 +24,11 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from pneumaopt.compare import run_scenario
+from pneumaopt.controllers.base import ControllerConfig, controller_class
+from tuning import load_job, tune
 
-from pneumaopt.compare import run_scenario  # noqa: E402
-from pneumaopt.controllers.base import ControllerConfig, controller_class  # noqa: E402
-from tuning import load_job, tune  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 PAPER_SMC3 = {"omega": 86.9, "xi": 1.77, "epsilon": 0.52e-3}
 PAPER_DVMPC2 = {"n_moves": 4, "n_delta": 32, "lambda1": 0.0269, "lambda2": 2.50, "v_threshold": 93.3, "d": 1.94e-5}
@@ -60,13 +59,16 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_tuning"))
     ap.add_argument("--only", default="smc3,backends,workers")
     ap.add_argument("--budget", type=int, default=60, help="evaluations per run of the backend comparison")
+    ap.add_argument("--job", default=str(ROOT / "data" / "job_smc3.toml"),
+                    help="job of the backend and worker comparisons (default the SMC3 job)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     only = set(args.only.split(","))
     results_path = ROOT / "bench" / "results_tuning.json"
     results = json.loads(results_path.read_text()) if results_path.exists() else {}
     results["machine"] = {"cpus": os.cpu_count(), "python": sys.version.split()[0]}
-    job = load_job(ROOT / "data" / "job_smc3.toml")
+    job = load_job(args.job)
+    suffix = "" if Path(args.job).stem == "job_smc3" else "_" + Path(args.job).stem
 
     if "smc3" in only:
         res, wall = _run(job, out / "smc3")
@@ -84,26 +86,26 @@ def main(argv=None):
         rows = {}
         for b in BACKENDS:
             jb = dataclasses.replace(job, backend=b, evaluations=args.budget)
-            res, wall = _run(jb, out / f"backend_{b.replace(':', '_')}")
+            res, wall = _run(jb, out / f"backend{suffix}_{b.replace(':', '_')}")
             rows[b] = {"best_itae": res.objective, "best_x": res.x, "constraints": res.constraints,
                        "evaluations": res.evaluations, "failed": res.failed, "wall_s": wall, "message": res.message}
             print(f"{b:<14} best feasible ITAE {res.objective if res.objective is not None else float('nan'):.4g} "
                   f"in {res.evaluations} evals, {wall:.1f} s")
-        results["backends_equal_budget"] = {"budget": args.budget, "rows": rows}
+        results["backends_equal_budget" + suffix] = {"budget": args.budget, "rows": rows}
 
     if "workers" in only:
         rows = {}
         jb = dataclasses.replace(job, evaluations=args.budget)
         for w in (1, 2):
-            res, wall = _run(jb, out / f"workers_{w}", workers=w)
+            res, wall = _run(jb, out / f"workers{suffix}_{w}", workers=w)
             rows[str(w)] = {"wall_s": wall, "best_itae": res.objective}
             print(f"{w} worker(s): {wall:.1f} s for {res.evaluations} evaluations")
         jf = dataclasses.replace(job, evaluations=args.budget, opportunistic=False)
         for w in (1, 2):
-            res, wall = _run(jf, out / f"workers_full_blocks_{w}", workers=w)
+            res, wall = _run(jf, out / f"workers{suffix}_full_blocks_{w}", workers=w)
             rows[f"{w} (opportunistic = false)"] = {"wall_s": wall, "best_itae": res.objective}
             print(f"{w} worker(s), whole blocks: {wall:.1f} s for {res.evaluations} evaluations, ITAE {res.objective:.4g}")
-        results["workers"] = {"budget": args.budget, "backend": job.backend, "block": job.block, "rows": rows}
+        results["workers" + suffix] = {"budget": args.budget, "backend": job.backend, "block": job.block, "rows": rows}
 
     if "dvmpc1" in only:
         j1 = load_job(ROOT / "data" / "job_dvmpc1.toml")
