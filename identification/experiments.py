@@ -1,0 +1,150 @@
+"""Experiments: a bench log prepared for fitting (DESIGN §4 logs, §8 identification).
+
+An :class:`Experiment` is data: the log's commands and measurements plus what the fit needs to know
+about the run and never guesses silently:
+
+* **Pressure sensor low-pass.**  The fit models the sensors' first-order low-pass (the simulator's
+  :class:`~pneumaopt.sensors.SensorModel`) as two extra states.  Its cut-off is read from the log's
+  metadata: ``# pressure_cutoff_hz: 95`` (0 = unfiltered), or ``# sensors: bench`` (the seed 001
+  bench, 95 Hz), ``# sensors: ideal`` (none).  A log without either is taken as unfiltered.
+* **Locked piston.**  ``# locked: true`` (as ``pneumaopt replay --locked`` writes) marks a valve test
+  with the piston held; the piston states are then frozen in the fit.
+* **Rest.**  The smooth friction law inside the optimiser cannot hold a piston at rest, so samples
+  where the measured position stays within :data:`REST_TOL_QUANTA` encoder steps for
+  ±:data:`REST_HALF_WINDOW` samples are fitted with the piston held (as the exact simulator's
+  static band holds it); the breakaway then happens when the data show it.
+* **End stops.**  Samples within ``end_margin`` of either end stop are excluded (the hard,
+  inelastic stops are not differentiable); the log is cut into *windows* of usable samples, each
+  with its own initial state.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.signal import savgol_filter
+
+from pneumaopt.errors import DataError
+from pneumaopt.logs import Log
+
+#: half-width [samples] of the window in which a resting piston's reading must not change
+REST_HALF_WINDOW = 5
+#: encoder steps the reading may move inside the window and still count as at rest
+REST_TOL_QUANTA = 1.0
+#: cut-off of the seed 001 bench's pressure low-pass [Hz] (``# sensors: bench``)
+BENCH_CUTOFF_HZ = 95.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One log prepared for fitting.
+
+    name        : label (the file name)
+    Ts          : sampling period [s]
+    valves      : (N, 4) valve commands
+    y, pa, pb   : (N,) measurements [m, Pa abs]; ``pa``/``pb`` None when not logged
+    cutoff_hz   : pressure low-pass cut-off [Hz] (0: none)
+    locked      : the piston is held for the whole run
+    rest        : (N,) bool — samples fitted with the piston held
+    usable      : (N,) bool — samples inside the stroke margin (fitted)
+    quantum     : encoder step [m] estimated from the data (0 when it cannot be seen)
+    log         : the source log
+    """
+
+    name: str
+    Ts: float
+    valves: np.ndarray
+    y: np.ndarray
+    pa: np.ndarray | None
+    pb: np.ndarray | None
+    cutoff_hz: float
+    locked: bool
+    rest: np.ndarray
+    usable: np.ndarray
+    quantum: float
+    log: Log
+
+    @property
+    def n(self) -> int:
+        return int(self.y.size)
+
+    @property
+    def has_pressures(self) -> bool:
+        return self.pa is not None and self.pb is not None
+
+    @property
+    def wc(self) -> float:
+        """Filter cut-off [rad/s]."""
+        return 2.0 * np.pi * self.cutoff_hz
+
+    def windows(self) -> list[tuple[int, int]]:
+        """Maximal runs ``[a, b)`` of usable samples."""
+        u = np.concatenate(([False], self.usable, [False]))
+        d = np.diff(u.astype(np.int8))
+        return list(zip(np.flatnonzero(d > 0).tolist(), np.flatnonzero(d < 0).tolist()))
+
+    def velocity(self) -> np.ndarray:
+        """Velocity estimate [m/s] from the measured position (Savitzky–Golay, 21 samples)."""
+        if self.n < 23:
+            return np.gradient(self.y, self.Ts)
+        return savgol_filter(self.y, 21, 3, deriv=1, delta=self.Ts)
+
+
+def _cutoff(meta: dict, where: str) -> float:
+    if "pressure_cutoff_hz" in meta:
+        try:
+            value = float(meta["pressure_cutoff_hz"])
+        except ValueError:
+            raise DataError(f"{where}: metadata 'pressure_cutoff_hz' must be a number of Hz, got "
+                            f"{meta['pressure_cutoff_hz']!r}. Write e.g. '# pressure_cutoff_hz: 95' "
+                            f"(0 = no filter).") from None
+        if not np.isfinite(value) or value < 0:
+            raise DataError(f"{where}: metadata 'pressure_cutoff_hz' must be >= 0 Hz, got {value!r}.")
+        return value
+    return BENCH_CUTOFF_HZ if meta.get("sensors", "").strip() == "bench" else 0.0
+
+
+def _quantum(y: np.ndarray) -> float:
+    d = np.abs(np.diff(y))
+    d = d[d > 1e-12]
+    if d.size == 0:
+        return 0.0
+    q = float(np.min(d))
+    # an encoder shows steps that are integer multiples of one quantum
+    ratios = d[: 2000] / q
+    return q if np.all(np.abs(ratios - np.rint(ratios)) < 1e-3) else 0.0
+
+
+def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, rest_detection: bool = True,
+                        name: str | None = None) -> Experiment:
+    """Prepare ``log`` for fitting (see the module doc for the rules)."""
+    where = name or log.path or "<log>"
+    if log.y is None:
+        raise DataError(f"{where}: the log has no position column 'y'; the fit needs it. Add the measured "
+                        f"position [m] from the chamber-A end.")
+    meta = dict(log.meta)
+    locked = meta.get("locked", "").strip().lower() in ("true", "yes", "1")
+    y = np.asarray(log.y, dtype=float)
+    q = _quantum(y)
+    n = y.size
+    if locked:
+        rest = np.ones(n, dtype=bool)
+        usable = np.ones(n, dtype=bool)
+        if np.ptp(y) > max(4 * q, 1e-6):
+            raise DataError(f"{where}: the log says 'locked: true' but the position moves by "
+                            f"{np.ptp(y) * 1e3:.3g} mm. Remove the 'locked' line or check the log.")
+    else:
+        tol = REST_TOL_QUANTA * q + 1e-12
+        rest = np.zeros(n, dtype=bool)
+        if rest_detection:
+            w = REST_HALF_WINDOW
+            pad = np.pad(y, w, mode="edge")
+            win = sliding_window_view(pad, 2 * w + 1)
+            rest = (win.max(axis=1) - win.min(axis=1)) <= tol
+        usable = (y > end_margin) & (y < stroke - end_margin)
+    return Experiment(name=str(where), Ts=log.period, valves=np.asarray(log.valves, dtype=np.int8), y=y,
+                      pa=None if log.pa is None else np.asarray(log.pa, dtype=float),
+                      pb=None if log.pb is None else np.asarray(log.pb, dtype=float),
+                      cutoff_hz=_cutoff(meta, str(where)), locked=locked, rest=rest, usable=usable, quantum=q,
+                      log=log)

@@ -1,0 +1,330 @@
+"""``identify``: fit the free parameter groups of a plant from bench logs (DESIGN §8).
+
+Steps: (1) read the plant (with its optional ``[fit]`` table) and the logs; check that the logs can
+inform the free parameters; (2) equation-error starting values and the valve delays on the sample
+grid (:mod:`identification.starts`); (3) output-error refinement by multiple shooting over all
+logs with IPOPT (:mod:`identification.problem`); (4) standard errors and correlations from the
+Gauss–Newton matrix at the solution; (5) a validation replay of every log's commands through the
+EXACT simulator (:class:`pneumaopt.simulation.Simulator`) with the fitted parameters.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from pneumaopt.errors import DataError, SolverError
+from pneumaopt.logs import Log, read_log
+from pneumaopt.sensors import SensorModel
+from pneumaopt.simulation import Simulator
+
+from .experiments import Experiment, experiment_from_log
+from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
+from .problem import FitOptions, MultipleShooting
+from .starts import friction_starts, valve_starts
+
+#: relative standard error above which a parameter counts as not identified
+MAX_REL_SE = 0.5
+#: correlation magnitude above which a pair counts as not separately identified
+MAX_CORR = 0.99
+#: fewest samples with a valve open (valve group) / with the piston moving (friction group)
+MIN_VALVE_SAMPLES = 100
+MIN_MOVING_SAMPLES = 200
+
+
+@dataclasses.dataclass
+class IdentificationResult:
+    """The outcome of :func:`identify` (attributes as scipy's ``OptimizeResult``).
+
+    success, status, message : IPOPT converged; its return status; a sentence for people
+    params       : the fitted parameter set
+    free         : the fitted keys
+    x            : key -> fitted value [SI]
+    start        : key -> starting value [SI]
+    stderr       : key -> standard error [SI]
+    corr         : (nf, nf) correlation matrix in ``free`` order
+    unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
+    warnings     : sentences about the above
+    validation   : per log ``{"name", "nrmse": {"y", "pa", "pb"}, ...}`` from the exact simulator
+    cost         : final objective;  nit : IPOPT iterations;  wall_s : fit time [s]
+    replays      : per log the simulated run (:class:`~pneumaopt.simulation.SimResult`)
+    """
+
+    success: bool
+    status: str
+    message: str
+    params: Any
+    free: tuple
+    x: dict
+    start: dict
+    stderr: dict
+    corr: np.ndarray
+    unidentified: list
+    warnings: list
+    validation: list
+    cost: float
+    nit: int
+    wall_s: float
+    timings: dict
+    options: FitOptions
+    replays: list = dataclasses.field(default_factory=list, repr=False)
+    experiments: list = dataclasses.field(default_factory=list, repr=False)
+    provenance: dict = dataclasses.field(default_factory=dict)
+
+    def to_toml(self) -> str:
+        """The fitted plant file: parameters, ``[uncertainty]`` and ``[provenance]``."""
+        return self.params.to_toml(uncertainty=self.stderr, provenance=self.provenance)
+
+    def summary(self) -> dict:
+        """A JSON-ready summary."""
+        return {"success": bool(self.success), "status": self.status, "message": self.message,
+                "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
+                "stderr": self.stderr,
+                "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
+                "corr": [[round(float(c), 6) for c in row] for row in self.corr],
+                "unidentified": self.unidentified, "warnings": self.warnings, "validation": self.validation,
+                "cost": self.cost, "nit": self.nit, "wall_s": self.wall_s, "timings": self.timings}
+
+
+def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
+    """RMS error normalised by the measured range (0 = perfect, 1 = error as large as the signal's span)."""
+    span = float(np.ptp(measured))
+    if span <= 0:
+        return float("nan")
+    return float(np.sqrt(np.mean((simulated - measured) ** 2)) / span)
+
+
+def replay(params, e: Experiment):
+    """The log's commands through the exact simulator from the log's first measurement, with the
+    log's pressure low-pass (no noise)."""
+    pa0 = e.pa[0] if e.has_pressures else params.p_atm
+    pb0 = e.pb[0] if e.has_pressures else params.p_atm
+    y0 = min(max(e.y[0], 0.0), params.stroke)
+    sim = Simulator(params, Ts=e.Ts, sensors=SensorModel(pressure_cutoff=e.cutoff_hz))
+    return sim.run(e.valves, x0=np.array([y0, 0.0, pa0, pb0]), locked=e.locked)
+
+
+def validate(params, experiments: Sequence[Experiment]):
+    """Exact-simulator replay of each log; NRMSE of y, pa, pb per log."""
+    rows, runs = [], []
+    for e in experiments:
+        r = replay(params, e)
+        runs.append(r)
+        row = {"name": e.name, "samples": e.n, "locked": e.locked, "success": bool(r.success),
+               "nrmse": {"y": None if e.locked else nrmse(e.y, r.y),
+                         "pa": nrmse(e.pa, r.pa) if e.has_pressures else None,
+                         "pb": nrmse(e.pb, r.pb) if e.has_pressures else None}}
+        rows.append(row)
+    return rows, runs
+
+
+def _load_logs(logs, stroke: float, need_pressures: bool, options: FitOptions):
+    exps = []
+    for item in logs:
+        if isinstance(item, Experiment):
+            exps.append(item)
+            continue
+        if isinstance(item, Log):
+            log, name = item, item.path or f"log{len(exps) + 1}"
+        else:
+            log, name = read_log(item, stroke=stroke, require=("y",)), Path(item).name
+        if need_pressures and not log.has_pressures:
+            raise DataError(f"log '{log.path or name}' has no chamber pressures 'pa' and 'pb', but the free "
+                            f"parameters include valve or volume parameters, which only pressures inform. "
+                            f"Log pa and pb, or fit only --free friction (or mass) with this log.")
+        exps.append(experiment_from_log(log, stroke=stroke, end_margin=options.end_margin,
+                                        rest_detection=options.rest_detection, name=name))
+    if not exps:
+        raise DataError("identify needs at least one --log.")
+    Ts = {round(e.Ts, 12) for e in exps}
+    if len(Ts) > 1:
+        raise DataError(f"the logs have different sampling periods ({', '.join(f'{t:g} s' for t in sorted(Ts))}); "
+                        f"fit logs of one sampling period together.")
+    return exps
+
+
+def _check_excitation(exps: list[Experiment], free, options: FitOptions):
+    N = options.interval
+    usable = sum(int(e.usable.sum()) for e in exps)
+    if usable < 3 * N:
+        raise DataError(f"the logs hold {usable} usable samples (away from the end stops), too few to fit: "
+                        f"at least {3 * N} are needed. Record longer logs.")
+    if any(k in PRESSURE_KEYS for k in free):
+        opened = sum(int((e.valves.any(axis=1) & e.usable).sum()) for e in exps)
+        if opened < MIN_VALVE_SAMPLES:
+            raise DataError(f"the logs have a valve open in only {opened} usable samples; the valve parameters "
+                            f"need at least {MIN_VALVE_SAMPLES} (a log too short or without valve activity "
+                            f"cannot excite them). Record a longer valve test.")
+    if any(k in MOTION_KEYS for k in free):
+        moving = sum(int((~e.rest & e.usable).sum()) for e in exps if not e.locked)
+        if moving < MIN_MOVING_SAMPLES:
+            raise DataError(f"the logs show the piston moving in only {moving} usable samples; the friction "
+                            f"(and mass) parameters need at least {MIN_MOVING_SAMPLES}. Add a log with the "
+                            f"piston free and moving, or drop 'friction' from --free.")
+
+
+def _file_id(e: Experiment) -> dict:
+    out = {"name": e.name, "samples": e.n}
+    if e.log.path and Path(e.log.path).is_file():
+        out["sha256"] = hashlib.sha256(Path(e.log.path).read_bytes()).hexdigest()
+    return out
+
+
+def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
+             options: FitOptions | None = None, start: dict | None = None) -> IdentificationResult:
+    """Fit ``free`` (groups or keys, see :mod:`identification.groups`) of ``plant`` from ``logs``.
+
+    plant   : preset name, plant TOML path (may carry ``[fit.start]``/``[fit.bounds]``), a
+              :class:`~identification.groups.FitPlant` or a parameter set
+    logs    : CSV paths, :class:`~pneumaopt.logs.Log` objects or prepared experiments
+    start   : key -> starting value, overriding the equation-error estimates and ``[fit.start]``
+
+    Raises :class:`DataError` for bad input, :class:`SolverError` when the fit fails numerically.
+    """
+    t_all = time.perf_counter()
+    options = options or FitOptions()
+    if isinstance(plant, FitPlant):
+        fp = plant
+    elif hasattr(plant, "MODEL"):
+        fp = FitPlant(plant, plant.MODEL, {}, {})
+    else:
+        fp = read_fit_plant(plant)
+    base = fp.parameters
+    model = base.MODEL
+    free_keys = parse_free(free if isinstance(free, str) else ",".join(free), model)
+    need_p = any(k in PRESSURE_KEYS for k in free_keys)
+    exps = _load_logs(logs, base.stroke, need_p, options)
+    _check_excitation(exps, free_keys, options)
+    timings = {}
+    # -- starting values: equation error, then the plant file's [fit.start], then the caller's
+    t0 = time.perf_counter()
+    est: dict[str, float] = {}
+    info: dict[str, Any] = {}
+    if any(k in free_keys for k in ("c_fill", "c_dis", "c_choked", "cs_rho", "tau_open", "tau_close")):
+        v, info = valve_starts(base, exps)
+        est.update({k: x for k, x in v.items() if k in free_keys})
+    if any(k in free_keys for k in MOTION_KEYS - {"mass"}):
+        trial = base.replace(**{k: x for k, x in est.items()})
+        est.update({k: x for k, x in friction_starts(trial, exps).items() if k in free_keys})
+    est.update({k: x for k, x in fp.start.items() if k in free_keys})
+    est.update({k: float(x) for k, x in (start or {}).items() if k in free_keys})
+    bounds = {}
+    for k in free_keys:
+        s = est.get(k, getattr(base, k))
+        lo, hi = fp.bounds.get(k, default_bounds(k, s))
+        bounds[k] = (lo, hi)
+        est[k] = float(np.clip(s, lo, hi))
+    if "tau_open" in bounds and "tau_close" in bounds and bounds["tau_open"][0] < bounds["tau_close"][1]:
+        # the delays are interchangeable (see identification.starts): keep tau_open >= tau_close
+        mid = 0.5 * (est["tau_open"] + est["tau_close"])
+        bounds["tau_open"] = (max(bounds["tau_open"][0], mid), bounds["tau_open"][1])
+        bounds["tau_close"] = (bounds["tau_close"][0], min(bounds["tau_close"][1], mid))
+    start_params = base.replace(**est)
+    timings["starts_s"] = time.perf_counter() - t0
+    # -- output error by multiple shooting
+    t0 = time.perf_counter()
+    try:
+        prob = MultipleShooting(start_params, free_keys, bounds, exps, options)
+    except ValueError as exc:
+        raise DataError(f"the logs cannot be cut into shooting intervals: {exc}. Record longer runs away "
+                        f"from the end stops.") from None
+    timings["setup_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    theta0 = np.array([est[k] for k in free_keys])
+    theta, Z, stats, w = prob.solve(theta0, prob.initial_nodes())
+    timings["ipopt_s"] = time.perf_counter() - t0
+    if not np.all(np.isfinite(theta)):
+        raise SolverError("the fit diverged: IPOPT returned non-finite parameters. Check the logs and the "
+                          "starting values ([fit.start]).")
+    status = str(stats.get("return_status", "unknown"))
+    success = bool(stats.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    fitted = base.replace(**{k: float(v) for k, v in zip(free_keys, theta)})
+    # -- uncertainty
+    t0 = time.perf_counter()
+    se, corr = _covariance(prob, w)
+    timings["covariance_s"] = time.perf_counter() - t0
+    stderr = {k: float(s) for k, s in zip(free_keys, se)}
+    unident, warns = [], []
+    for i, k in enumerate(free_keys):
+        rel = se[i] / abs(theta[i]) if theta[i] != 0 else np.inf
+        partners = [free_keys[j] for j in range(len(free_keys)) if j != i and abs(corr[i, j]) > MAX_CORR]
+        if not np.isfinite(rel) or rel > MAX_REL_SE or partners:
+            unident.append(k)
+            why = (f"relative standard error {rel:.0%}" if np.isfinite(rel) else "no information") if not partners \
+                else f"correlation > {MAX_CORR} with {', '.join(partners)}"
+            warns.append(f"parameter '{k}' is not identified by these logs ({why}); keep it fixed or add "
+                         f"experiments that excite it.")
+    # -- validation with the exact simulator
+    t0 = time.perf_counter()
+    val, runs = validate(fitted, exps)
+    timings["validation_s"] = time.perf_counter() - t0
+    wall = time.perf_counter() - t_all
+    timings["total_s"] = wall
+    nit = int(stats.get("iter_count", -1))
+    msg = (f"fitted {len(free_keys)} parameters from {len(exps)} log(s) in {nit} IPOPT iterations "
+           f"({status})")
+    if not success:
+        msg = f"the fit did not converge ({status} after {nit} iterations); the result is the last iterate"
+    cost = float(prob.value(w)[0])
+    import pneumaopt
+    prov = {"method": "equation-error starts, delay grid search, multiple shooting (IPOPT), Gauss-Newton "
+                      "standard errors; validation with the exact simulator",
+            "tool": f"pneumaopt identify {getattr(pneumaopt, '__version__', '')}".strip(),
+            "plant": str(fp.source), "free": list(free_keys), "status": status, "iterations": nit,
+            "cost": cost, "logs": [_file_id(e) for e in exps],
+            "fit_options": {k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
+                            for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
+            "start": {k: float(est[k]) for k in free_keys},
+            "nrmse": {row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
+                                    if x is not None and np.isfinite(x)} for row in val}}
+    if info.get("delay_grid_samples") is not None:
+        prov["delay_grid_samples"] = info["delay_grid_samples"]
+    return IdentificationResult(success=success, status=status, message=msg, params=fitted, free=free_keys,
+                                x={k: float(v) for k, v in zip(free_keys, theta)},
+                                start={k: float(est[k]) for k in free_keys}, stderr=stderr, corr=corr,
+                                unidentified=unident, warnings=warns, validation=val, cost=cost, nit=nit,
+                                wall_s=wall, timings=timings, options=options, replays=runs, experiments=exps,
+                                provenance=prov)
+
+
+def _covariance(prob: MultipleShooting, w: np.ndarray):
+    """Standard errors [SI] and correlations of the free parameters at ``w``.
+
+    The covariance of the scaled variables is ``s²·[K⁻¹]_θθ`` with the KKT matrix
+    ``K = [[JᵀWJ, Gᵀ], [G, 0]]`` (``J`` residual Jacobian, ``W`` the loss weights, ``G`` the
+    continuity Jacobian): the Gauss–Newton covariance of the parameters with the node states
+    eliminated by the constraints.  ``s²`` is the weighted residual sum of squares over its degrees
+    of freedom (residuals minus free parameters minus window initial states)."""
+    d = prob.derivatives(w)
+    nf, nw, ng = prob.nf, prob.nw, 6 * prob.n_int
+    sp_h, sp_g = prob._h[0], prob._jg[0]
+    H = sp.csc_matrix((d["h"], np.array(sp_h.row()), np.array(sp_h.colind())), shape=(nw, nw))
+    H = H + sp.triu(H, 1).T
+    G = sp.csc_matrix((d["jg"], np.array(sp_g.row()), np.array(sp_g.colind())), shape=(ng, nw))
+    K = sp.bmat([[H, G.T], [G, None]], format="csc")
+    r2 = float(np.sum(d["W"] * d["r"] ** 2) + np.sum(d["re"] ** 2))
+    dof = max(prob.n_res - (nw - ng), 1)
+    s2 = r2 / dof
+    rhs = np.zeros((nw + ng, nf))
+    rhs[np.arange(nf), np.arange(nf)] = 1.0
+    try:
+        lu = spla.splu(K)
+        X = lu.solve(rhs)
+        C = X[:nf, :] * s2
+    except RuntimeError:
+        C = np.full((nf, nf), np.inf)
+    C = 0.5 * (C + C.T)
+    diag = np.diag(C)
+    se_s = np.sqrt(np.where(diag > 0, diag, np.inf))
+    se = se_s * prob.scale
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = C / np.outer(se_s, se_s)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return se, corr

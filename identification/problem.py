@@ -1,0 +1,497 @@
+"""The output-error problem by multiple shooting, solved with IPOPT (``casadi.nlpsol("ipopt")``).
+
+Decision variables: the free parameters (scaled by their starting values) and the state at every
+shooting node (``z = [y, v, pa, pb, pa_f, pb_f]``, scaled).  Each window of usable samples
+(:meth:`~identification.experiments.Experiment.windows`) is cut into intervals of ``interval``
+samples; the state at a node is integrated over its interval by the fit's forward model
+(:mod:`identification.shooting`) and must equal the next node's state (continuity constraints).
+Residuals: measured minus modelled ``y``, ``pa``, ``pb`` at every fitted sample, each divided by its
+scale (``sigma_y``, ``sigma_p``), under the soft-L1 loss ``ρ(r) = 2c²(√(1 + (r/c)²) − 1)`` with
+``c = loss_scale``: quadratic for small residuals, linear for outliers and sensor dropouts.
+
+IPOPT's Hessian is the Gauss–Newton matrix ``Jᵀ diag(ρ'(r)/r) J`` of the residuals (the curvature
+of the continuity constraints is left out, as in generalised Gauss–Newton).  The integration and
+its sensitivities run in compiled code (:func:`pneumaopt.native.compile_functions`) on two threads;
+IPOPT sees them through CasADi callbacks with exact sparsity.
+"""
+from __future__ import annotations
+
+import dataclasses
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import casadi as ca
+import numpy as np
+
+from pneumaopt.native import compile_functions
+
+from .experiments import Experiment
+from .shooting import SENS_KEYS, StepKey, kernel_functions, pulse_data
+
+#: state scales of the decision variables [m, m/s, Pa × 4]
+Z_SCALE = np.array([0.1, 0.1, 1e5, 1e5, 1e5, 1e5])
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """Settings of the output-error fit (SI units).
+
+    substeps    : RK4 sub-steps per sampling period in the fit model (the simulator uses 10; 5 halves
+                  the cost and changes the trajectories by far less than the sensor noise)
+    interval    : samples per shooting interval
+    v_eps       : blend width of the smooth friction law [m/s] (see :mod:`identification.shooting`)
+    sigma_y     : residual scale of the position [m]
+    sigma_p     : residual scale of the pressures [Pa]
+    loss_scale  : soft-L1 threshold in residual scales (inf: plain least squares)
+    end_margin  : samples closer than this to an end stop are not fitted [m]
+    rest_detection : hold the piston where the data show it at rest
+    max_iter    : IPOPT iterations
+    tol         : IPOPT tolerance
+    threads     : worker threads for the integration
+    verbose     : print IPOPT's iteration log
+    """
+
+    substeps: int = 5
+    interval: int = 20
+    v_eps: float = 5e-3
+    sigma_y: float = 1e-4
+    sigma_p: float = 1e3
+    loss_scale: float = 3.0
+    end_margin: float = 5e-3
+    rest_detection: bool = True
+    max_iter: int = 60
+    tol: float = 1e-8
+    threads: int = 2
+    verbose: bool = False
+
+
+class _Kernels:
+    """Compiled value/sensitivity kernels, one set per worker thread."""
+
+    _lock = threading.Lock()
+
+    def __init__(self, key: StepKey, n: int, threads: int):
+        value, sens, idx = kernel_functions(key, n)
+        self.idx = idx
+        with self._lock:
+            self.sets = [compile_functions([value, sens], f"{key.model}_fit{key.substeps}_{n}_{key.n_slots}")
+                         for _ in range(max(1, threads))]
+
+
+class MultipleShooting:
+    """The multiple-shooting problem over several experiments (data; :meth:`solve` runs IPOPT).
+
+    params   : the plant parameter set (fixed values and the starting point of the free ones)
+    free     : keys of the free parameters
+    bounds   : key -> (low, high) [SI]
+    experiments : prepared logs
+    """
+
+    def __init__(self, params, free, bounds, experiments: list[Experiment], options: FitOptions):
+        self.params = params
+        self.model = params.MODEL
+        self.free = tuple(free)
+        self.options = options
+        self.keys = params.keys()
+        self.p0 = params.to_vector()
+        self.free_idx = np.array([self.keys.index(k) for k in self.free], dtype=int)
+        sens_keys = SENS_KEYS[self.model]
+        self.sens_col = np.array([sens_keys.index(k) for k in self.free], dtype=int)
+        self.bounds = np.array([bounds[k] for k in self.free], dtype=float).reshape(-1, 2)
+        self.scale = np.array([max(abs(params.to_dict()[k]), 1e-3 if k.startswith("tau") else 1e-12)
+                               for k in self.free])
+        Ts = {round(e.Ts, 12) for e in experiments}
+        if len(Ts) != 1:
+            raise ValueError("all logs of one fit must share the sampling period")
+        self.Ts = experiments[0].Ts
+        self.exps = experiments
+        N = options.interval
+        lo = {"tau_open": self.bounds[self.free.index("tau_open")] if "tau_open" in self.free else (params.tau_open,) * 2,
+              "tau_close": self.bounds[self.free.index("tau_close")] if "tau_close" in self.free else (params.tau_close,) * 2}
+        # -- intervals, nodes, pulse data
+        D_all, need = [], 1
+        for e in experiments:
+            D, K = pulse_data(e.valves, options.substeps, tuple(lo["tau_open"]), tuple(lo["tau_close"]), e.Ts)
+            D_all.append(D)
+            need = max(need, K)
+        self.n_slots = int(2 ** np.ceil(np.log2(need))) if need > 2 else need
+        from .shooting import surface_order
+        self.key = StepKey(self.model, float(self.Ts), options.substeps, self.n_slots, float(options.v_eps),
+                           surface_order(params))
+        self.D = [pulse_data(e.valves, options.substeps, tuple(lo["tau_open"]), tuple(lo["tau_close"]), e.Ts,
+                             self.n_slots)[0] for e in experiments]
+        self.kern = _Kernels(self.key, N, options.threads)
+        ia, ib, ie, ik = [], [], [], []  # node a, node b, experiment, first sample
+        node_sample, node_exp, ends = [], [], []  # per node; window-end nodes
+        for j, e in enumerate(experiments):
+            for a, b in e.windows():
+                m = (b - 1 - a) // N
+                if m < 1:
+                    continue
+                first = len(node_sample)
+                for q in range(m + 1):
+                    node_sample.append(a + q * N)
+                    node_exp.append(j)
+                for q in range(m):
+                    ia.append(first + q)
+                    ib.append(first + q + 1)
+                    ie.append(j)
+                    ik.append(a + q * N)
+                ends.append(first + m)
+        if not ia:
+            raise ValueError("no shooting interval fits in the usable samples")
+        self.ia, self.ib, self.ie, self.ik = (np.array(v, dtype=int) for v in (ia, ib, ie, ik))
+        self.node_sample, self.node_exp = np.array(node_sample, dtype=int), np.array(node_exp, dtype=int)
+        self.ends = np.array(ends, dtype=int)
+        self.n_int, self.n_nodes, self.nf = self.ia.size, self.node_sample.size, len(self.free)
+        self.nw = self.nf + 6 * self.n_nodes
+        # -- measurements and weights per interval sample (n_int, N, 3) and per end node (n_end, 3)
+        self.meas = np.zeros((self.n_int, N, 3))
+        self.wt = np.zeros((self.n_int, N, 3))
+        self.lock = np.zeros((self.n_int, N))
+        self.Dint = np.zeros((self.n_int, self.D[0].shape[0], N))
+        self.wc = np.zeros(self.n_int)
+        self.filt = np.zeros(self.n_int, dtype=bool)
+        for q in range(self.n_int):
+            e, k = experiments[self.ie[q]], self.ik[q]
+            sl = slice(k, k + N)
+            self.meas[q, :, 0] = e.y[sl]
+            self.wt[q, :, 0] = 1.0 / options.sigma_y
+            if e.has_pressures:
+                self.meas[q, :, 1], self.meas[q, :, 2] = e.pa[sl], e.pb[sl]
+                self.wt[q, :, 1:] = 1.0 / options.sigma_p
+            if e.locked:
+                self.wt[q, :, 0] = 0.0
+            self.lock[q] = e.rest[sl]
+            self.Dint[q] = self.D[self.ie[q]][:, sl]
+            self.wc[q] = e.wc
+            self.filt[q] = e.cutoff_hz > 0
+        ne = self.ends.size
+        self.meas_end = np.zeros((ne, 3))
+        self.wt_end = np.zeros((ne, 3))
+        self.filt_end = np.zeros(ne, dtype=bool)
+        for i, nd in enumerate(self.ends):
+            e, k = experiments[self.node_exp[nd]], self.node_sample[nd]
+            self.meas_end[i, 0] = e.y[k]
+            self.wt_end[i, 0] = 0.0 if e.locked else 1.0 / options.sigma_y
+            if e.has_pressures:
+                self.meas_end[i, 1:] = e.pa[k], e.pb[k]
+                self.wt_end[i, 1:] = 1.0 / options.sigma_p
+            self.filt_end[i] = e.cutoff_hz > 0
+        self.n_res = int(np.count_nonzero(self.wt)) + int(np.count_nonzero(self.wt_end))
+        self._build_patterns()
+        self._cache_v: tuple | None = None
+        self._cache_s: tuple | None = None
+        self.pool = ThreadPoolExecutor(max_workers=max(1, options.threads))
+
+    # ---- variables ----------------------------------------------------------------------------
+    def pvec(self, theta_s: np.ndarray) -> np.ndarray:
+        p = self.p0.copy()
+        p[self.free_idx] = theta_s * self.scale
+        return p
+
+    def initial_nodes(self) -> np.ndarray:
+        """Node states from the measurements: position, a smoothed velocity, the pressures."""
+        Z = np.zeros((self.n_nodes, 6))
+        vel = [e.velocity() for e in self.exps]
+        for i in range(self.n_nodes):
+            e, k = self.exps[self.node_exp[i]], self.node_sample[i]
+            v = 0.0 if (e.locked or e.rest[k]) else vel[self.node_exp[i]][k]
+            pa = e.pa[k] if e.has_pressures else self.params.p_atm
+            pb = e.pb[k] if e.has_pressures else self.params.p_atm
+            Z[i] = (e.y[k], v, pa, pb, pa, pb)
+        return Z
+
+    def pack(self, theta: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        return np.concatenate([theta / self.scale, (Z / Z_SCALE).ravel()])
+
+    def unpack(self, w: np.ndarray):
+        return w[: self.nf] * self.scale, w[self.nf:].reshape(self.n_nodes, 6) * Z_SCALE
+
+    def w_bounds(self):
+        lb = np.full(self.nw, -np.inf)
+        ub = np.full(self.nw, np.inf)
+        lb[: self.nf] = self.bounds[:, 0] / self.scale
+        ub[: self.nf] = self.bounds[:, 1] / self.scale
+        L = self.params.stroke
+        zlo = np.array([-0.01 * L, -10.0, 0.05 * self.params.p_atm, 0.05 * self.params.p_atm,
+                        0.05 * self.params.p_atm, 0.05 * self.params.p_atm])
+        zhi = np.array([1.01 * L, 10.0] + [3.0 * self.params.p_supply] * 4)
+        lb[self.nf:] = np.tile(zlo / Z_SCALE, self.n_nodes)
+        ub[self.nf:] = np.tile(zhi / Z_SCALE, self.n_nodes)
+        return lb, ub
+
+    # ---- sparsity patterns --------------------------------------------------------------------
+    def _build_patterns(self):
+        nf = self.nf
+        # constraint Jacobian: rows 6q..6q+5: theta (nf), node a (6), node b (6)
+        rows, cols = [], []
+        for q in range(self.n_int):
+            r = 6 * q + np.arange(6)
+            ca_ = np.concatenate([np.arange(nf), nf + 6 * self.ia[q] + np.arange(6), nf + 6 * self.ib[q] + np.arange(6)])
+            rr, cc = np.meshgrid(r, ca_, indexing="ij")
+            rows.append(rr.ravel())
+            cols.append(cc.ravel())
+        self._jg = self._pattern(np.concatenate(rows), np.concatenate(cols), 6 * self.n_int, self.nw)
+        # Gauss–Newton Hessian (upper triangle): theta-theta, theta-node, node-node blocks
+        rows, cols = [], []
+        ti, tj = np.triu_indices(nf)
+        rows.append(ti)
+        cols.append(tj)
+        for nd in range(self.n_nodes):
+            c0 = nf + 6 * nd
+            rr, cc = np.meshgrid(np.arange(nf), c0 + np.arange(6), indexing="ij")
+            rows.append(rr.ravel())
+            cols.append(cc.ravel())
+            bi, bj = np.triu_indices(6)
+            rows.append(c0 + bi)
+            cols.append(c0 + bj)
+        self._h = self._pattern(np.concatenate(rows), np.concatenate(cols), self.nw, self.nw)
+
+    @staticmethod
+    def _pattern(rows, cols, nr, nc):
+        """CSC pattern of entries given in an order; returns (sparsity, permutation into CSC order)."""
+        order = np.lexsort((rows, cols))
+        r, c = rows[order], cols[order]
+        colind = np.concatenate([[0], np.cumsum(np.bincount(c, minlength=nc))]).astype(int)
+        sparsity = ca.Sparsity(nr, nc, colind.tolist(), r.astype(int).tolist())
+        return sparsity, order
+
+    # ---- evaluation ---------------------------------------------------------------------------
+    def _run(self, w: np.ndarray, sens: bool):
+        theta_s = w[: self.nf]
+        p = self.pvec(theta_s)
+        Zn = w[self.nf:].reshape(self.n_nodes, 6) * Z_SCALE
+        N = self.options.interval
+        Zout = np.zeros((self.n_int, 6, N))
+        Sout = np.zeros((self.n_int, 6 * (6 + len(SENS_KEYS[self.model])), N)) if sens else None
+        chunks = np.array_split(np.arange(self.n_int), len(self.kern.sets))
+
+        def work(t):
+            fv, fs = self.kern.sets[t]
+            for q in chunks[t]:
+                if sens:
+                    Z, S = fs(Zn[self.ia[q]], p, self.Dint[q], self.lock[q][None, :], self.wc[q])
+                    Zout[q], Sout[q] = Z, S
+                else:
+                    Zout[q] = fv(Zn[self.ia[q]], p, self.Dint[q], self.lock[q][None, :], self.wc[q])[0]
+
+        list(self.pool.map(work, range(len(chunks))))
+        return p, Zn, Zout, Sout
+
+    def _outputs(self, Zn, Zout):
+        """Modelled outputs (n_int, N, 3) and at the window ends (n_end, 3)."""
+        N = self.options.interval
+        X = np.concatenate([Zn[self.ia][:, :, None], Zout[:, :, : N - 1]], axis=2)  # (n_int, 6, N)
+        pa = np.where(self.filt[:, None], X[:, 4], X[:, 2])
+        pb = np.where(self.filt[:, None], X[:, 5], X[:, 3])
+        Y = np.stack([X[:, 0], pa, pb], axis=2)
+        Ze = Zn[self.ends]
+        Ye = np.stack([Ze[:, 0], np.where(self.filt_end, Ze[:, 4], Ze[:, 2]),
+                       np.where(self.filt_end, Ze[:, 5], Ze[:, 3])], axis=1)
+        return Y, Ye
+
+    def residuals(self, w: np.ndarray):
+        """Scaled residuals (n_int, N, 3), (n_end, 3) and the continuity defects (n_int, 6)."""
+        p, Zn, Zout, _ = self._run(w, False)
+        Y, Ye = self._outputs(Zn, Zout)
+        g = (Zn[self.ib] - Zout[:, :, -1]) / Z_SCALE
+        return (Y - self.meas) * self.wt, (Ye - self.meas_end) * self.wt_end, g
+
+    def loss(self, r):
+        c = self.options.loss_scale
+        if not np.isfinite(c):
+            return 0.5 * r * r, np.ones_like(r)
+        s = np.sqrt(1.0 + (r / c) ** 2)
+        return c * c * (s - 1.0), 1.0 / s  # rho (scaled by 1/2), rho'(r)/r
+
+    def value(self, w: np.ndarray):
+        key = w.tobytes()
+        if self._cache_v is None or self._cache_v[0] != key:
+            r, re, g = self.residuals(w)
+            rho, _ = self.loss(r)
+            rho_e, _ = self.loss(re)
+            f = float(rho.sum() + rho_e.sum())
+            if not np.isfinite(f) or not np.isfinite(g).all():
+                f, g = np.inf, np.nan_to_num(g, nan=1e10, posinf=1e10, neginf=-1e10)
+            self._cache_v = (key, f, g.ravel())
+        return self._cache_v[1], self._cache_v[2]
+
+    def derivatives(self, w: np.ndarray):
+        """Gradient, constraint Jacobian data and Gauss–Newton Hessian data at ``w`` (cached)."""
+        key = w.tobytes()
+        if self._cache_s is not None and self._cache_s[0] == key:
+            return self._cache_s[1]
+        nf, N = self.nf, self.options.interval
+        p, Zn, Zout, Sout = self._run(w, True)
+        m_s = len(SENS_KEYS[self.model])
+        S = Sout.reshape(self.n_int, 6, 6 + m_s, N, order="F")  # d state / d [z0, p_sens]
+        Sz = S[:, :, :6, :]  # (n_int, 6, 6, N)
+        Sp = S[:, :, 6 + self.sens_col, :] if nf else np.zeros((self.n_int, 6, 0, N))
+        # output Jacobians per interval sample: (n_int, N, 3, 6 + nf) w.r.t. [node a (scaled), theta (scaled)]
+        Jx = np.zeros((self.n_int, N, 6, 6 + nf))
+        Jx[:, 0, :, :6] = np.eye(6)
+        Jx[:, 1:, :, :6] = np.transpose(Sz[:, :, :, : N - 1], (0, 3, 1, 2))
+        Jx[:, 1:, :, 6:] = np.transpose(Sp[:, :, :, : N - 1], (0, 3, 1, 2))
+        colscale = np.concatenate([Z_SCALE, self.scale])
+        Jx = Jx * colscale
+        sel_a = np.where(self.filt[:, None], 4, 2)
+        sel_b = np.where(self.filt[:, None], 5, 3)
+        idx = np.arange(self.n_int)
+        Jy = np.stack([Jx[:, :, 0, :], Jx[idx, :, sel_a[:, 0], :], Jx[idx, :, sel_b[:, 0], :]], axis=2)
+        Jy = Jy * self.wt[:, :, :, None]  # (n_int, N, 3, 6+nf)
+        Y, Ye = self._outputs(Zn, Zout)
+        r = (Y - self.meas) * self.wt
+        re = (Ye - self.meas_end) * self.wt_end
+        _, W = self.loss(r)
+        _, We = self.loss(re)
+        Jf = Jy.reshape(self.n_int, N * 3, 6 + nf)
+        rW = (r * W).reshape(self.n_int, N * 3)
+        grad = np.zeros(self.nw)
+        gq = np.einsum("qr,qrc->qc", rW, Jf)
+        grad[:nf] += gq[:, 6:].sum(axis=0)
+        np.add.at(grad, nf + 6 * self.ia[:, None] + np.arange(6), gq[:, :6])
+        # window-end nodes: outputs are selections of the node state
+        Wl = W.reshape(self.n_int, N * 3)
+        H = np.einsum("qrc,qr,qrd->qcd", Jf, Wl, Jf)  # (n_int, 6+nf, 6+nf)
+        Hnode = np.zeros((self.n_nodes, 6, 6))
+        Htn = np.zeros((self.n_nodes, nf, 6))
+        np.add.at(Hnode, self.ia, H[:, :6, :6])
+        np.add.at(Htn, self.ia, H[:, 6:, :6])
+        Htt = H[:, 6:, 6:].sum(axis=0)
+        for i, nd in enumerate(self.ends):
+            e_sel = [0, 4 if self.filt_end[i] else 2, 5 if self.filt_end[i] else 3]
+            for s_i, c in enumerate(e_sel):
+                d = self.wt_end[i, s_i] * Z_SCALE[c]
+                grad[nf + 6 * nd + c] += re[i, s_i] * We[i, s_i] * d
+                Hnode[nd, c, c] += We[i, s_i] * d * d
+        # constraint Jacobian blocks: g = (z_b - F(z_a, p)) / Z_SCALE
+        Ge = -(Sz[:, :, :, -1] * Z_SCALE[None, None, :]) / Z_SCALE[None, :, None]
+        Gt = -(Sp[:, :, :, -1] * self.scale[None, None, :]) / Z_SCALE[None, :, None]
+        blocks = np.concatenate([Gt, Ge, np.broadcast_to(np.eye(6), (self.n_int, 6, 6))], axis=2)
+        jg_data = blocks.reshape(-1)[self._jg[1]]
+        ti, tj = np.triu_indices(nf)
+        bi, bj = np.triu_indices(6)
+        parts = [Htt[ti, tj]]
+        per_node = np.concatenate([Htn.reshape(self.n_nodes, -1), Hnode[:, bi, bj]], axis=1)
+        parts.append(per_node.ravel())
+        h_data = np.concatenate(parts)[self._h[1]]
+        g = ((Zn[self.ib] - Zout[:, :, -1]) / Z_SCALE).ravel()
+        rho, _ = self.loss(r)
+        rho_e, _ = self.loss(re)
+        f = float(rho.sum() + rho_e.sum())
+        out = dict(f=f, grad=grad, g=g, jg=jg_data, h=h_data, Jy=Jy, r=r, re=re, W=W)
+        self._cache_s = (key, out)
+        return out
+
+    # ---- IPOPT --------------------------------------------------------------------------------
+    def solve(self, theta0: np.ndarray, Z0: np.ndarray):
+        """Run IPOPT from ``theta0`` [SI] and node states ``Z0``; returns (theta, Z, stats)."""
+        prob = self
+        nw, ng = self.nw, 6 * self.n_int
+        sp_jg, sp_h = self._jg[0], self._h[0]
+
+        class Jac(ca.Callback):
+            def __init__(s):
+                ca.Callback.__init__(s)
+                s.construct("ms_jac", {})
+
+            def get_n_in(s): return 4
+            def get_n_out(s): return 4
+            def get_sparsity_in(s, i):
+                return [ca.Sparsity.dense(nw, 1), ca.Sparsity(0, 1), ca.Sparsity.dense(1, 1),
+                        ca.Sparsity.dense(ng, 1)][i]
+            def get_sparsity_out(s, i):
+                return [ca.Sparsity.dense(1, nw), ca.Sparsity(1, 0), sp_jg, ca.Sparsity(ng, 0)][i]
+            def eval(s, arg):
+                d = prob.derivatives(np.asarray(arg[0].full()).ravel())
+                return [ca.DM(d["grad"][None, :]), ca.DM(1, 0), ca.DM(sp_jg, d["jg"]), ca.DM(ng, 0)]
+
+        class FG(ca.Callback):
+            def __init__(s):
+                ca.Callback.__init__(s)
+                s.construct("ms_fg", {})
+
+            def get_n_in(s): return 2
+            def get_n_out(s): return 2
+            def get_sparsity_in(s, i): return [ca.Sparsity.dense(nw, 1), ca.Sparsity(0, 1)][i]
+            def get_sparsity_out(s, i): return [ca.Sparsity.dense(1, 1), ca.Sparsity.dense(ng, 1)][i]
+            def eval(s, arg):
+                f, g = prob.value(np.asarray(arg[0].full()).ravel())
+                return [ca.DM(f), ca.DM(g)]
+            def has_jacobian(s): return True
+            def has_jac_sparsity(s, oind, iind): return True
+            def get_jac_sparsity(s, oind, iind, symmetric):
+                if iind == 1:
+                    return ca.Sparsity(1 if oind == 0 else ng, 0)
+                return ca.Sparsity.dense(1, nw) if oind == 0 else sp_jg
+            def get_jacobian(s, name, inames, onames, opts):
+                jac = Jac()
+                keep.append(jac)  # CasADi holds a reference only; the object must stay alive
+                return jac
+
+        class Hess(ca.Callback):
+            def __init__(s):
+                ca.Callback.__init__(s)
+                s.construct("ms_hess", {})
+
+            def get_n_in(s): return 4
+            def get_n_out(s): return 1
+            def get_sparsity_in(s, i):
+                return [ca.Sparsity.dense(nw, 1), ca.Sparsity(0, 1), ca.Sparsity.dense(1, 1),
+                        ca.Sparsity.dense(ng, 1)][i]
+            def get_sparsity_out(s, i): return sp_h
+            def eval(s, arg):
+                d = prob.derivatives(np.asarray(arg[0].full()).ravel())
+                return [ca.DM(sp_h, float(arg[2]) * d["h"])]
+
+        keep: list = []
+        fg, hs = FG(), Hess()
+        x = ca.MX.sym("w", nw)
+        out = fg(x, ca.MX(0, 1))
+        opts = {"hess_lag": hs, "print_time": False,
+                "ipopt": {"print_level": 5 if self.options.verbose else 0, "max_iter": self.options.max_iter,
+                          "tol": self.options.tol, "acceptable_tol": 1e-5, "acceptable_iter": 5,
+                          "mu_strategy": "adaptive", "sb": "yes", "nlp_scaling_method": "none",
+                          "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}}
+        solver = ca.nlpsol("identify", "ipopt", {"x": x, "f": out[0], "g": out[1]}, opts)
+        lb, ub = self.w_bounds()
+        w0 = np.clip(self.pack(theta0, Z0), lb, ub)
+        sol = solver(x0=w0, lbx=lb, ubx=ub, lbg=0, ubg=0)
+        w = np.asarray(sol["x"]).ravel()
+        stats = solver.stats()
+        theta, Z = self.unpack(w)
+        return theta, Z, stats, w
+
+
+def simulate_fit_model(params, valves, x0, *, Ts: float = 1e-3, cutoff_hz: float = 0.0, locked: bool = False,
+                       options: FitOptions | None = None) -> np.ndarray:
+    """The fit's own forward model over a whole command sequence (no rest holding, no end stops):
+    the states ``z = [y, v, pa, pb, pa_f, pb_f]`` at every sample, shape (N, 6).  Noise-free logs
+    made with it are what the fit can reproduce exactly (the recovery tests use them)."""
+    from .shooting import surface_order
+    options = options or FitOptions()
+    valves = np.asarray(valves, dtype=np.int8)
+    n_all = valves.shape[0]
+    D, K = pulse_data(valves, options.substeps, (params.tau_open,) * 2, (params.tau_close,) * 2, Ts)
+    K = int(2 ** np.ceil(np.log2(K))) if K > 2 else K
+    D, _ = pulse_data(valves, options.substeps, (params.tau_open,) * 2, (params.tau_close,) * 2, Ts, K)
+    N = options.interval
+    key = StepKey(params.MODEL, float(Ts), options.substeps, K, float(options.v_eps), surface_order(params))
+    fv = _Kernels(key, N, 1).sets[0][0]
+    p = params.to_vector()
+    Z = np.zeros((n_all, 6))
+    z = np.array([x0[0], x0[1], x0[2], x0[3], x0[2], x0[3]], dtype=float)
+    lock = np.full((1, N), 1.0 if locked else 0.0)
+    k = 0
+    while k < n_all:
+        m = min(N, n_all - k)
+        Dq = np.full((D.shape[0], N), 1e7)
+        Dq[0::1 + 4 * K] = 0.0
+        Dq[:, :m] = D[:, k:k + m]
+        out = fv(z, p, Dq, lock, 2 * np.pi * cutoff_hz)[0]
+        Z[k] = z
+        Z[k + 1:k + m] = out[:, : m - 1].T
+        z = out[:, m - 1]
+        k += m
+    return Z

@@ -1,0 +1,305 @@
+"""The fit's forward model: the plant's symbolic CasADi model integrated the way the simulator
+integrates it (classical RK4 sub-steps of ``h = Ts/substeps`` inside each sampling period — the fit
+uses 5 by default, the simulator 10 — valves opening by their open fractions, the pressure-sensor
+low-pass riding along), with three changes that make the output differentiable in the parameters:
+
+* **Open fractions as functions of the delays.**  A valve is open at ``t`` when its command was on
+  at ``t − τ_open`` and at ``t − τ_close`` (DESIGN §3.3), i.e. on the union over command pulse pairs
+  ``(i, j)`` of ``[s_i + τ_open, e_i + τ_open) ∩ [s_j + τ_close, e_j + τ_close)``.  The share of a
+  sub-step the valve is open is the sum of these intervals' overlaps with the sub-step — a
+  piecewise-linear function of ``τ_open`` and ``τ_close``, equal to
+  :func:`pneumaopt.valves.open_fractions` for every delay (tested).  Per sample the data hold, for
+  each valve, a 0/1 *base* (a pulse that covers the whole sample for every delay within the fit's
+  bounds) and up to ``K`` *slots* (pulse pairs relative to the sample, in sub-steps) for the pairs
+  whose shifted intervals can meet inside the sample (see :func:`pulse_data`).
+* **Smooth friction**: the model's ``xdot_smooth`` (the two moving branches blended by
+  ``(1 + tanh(v / v_eps))/2``), ``v_eps`` = 5 mm/s by default
+  (:class:`~identification.problem.FitOptions`).  The blend is stiff near ``v = 0`` (slope
+  ``(fs_pos + fs_neg) / (2 v_eps)``); 5 mm/s keeps RK4 at the fit's ``h = 0.2 ms`` inside its
+  stability region for the masses of both seeds (``h·slope/M`` ≈ 1 for qi2019 at 2.14 kg).  A piston that the data show at rest
+  is held there (see :mod:`identification.experiments`), because the blend cannot stick.
+* **Smooth flow-law branches** (plants whose flow laws jump, such as qi2019 at the choke ratio):
+  the chamber-pressure rates of each branch (the model's ``pressure_rates`` with the branch fixed by
+  its ``sel`` argument) are blended across each jump pressure ``s`` by
+  ``(1 + tanh((p − s) / (δ·s)))/2`` with :data:`FLOW_BLEND` ``δ = 2e-3`` — the blend is ±0.4 % of
+  the jump pressure wide, about the pressure change of one choked sub-step.  Away from the jumps
+  the rates equal the model's to rounding.
+
+Everything else (volumes, flow laws, forces, the filter) is the plant model's own expressions.
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from pneumaopt.models import PlantModel, get_model
+
+#: default blend width of the smooth friction law [m/s] (FitOptions.v_eps)
+V_EPS = 5e-3
+#: relative half-width of the blend across a flow-law jump [1]
+FLOW_BLEND = 2e-3
+#: padding value of an unused pulse slot (sub-steps): far outside every sample
+_FAR = 1e7
+
+
+class _FixedFlows:
+    """The plant model with its valve flows replaced by given expressions, so that the chamber
+    equations are the model's own (:meth:`PlantModel.pressure_rates`)."""
+
+    def __init__(self, model, flows):
+        self._model, self._flows = model, flows
+
+    def valve_flows(self, pa, pb, P, sel=None):
+        return self._flows
+
+    def volumes(self, y, P):
+        return self._model.volumes(y, P)
+
+
+def smooth_rhs(model, z, u, p, v_eps, lock, wc, order=()):
+    """Right-hand side of the 6-state fit model ``z = [y, v, pa, pb, pa_f, pb_f]`` (SX).
+
+    lock  : 1 holds the piston (y and v frozen);  wc : filter cut-off [rad/s] (0: no filter).
+    order : the indices of the model's jump pressures in increasing order (see :func:`surface_order`).
+    """
+    P = {k: p[i] for i, k in enumerate(model.params_cls.keys())}
+    x = z[:4]
+    xd = model.xdot_smooth(x, u, p, v_eps)
+    surfaces = model.flow_discontinuities(P)
+    surfaces = [surfaces[i] for i in order]
+    if surfaces:
+        # selector values inside each band between consecutive jump pressures; the law's branch
+        # follows the selector, its value the true pressures
+        reps = [0.5 * surfaces[0]] + [ca.sqrt(surfaces[i] * surfaces[i + 1]) for i in range(len(surfaces) - 1)] \
+            + [2.0 * surfaces[-1]]
+        branch = [model.valve_flows(x[2], x[3], P, sel=(m, m)) for m in reps]
+        flows = []
+        for v_idx in range(4):
+            pc = x[2] if v_idx < 2 else x[3]  # v1, v2 serve chamber A; v3, v4 chamber B
+            out = branch[0][v_idx]
+            for j, s in enumerate(surfaces):
+                sig = 0.5 * (1.0 + ca.tanh((pc - s) / (FLOW_BLEND * s)))
+                out = out + sig * (branch[j + 1][v_idx] - branch[j][v_idx])
+            flows.append(out)
+        dpa, dpb = PlantModel.pressure_rates(_FixedFlows(model, flows), x, u, P)
+    else:
+        dpa, dpb = xd[2], xd[3]
+    free = 1.0 - lock
+    return ca.vertcat(free * x[1], free * xd[1], dpa, dpb, wc * (x[2] - z[4]), wc * (x[3] - z[5]))
+
+
+def fractions_symbolic(D, m: int, to, tc, n_slots: int):
+    """Open fractions (4,) of sub-step ``m`` of a sample from its pulse data ``D`` (see module doc);
+    ``to``/``tc`` are the delays in sub-steps."""
+    out = []
+    w = 1 + 4 * n_slots
+    for i in range(4):
+        f = D[i * w]
+        for j in range(n_slots):
+            a, b, c, d = (D[i * w + 1 + 4 * j + q] - m for q in range(4))
+            lo = ca.fmax(ca.fmax(a + to, c + tc), 0.0)
+            hi = ca.fmin(ca.fmin(b + to, d + tc), 1.0)
+            f = f + ca.fmax(hi - lo, 0.0)
+        out.append(f)
+    return ca.vertcat(*out)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepKey:
+    model: str
+    Ts: float
+    substeps: int
+    n_slots: int
+    v_eps: float
+    order: tuple = ()
+
+
+def surface_order(params) -> tuple:
+    """Indices of the plant's flow-law jump pressures in increasing order, for its fixed values."""
+    model = get_model(params.MODEL)
+    s = model.flow_discontinuities(model.P)
+    if not s:
+        return ()
+    f = ca.Function("s", [model.p], [ca.vertcat(*s)])
+    vals = np.array(f(params.to_vector())).ravel()
+    return tuple(int(i) for i in np.argsort(vals))
+
+
+# ---- pulse data -------------------------------------------------------------------------------------
+def pulses(commands: np.ndarray) -> list[np.ndarray]:
+    """Per valve the command pulses as an (n, 2) array of start/end sample indices ``[s, e)``."""
+    out = []
+    c = np.asarray(commands, dtype=np.int8)
+    for i in range(4):
+        d = np.diff(np.concatenate(([0], c[:, i], [0])))
+        s = np.flatnonzero(d > 0)
+        e = np.flatnonzero(d < 0)
+        # the last command holds to the end of the run: an open pulse at the end never closes
+        e = np.where(e >= c.shape[0], 10 ** 9, e)
+        out.append(np.stack([s, e], axis=1))
+    return out
+
+
+def pulse_data(commands: np.ndarray, substeps: int, to_range: tuple[float, float],
+               tc_range: tuple[float, float], Ts: float, n_slots: int | None = None):
+    """The per-sample pulse data ``D`` (nD × N) for delays within the given ranges [s].
+
+    A valve is open at ``t`` when its command was on at ``t − τ_open`` and at ``t − τ_close``
+    (DESIGN §3.3): the open set is the union over pulse pairs ``(i, j)`` of
+    ``[s_i + τ_open, e_i + τ_open) ∩ [s_j + τ_close, e_j + τ_close)`` (``i ≠ j`` happens when a gap
+    is shorter than ``|τ_open − τ_close|``).  Each slot holds one pair ``(s_i, e_i, s_j, e_j)``
+    relative to the sample start, in sub-steps; its share of a sub-step is piecewise linear in the
+    delays.  Returns ``(D, n_slots)``; ``n_slots`` is the fewest slots that hold every sample's
+    candidate pairs (or the given value, which must be enough)."""
+    N = commands.shape[0]
+    S = substeps
+    h = Ts / S
+    lo_o, hi_o = to_range[0] / h, to_range[1] / h
+    lo_c, hi_c = tc_range[0] / h, tc_range[1] / h
+    base = np.zeros((N, 4))
+    cand = {}
+    need = 0
+    a = np.arange(N) * S  # sample starts in sub-steps
+    for i, pl in enumerate(pulses(commands)):
+        if pl.size == 0:
+            continue
+        s = pl[:, 0].astype(float) * S
+        e = np.where(pl[:, 1] >= 10 ** 9, _FAR + N * S, pl[:, 1] * S).astype(float)
+        # pulses whose shifted interval can meet sample k: s + lo < a + S and e + hi > a
+        first_o = np.searchsorted(e + hi_o, a, side="right")
+        last_o = np.searchsorted(s + lo_o, a + S, side="left")
+        first_c = np.searchsorted(e + hi_c, a, side="right")
+        last_c = np.searchsorted(s + lo_c, a + S, side="left")
+        for k in np.flatnonzero((last_o > first_o) & (last_c > first_c)):
+            io = range(first_o[k], last_o[k])
+            ic = range(first_c[k], last_c[k])
+            if len(io) == 1 and len(ic) == 1:
+                po, pc = io[0], ic[0]
+                if (s[po] + hi_o <= a[k] and e[po] + lo_o >= a[k] + S
+                        and s[pc] + hi_c <= a[k] and e[pc] + lo_c >= a[k] + S):
+                    base[k, i] = 1.0
+                    continue
+            pairs = [(s[p] - a[k], e[p] - a[k], s[q] - a[k], e[q] - a[k]) for p in io for q in ic]
+            cand[(k, i)] = pairs
+            need = max(need, len(pairs))
+    K = max(need, 1) if n_slots is None else n_slots
+    if need > K:
+        raise ValueError(f"pulse data need {need} slots, {K} given")
+    w = 1 + 4 * K
+    D = np.full((N, 4 * w), _FAR)
+    for i in range(4):
+        D[:, i * w] = base[:, i]
+    for (k, i), pairs in cand.items():
+        D[k, i * w + 1: i * w + 1 + 4 * len(pairs)] = np.asarray(pairs).ravel()
+    return D.T.copy(), K
+
+
+def fractions_numeric(D: np.ndarray, substeps: int, tau_open: float, tau_close: float, Ts: float,
+                      n_slots: int) -> np.ndarray:
+    """Open fractions (N·substeps, 4) that the fit model uses (for checks against the simulator)."""
+    S = substeps
+    h = Ts / S
+    to, tc = tau_open / h, tau_close / h
+    N = D.shape[1]
+    w = 1 + 4 * n_slots
+    out = np.zeros((N, S, 4))
+    for m in range(S):
+        for i in range(4):
+            f = D[i * w].copy()
+            for j in range(n_slots):
+                a, b, c, d = (D[i * w + 1 + 4 * j + q] - m for q in range(4))
+                lo = np.maximum(np.maximum(a + to, c + tc), 0.0)
+                hi = np.minimum(np.minimum(b + to, d + tc), 1.0)
+                f = f + np.maximum(hi - lo, 0.0)
+            out[:, m, i] = f
+    return out.reshape(N * S, 4)
+
+
+# ---- compiled kernels with forward sensitivities ------------------------------------------------------
+#: parameters whose sensitivities the kernels carry (every key some group can free), per model
+SENS_KEYS = {
+    "qi2019": ("c_fill", "c_dis", "c_choked", "tau_open", "tau_close", "fs_pos", "fs_neg", "fc_pos", "fc_neg",
+               "cv_pos", "cv_neg", "vs_pos", "vs_neg", "v_dead_a", "v_dead_b", "mass"),
+    "lin2021": ("cs_rho", "b_crit", "tau_open", "tau_close", "damping", "v_dead_a", "v_dead_b", "mass"),
+}
+
+
+@lru_cache(maxsize=None)
+def kernel_functions(key: StepKey, n: int):
+    """CasADi functions of ``n`` sampling periods from a node state:
+
+    ``value(z0, p, D, lock, wc) -> Z`` (6×n states after each period) and
+    ``sens(z0, p, D, lock, wc) -> Z, S`` with ``S`` (6·(6+m)×n) the derivative of each state with
+    respect to ``[z0, p[SENS_KEYS]]`` (column-major 6×(6+m) per period).
+
+    The sensitivities are the exact derivatives of the RK4 map (the variational equations
+    discretised by the same stages), built from one small compiled right-hand side and its
+    Jacobians, so the generated code stays small."""
+    model = get_model(key.model)
+    keys = model.params_cls.keys()
+    idx = [keys.index(k) for k in SENS_KEYS[key.model]]
+    m_s = len(idx)
+    it_o, it_c = keys.index("tau_open"), keys.index("tau_close")
+    S_ = key.substeps
+    h = key.Ts / S_
+    nD = 4 * (1 + 4 * key.n_slots)
+    # -- SX pieces
+    z, u, p = ca.SX.sym("z", 6), ca.SX.sym("u", 4), ca.SX.sym("p", len(keys))
+    lock, wc = ca.SX.sym("lock"), ca.SX.sym("wc")
+    D, msub = ca.SX.sym("D", nD), ca.SX.sym("m")
+    f = smooth_rhs(model, z, u, p, key.v_eps, lock, wc, key.order)
+    psel = ca.vertcat(*[p[i] for i in idx])
+    rhs = ca.Function("fit_rhs", [z, u, p, lock, wc], [f]).expand()
+    rhs_jac = ca.Function("fit_rhs_jac", [z, u, p, lock, wc],
+                          [f, ca.jacobian(f, z), ca.jacobian(f, u), ca.jacobian(f, psel)]).expand()
+    fr = fractions_symbolic(D, msub, p[it_o] / h, p[it_c] / h, key.n_slots)
+    frac = ca.Function("fit_frac", [D, msub, p], [fr]).expand()
+    frac_jac = ca.Function("fit_frac_jac", [D, msub, p], [fr, ca.jacobian(fr, psel)]).expand()
+    # -- one sub-step (MX, calling the SX pieces)
+    zm, pm = ca.MX.sym("z", 6), ca.MX.sym("p", len(keys))
+    Dm, mm, lm, wm = ca.MX.sym("D", nD), ca.MX.sym("m"), ca.MX.sym("lock"), ca.MX.sym("wc")
+    Sm = ca.MX.sym("S", 6, 6 + m_s)
+    uu = frac(Dm, mm, pm)
+    k1 = rhs(zm, uu, pm, lm, wm)
+    k2 = rhs(zm + 0.5 * h * k1, uu, pm, lm, wm)
+    k3 = rhs(zm + 0.5 * h * k2, uu, pm, lm, wm)
+    k4 = rhs(zm + h * k3, uu, pm, lm, wm)
+    sub_val = ca.Function("fit_sub", [zm, pm, Dm, mm, lm, wm], [zm + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)])
+    uu, du = frac_jac(Dm, mm, pm)
+    zero = ca.MX.zeros(6, 6)
+    ks, dks = [], []
+    for c in (0.0, 0.5, 0.5, 1.0):
+        zi = zm if not ks else zm + c * h * ks[-1]
+        Si = Sm if not ks else Sm + c * h * dks[-1]
+        fi, fz, fu, fp = rhs_jac(zi, uu, pm, lm, wm)
+        ks.append(fi)
+        dks.append(ca.mtimes(fz, Si) + ca.horzcat(zero, ca.mtimes(fu, du) + fp))
+    zn = zm + (h / 6.0) * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+    Sn = Sm + (h / 6.0) * (dks[0] + 2 * dks[1] + 2 * dks[2] + dks[3])
+    sub_sens = ca.Function("fit_sub_sens", [zm, Sm, pm, Dm, mm, lm, wm], [zn, Sn])
+    # -- one sampling period: S_ sub-steps, then a held piston ends at rest
+    msteps = ca.DM(np.arange(S_)[None, :].astype(float))
+    acc_v = sub_val.mapaccum(S_)
+    Zv = acc_v(zm, ca.repmat(pm, 1, S_), ca.repmat(Dm, 1, S_), msteps, ca.repmat(lm, 1, S_), ca.repmat(wm, 1, S_))
+    ze = Zv[:, -1]
+    hold = ca.vertcat(1, 1.0 - lm, 1, 1, 1, 1)
+    per_val = ca.Function("fit_period", [zm, pm, Dm, lm, wm], [ze * hold])
+    acc_s = sub_sens.mapaccum("fit_sub_sens_acc", S_, 2)
+    Zs, Sa = acc_s(zm, Sm, ca.repmat(pm, 1, S_), ca.repmat(Dm, 1, S_), msteps, ca.repmat(lm, 1, S_),
+                   ca.repmat(wm, 1, S_))
+    Se = Sa[:, -(6 + m_s):]
+    per_sens = ca.Function("fit_period_sens", [zm, Sm, pm, Dm, lm, wm],
+                           [Zs[:, -1] * hold, Se * ca.repmat(hold, 1, 6 + m_s)])
+    # -- n periods
+    z0 = ca.MX.sym("z0", 6)
+    Dn, ln = ca.MX.sym("D", nD, n), ca.MX.sym("lock", 1, n)
+    Z = per_val.mapaccum(n)(z0, ca.repmat(pm, 1, n), Dn, ln, ca.repmat(wm, 1, n))
+    value = ca.Function(f"fit_value{n}", [z0, pm, Dn, ln, wm], [Z], ["z0", "p", "D", "lock", "wc"], ["Z"])
+    S0 = ca.horzcat(ca.DM.eye(6), ca.DM.zeros(6, m_s))
+    Zs, Ss = per_sens.mapaccum(f"fit_period_sens_acc{n}", n, 2)(z0, S0, ca.repmat(pm, 1, n), Dn, ln, ca.repmat(wm, 1, n))
+    Sflat = ca.reshape(Ss, 6 * (6 + m_s), n)
+    sens = ca.Function(f"fit_sens{n}", [z0, pm, Dn, ln, wm], [Zs, Sflat], ["z0", "p", "D", "lock", "wc"], ["Z", "S"])
+    return value, sens, idx

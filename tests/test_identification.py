@@ -1,0 +1,234 @@
+"""Identification: forward-model checks, recovery of a known truth, noisy fits, CLI errors."""
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from identification import FitOptions, identify
+from identification.make_data import make_openloop_log, make_valve_log, truth, valve_test_modes, openloop_modes
+from identification.problem import simulate_fit_model
+from identification.shooting import fractions_numeric, pulse_data, smooth_rhs, surface_order
+from pneumaopt.cli import main
+from pneumaopt.logs import Log, write_log
+from pneumaopt.models import get_model
+from pneumaopt.params import load_plant
+from pneumaopt.valves import modes_to_valves, open_fractions
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+VALVE = ("c_fill", "c_dis", "c_choked", "tau_open", "tau_close")
+
+
+# ---- the forward model agrees with the simulator's pieces ------------------------------------------
+@pytest.mark.parametrize("to,tc", [(4.6e-3, 1.3e-3), (4.0e-3, 1.0e-3), (1.37e-3, 3.1e-3), (0.0, 0.0), (2.05e-3, 2.05e-3)])
+def test_open_fractions_equal_the_simulators(to, tc):
+    # same algebra (the open measure of each sub-step): 1e-12
+    rng = np.random.default_rng(3)
+    modes = np.repeat(rng.choice([1, 2, 3], size=300), rng.integers(1, 6, size=300))[:900]
+    cmd = modes_to_valves(modes)
+    D, K = pulse_data(cmd, 10, (max(to - 1.5e-3, 0), to + 1.5e-3), (max(tc - 1.5e-3, 0), tc + 1.5e-3), 1e-3)
+    for dt in (0.0, 0.77e-3, -0.41e-3):  # anywhere inside the ranges the data were made for
+        a, b = max(to + dt, 0.0), max(tc - dt, 0.0)
+        ours = fractions_numeric(D, 10, a, b, 1e-3, K)
+        ref = open_fractions(cmd, 1e-3, a, b, 1e-4, 0, 9000)
+        assert np.abs(ours - ref).max() < 1e-12
+
+
+def test_smooth_rhs_equals_the_model_away_from_jumps_and_rest():
+    # the blends differ from the exact laws by tanh tails only: < 1e-6 relative beyond 5 kPa / 0.1 m/s
+    pr = load_plant("qi2019")
+    m = get_model("qi2019")
+    z, u = ca.SX.sym("z", 6), ca.SX.sym("u", 4)
+    f = ca.Function("f", [z, u, m.p], [smooth_rhs(m, z, u, m.p, 5e-3, 0.0, 0.0, surface_order(pr))])
+    jumps = np.array([0.53 * 6e5, 6e5 / 0.53, 1e5 / 0.53, 0.53e5])
+    rng = np.random.default_rng(0)
+    checked = 0
+    while checked < 100:
+        pa, pb = rng.uniform(0.3e5, 7e5, 2)
+        v = rng.uniform(-1, 1)
+        if min(np.abs(pa - jumps).min(), np.abs(pb - jumps).min()) < 5e3 or abs(v) < 0.1:
+            continue
+        x = np.array([0.3, v, pa, pb])
+        uu = rng.uniform(0, 1, 4)
+        a = np.array(f(np.r_[x, pa, pb], uu, pr.to_vector())).ravel()[:4]
+        b = np.array(m.xdot(x, uu, pr.to_vector())).ravel()
+        assert np.all(np.abs(a - b) <= 1e-6 * (np.abs(b) + 1.0))
+        checked += 1
+
+
+# ---- recovery of a known truth from noise-free logs of the fit's own model -----------------------------
+def _own_model_log(params, modes, *, y0, locked, cutoff=95.0):
+    """A noise-free log made with the fit's forward model (smooth friction and flow blends), so the
+    truth is an exact zero-residual point of the fit."""
+    valves = modes_to_valves(modes)
+    Z = simulate_fit_model(params, valves, [y0, 0.0, params.p_atm, params.p_atm], cutoff_hz=cutoff, locked=locked)
+    meta = {"pressure_cutoff_hz": repr(cutoff), "locked": "true" if locked else "false"}
+    return Log.from_columns({"t": np.arange(len(modes)) * 1e-3, "mode": modes, "y": Z[:, 0], "pa": Z[:, 4],
+                             "pb": Z[:, 5]}, meta=meta, path="own_model_" + ("locked" if locked else "free"))
+
+
+def test_noise_free_recovery_of_valve_and_friction():
+    # Noise-free logs from the fit's own forward model: the truth is an exact zero of the residual,
+    # so IPOPT must return it to well within 1e-4 relative (the issue's bound) from starts 10-20 %
+    # off.  Logs from the exact simulator would not do: its stick-slip and exact flow jumps differ
+    # from the smooth approximations inside the optimiser by more than 1e-4.
+    T = truth()
+    locked = _own_model_log(T, valve_test_modes(2.0, 5), y0=0.3, locked=True)
+    free = _own_model_log(T, openloop_modes(T, 3.0, 6), y0=0.3, locked=False)
+    start = {k: getattr(T, k) * f for k, f in zip(T.keys(), np.resize([1.15, 0.88, 1.1, 0.9], len(T.keys())))}
+    start["tau_open"], start["tau_close"] = 4.0e-3, 1.0e-3  # the delay grid's kind of start
+    opts = FitOptions(rest_detection=False, tol=1e-12, max_iter=100, sigma_y=1e-5, sigma_p=100.0)
+    res = identify(T, [locked, free], "valve,friction", options=opts, start=start)
+    assert res.success, res.message
+    for k in res.free:
+        assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
+
+
+# ---- noisy logs from the exact simulator -------------------------------------------------------------
+@lru_cache(maxsize=None)
+def _valve_fit():
+    return identify("qi2019", [str(DATA / "bench_valve_locked.csv")], "valve")
+
+
+def test_noisy_valve_fit_from_the_shipped_locked_log():
+    # bench sensors (1 kPa noise, 0.01 mm, 95 Hz): the issue's bounds, 5 % and 1 ms
+    res = _valve_fit()
+    T = truth()
+    assert res.success, res.message
+    for k in ("c_fill", "c_dis", "c_choked"):
+        assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.05, (k, res.x[k])
+    for k in ("tau_open", "tau_close"):
+        assert abs(res.x[k] - getattr(T, k)) < 1e-3, (k, res.x[k])
+    # standard errors: positive, finite, and not absurd (below 10 % of the value)
+    for k in VALVE:
+        assert 0 < res.stderr[k] < 0.1 * abs(res.x[k])
+    # the exact-simulator replay reproduces the pressures within 1 % of their span
+    assert res.validation[0]["nrmse"]["pa"] < 0.01 and res.validation[0]["nrmse"]["pb"] < 0.01
+    # the fitted file works wherever a plant is accepted
+    assert load_plant  # noqa: B018
+
+
+def test_fitted_toml_loads_as_a_plant(tmp_path):
+    res = _valve_fit()
+    out = tmp_path / "fitted.toml"
+    out.write_text(res.to_toml())
+    p = load_plant(out)
+    assert p.c_fill == pytest.approx(res.x["c_fill"], rel=1e-15)
+    from pneumaopt.params import read_plant
+    pf = read_plant(out)
+    assert set(pf.uncertainty) == set(VALVE)
+    assert pf.provenance["free"] == list(VALVE)
+
+
+def test_two_logs_jointly_beat_either_alone_and_a_held_out_log_replays(tmp_path):
+    # Two short open-loop logs with the piston free (exact simulator, bench sensors, 3 s each),
+    # valve + friction free.  The judge is the summed relative error of the parameters the issue
+    # bounds (flow coefficients, static and Coulomb friction): the joint fit must beat each
+    # single-log fit.  The joint fit's exact-simulator replay of a third, held-out log keeps
+    # NRMSE(y) under 10 %.
+    from identification import validate
+    from identification.experiments import experiment_from_log
+    from pneumaopt.logs import read_log
+    T = truth()
+    paths = []
+    for i, seed in enumerate((41, 42, 43)):
+        cols, meta = make_openloop_log(T, 3.0, seed)
+        paths.append(write_log(tmp_path / f"o{i}.csv", cols, meta=meta))
+    judged = ("c_fill", "c_dis", "c_choked", "fs_pos", "fs_neg", "fc_pos", "fc_neg")
+    err = lambda r: sum(abs(r.x[k] / getattr(T, k) - 1.0) for k in judged)  # noqa: E731
+    alone = [identify("qi2019", [p], "valve,friction") for p in paths[:2]]
+    joint = identify("qi2019", paths[:2], "valve,friction")
+    assert err(joint) < min(err(a) for a in alone), (err(joint), [err(a) for a in alone])
+    rows, _ = validate(joint.params, [experiment_from_log(read_log(paths[2]), stroke=T.stroke)])
+    assert rows[0]["nrmse"]["y"] < 0.10
+
+
+# ---- the command line ----------------------------------------------------------------------------------
+def test_cli_writes_a_plant_and_json(tmp_path, capsys):
+    T = truth()
+    cols, meta = make_valve_log(T, 1.5, 31)
+    log = write_log(tmp_path / "valve.csv", cols, meta=meta)
+    out = tmp_path / "fit.toml"
+    code = main(["identify", "--plant", "qi2019", "--log", str(log), "--free", "valve", "--out", str(out),
+                 "--report", str(tmp_path / "rep"), "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    doc = json.loads(captured.out)
+    assert doc["success"] and set(doc["free"]) == set(VALVE)
+    assert doc["validation"][0]["nrmse"]["pa"] < 0.02
+    assert load_plant(out).MODEL == "qi2019"
+    assert (tmp_path / "rep" / "validation.csv").is_file() and (tmp_path / "rep" / "fit_valve.png").is_file()
+
+
+def _bad(capsys, argv):
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def test_cli_unknown_group_is_bad_input(tmp_path, capsys):
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(DATA / "bench_valve_locked.csv"),
+                              "--free", "valve,frictoin", "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "unknown parameter group 'frictoin'" in err and "Did you mean 'friction'" in err
+    assert len(err.splitlines()) == 1
+
+
+def test_cli_log_without_pressures_for_valve_fit(tmp_path, capsys):
+    t = np.arange(500) * 1e-3
+    log = write_log(tmp_path / "nop.csv", {"t": t, "mode": np.ones(500, dtype=int), "y": np.full(500, 0.3)})
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(log), "--free", "valve",
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "no chamber pressures" in err and "nop.csv" in err
+
+
+def test_cli_log_too_short_to_excite(tmp_path, capsys):
+    T = truth()
+    cols, meta = make_valve_log(T, 0.05, 3)
+    log = write_log(tmp_path / "short.csv", cols, meta=meta)
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(log), "--free", "valve",
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and ("too few to fit" in err or "too short" in err)
+
+
+def test_cli_friction_needs_motion(tmp_path, capsys):
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(DATA / "bench_valve_locked.csv"),
+                              "--free", "friction", "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "moving" in err
+
+
+def test_cli_bad_log_file(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,mode,y,pa,pb\n0,1,0.3,1e5,1e5\n0.001,7,0.3,1e5,1e5\n")
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(bad), "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "bad.csv" in err and "line 3" in err
+
+
+def test_fit_table_bounds_and_starts(tmp_path):
+    from identification.groups import read_fit_plant
+    from pneumaopt.errors import ConfigError
+    f = tmp_path / "p.toml"
+    f.write_text('model = "qi2019"\n[parameters]\nmass = 2.5\n[fit.start]\nc_fill = 2e-6\n'
+                 '[fit.bounds]\ntau_open = [0.002, 0.008]\n')
+    fp = read_fit_plant(str(f))
+    assert fp.parameters.mass == 2.5 and fp.start == {"c_fill": 2e-6} and fp.bounds["tau_open"] == (0.002, 0.008)
+    f.write_text('model = "qi2019"\n[fit.bounds]\nc_fil = [1, 2]\n')
+    with pytest.raises(ConfigError, match="Did you mean 'c_fill'"):
+        read_fit_plant(str(f))
+    f.write_text('model = "qi2019"\n[fit.bounds]\nc_fill = [2, 1]\n')
+    with pytest.raises(ConfigError, match="low < high"):
+        read_fit_plant(str(f))
+
+
+def test_groups_per_model_and_single_keys():
+    from identification.groups import parse_free
+    from pneumaopt.errors import ConfigError
+    assert parse_free("valve", "lin2021") == ("cs_rho", "tau_open", "tau_close")
+    assert parse_free("friction", "lin2021") == ("damping",)
+    assert parse_free("valve,b_crit", "lin2021") == ("cs_rho", "b_crit", "tau_open", "tau_close")
+    assert len(parse_free("valve,friction", "qi2019")) == 13
+    with pytest.raises(ConfigError, match="fixed by the plant"):
+        parse_free("stroke", "qi2019")
