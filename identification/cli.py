@@ -73,7 +73,11 @@ def run(args) -> int:
     if out.suffix.lower() != ".toml":
         raise DataError(f"--out {args.out!r}: the fitted plant is a TOML file; give a path ending in .toml.")
     if not out.parent.is_dir():
-        raise DataError(f"--out {args.out!r}: folder '{out.parent}' does not exist. Create it first.")
+        try:  # as the other commands do: the output folder is made when missing
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DataError(f"--out {args.out!r}: cannot create the folder '{out.parent}' ({exc.strerror or exc}). "
+                            f"Choose an --out path in a folder you can write to.") from None
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
     result = identify(args.plant, args.log, args.free)

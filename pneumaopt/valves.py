@@ -199,11 +199,20 @@ class DelayLine:
     def __init__(self, cells: int, g: float, tau_open: float, tau_close: float, h: float):
         self.commands = np.zeros((cells, 4), dtype=np.int8)
         self.g, self.tau_open, self.tau_close, self.h = g, tau_open, tau_close, h
-        r, do, dc = (float(_snap(np.array(v / h))) for v in (g, tau_open, tau_close))
-        self.aligned = r.is_integer() and do.is_integer() and dc.is_integer()
+        r = float(_snap(np.array(g / h)))
+        # the command grid is a multiple of the sub-step (always, in the simulator): keep the commands
+        # up-sampled to sub-steps, padded with closed valves before t = 0
+        self.aligned = r.is_integer()
         if self.aligned:
-            self._r, self._do, self._dc = int(r), int(do), int(dc)
-            self._up = np.zeros((cells * self._r, 4))  # commands up-sampled to the sub-step grid
+            self._r = int(r)
+            do, dc = (float(_snap(np.array(v / h))) for v in (tau_open, tau_close))
+            self._do, self._fo = int(np.floor(do)), do - np.floor(do)
+            self._dc, self._fc = int(np.floor(dc)), dc - np.floor(dc)
+            self._pad = max(self._do, self._dc) + 2
+            self._up = np.zeros((self._pad + cells * self._r, 4))
+            # segments of a sub-step between the fractional parts of the two delays
+            cuts = sorted({0.0, self._fo, self._fc, 1.0})
+            self._segments = [(b - a, (a + b) / 2) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
         self._back = int(np.ceil(max(tau_open, tau_close) / g)) + 2
 
     def write(self, start: int, schedule: np.ndarray, n: int | None = None) -> None:
@@ -211,24 +220,33 @@ class DelayLine:
         ``n`` cells (default ``len(schedule)``) into equal parts; cells past the end are dropped."""
         n = schedule.shape[0] if n is None else n
         stop = min(start + n, self.commands.shape[0])
+        lo, hi = (self._pad + start * self._r, self._pad + stop * self._r) if self.aligned else (0, 0)
         if schedule.shape[0] == 1:  # one row for the whole period: broadcast, no copies
             self.commands[start:stop] = schedule[0]
             if self.aligned:
-                self._up[start * self._r: stop * self._r] = schedule[0]
+                self._up[lo:hi] = schedule[0]
             return
         full = np.repeat(schedule, n // schedule.shape[0], axis=0)[: stop - start]
         self.commands[start:stop] = full
         if self.aligned:
-            self._up[start * self._r: stop * self._r] = np.repeat(full, self._r, axis=0)
+            self._up[lo:hi] = np.repeat(full, self._r, axis=0)
 
     def fractions(self, start: int, count: int) -> np.ndarray:
-        """(count, 4) open fractions of sub-steps ``start .. start+count-1``."""
+        """(count, 4) open fractions of sub-steps ``start .. start+count-1``.
+
+        With the commands on the sub-step grid, a delay of ``(n + f)·h`` sees, within sub-step k,
+        the command of sub-step ``k − n − 1`` over the first share ``f`` and that of ``k − n`` over the
+        rest; the open fraction is the sum over the pieces cut by both delays' shares (exact)."""
         if self.aligned:
+            k0 = self._pad + start
+            if len(self._segments) == 1:  # both delays whole sub-steps: an index shift
+                a, b = k0 - self._do, k0 - self._dc
+                return self._up[a:a + count] * self._up[b:b + count]
             out = np.zeros((count, 4))
-            a, b = start - self._do, start - self._dc
-            lo = max(0, -min(a, b))  # sub-steps whose delayed commands lie before t = 0 stay closed
-            if lo < count:
-                np.multiply(self._up[a + lo: a + count], self._up[b + lo: b + count], out=out[lo:])
+            for length, mid in self._segments:
+                a = k0 - self._do - (1 if mid < self._fo else 0)
+                b = k0 - self._dc - (1 if mid < self._fc else 0)
+                out += length * (self._up[a:a + count] * self._up[b:b + count])
             return out
         first = max(0, int(np.floor(start * self.h / self.g)) - self._back)
         last = int(np.ceil((start + count) * self.h / self.g)) + 1
