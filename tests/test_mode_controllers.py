@@ -12,7 +12,7 @@ import pytest
 from pneumaopt.controllers.base import Measurement, controller_class
 from pneumaopt.controllers.dvmpc2 import DVMPC2, DVMPC2Settings
 from pneumaopt.controllers.predictor import (_VALVES, CompiledSearch, ReferenceSearch, SearchProblem,
-                                             build_pred_step, searcher)
+                                             build_pred_step, evaluate_plan, searcher)
 from pneumaopt.errors import ConfigError
 from pneumaopt.metrics import sps_from_modes
 from pneumaopt.models import get_model
@@ -43,28 +43,14 @@ def _random_problems(n, seed=2019, n_moves=S.n_moves, n_delta=S.n_delta):
     return out
 
 
-def _brute_force(pr: SearchProblem, horizon: ca.Function, p):
-    """Enumerate all 3^Nm sequences: simulate each whole horizon, evaluate (30) and (38) directly."""
-    np_ = pr.n_moves * pr.n_delta
-    nh = len(pr.hist)
-    j = np.arange(1, np_ + 1)
-    best = None
+def _brute_force(pr: SearchProblem, p):
+    """Enumerate all 3^Nm sequences, each evaluated on its whole predicted horizon by
+    :func:`evaluate_plan` (not the search's code): feasible first, then the cheapest."""
+    rows = []
     for seq in itertools.product((1, 2, 3), repeat=pr.n_moves):
-        plan = np.concatenate([pr.hist, np.repeat(seq, pr.n_delta)])
-        idx = nh + np.arange(np_)
-        U = _VALVES[plan[idx - pr.d_open]] * _VALVES[plan[idx - pr.d_close]]
-        X = np.array(horizon(pr.x0, U.T, p, pr.ts))
-        e = (pr.yref - X[0]) * 1e3
-        modes = np.concatenate([[pr.hist[-1]], seq])
-        sw = sum(0 if a == b else (4 if {a, b} == {1, 2} else 2) for a, b in zip(modes[:-1], modes[1:]))
-        cost = np.sum(e ** 2) + pr.lambda1 * np.sum(j * pr.ts * np.abs(e)) + pr.lambda2 * sw / (4 * np_ * pr.ts)
-        ee, eed = (pr.yref_end - X[0, -1]) * 1e3, (pr.vref_end - X[1, -1]) * 1e3
-        v_end = ee * ee + pr.d * eed * eed
-        feasible = v_end < pr.v_now or v_end < pr.v_threshold
-        key = (not feasible, cost)
-        if best is None or key < best[0]:
-            best = (key, seq, cost, feasible)
-    return best[1], best[2], best[3]
+        cost, feasible = evaluate_plan("qi2019", pr, np.repeat(seq, pr.n_delta), p)
+        rows.append(((not feasible, cost), seq, cost, feasible))
+    return min(rows)[1:]
 
 
 @pytest.fixture(scope="module")
@@ -81,15 +67,11 @@ def fast():
 
 
 def test_sorted_dfs_equals_brute_force_enumeration(problems, fast):
-    step = build_pred_step(get_model("qi2019"))
-    np_ = S.n_moves * S.n_delta
-    X, U, P, T = ca.MX.sym("x", 4), ca.MX.sym("U", 4, np_), ca.MX.sym("p", QI.to_vector().size), ca.MX.sym("ts")
-    horizon = ca.Function("h", [X, U, P, T], [step.mapaccum(np_)(X, U, ca.repmat(P, 1, np_), ca.repmat(T, 1, np_))])
     p = QI.to_vector()
     nodes, fallbacks = [], 0
     for pr in problems:
         res = fast.solve(pr, p)
-        seq, cost, feasible = _brute_force(pr, horizon, p)
+        seq, cost, feasible = _brute_force(pr, p)
         # same model, different summation order: equal to rounding
         assert res.cost == pytest.approx(cost, rel=1e-9)
         assert res.seq == seq
