@@ -28,7 +28,7 @@ import numpy as np
 from .compare import jsonable
 from .controllers.dvmpc2 import DVMPC2
 from .controllers.mimpc import MinlpSearch
-from .controllers.predictor import searcher
+from .controllers.predictor import searcher, zoh_samples
 from .errors import DataError
 from .params import load_plant
 from .scenarios import get_scenario
@@ -145,7 +145,7 @@ def gap_report(plant="qi2019", scenario="multistep", *, samples=8, time_limit=20
     """Run the report (see module doc); ``time_limit`` [s] caps each Bonmin/IPOPT solve."""
     params, problems = sample_problems(plant, scenario, settings, samples)
     p = params.to_vector()
-    hold = max(1, int(math.ceil(max(params.tau_open, params.tau_close) / 1e-3 - 1e-9)))
+    hold = zoh_samples(params, DVMPC2(params, settings).period)
     solvers = {"dvmpc2": searcher(params.MODEL),
                "mb_bonmin": MinlpSearch(params.MODEL, time_limit=time_limit),
                "fs_bonmin": MinlpSearch(params.MODEL, free_switching=True, hold=hold, time_limit=time_limit),

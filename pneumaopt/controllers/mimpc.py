@@ -274,9 +274,8 @@ class MIMPC(ModeMPC):
 
     def _make_search(self, params, native):
         s = self.settings
-        hold = max(1, int(np.ceil(max(params.tau_open, params.tau_close) / s.period - 1e-9)))
-        return MinlpSearch(params.MODEL, free_switching=bool(s.free_switching), relaxed=bool(s.relaxed), hold=hold,
-                           time_limit=s.time_limit)
+        return MinlpSearch(params.MODEL, free_switching=bool(s.free_switching), relaxed=bool(s.relaxed),
+                           hold=self.hold_samples, time_limit=s.time_limit)
 
     def step(self, m: Measurement) -> int:
         s = self.settings

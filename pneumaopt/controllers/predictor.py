@@ -293,6 +293,16 @@ def searcher(model_name: str, native: bool | None = None):
 
 
 # ---- the controllers built on the search ------------------------------------------------------------
+def delay_samples(tau: float, period: float) -> int:
+    """A valve delay [s] in whole samples of ``period`` (rounded up: the command must have acted)."""
+    return int(np.ceil(tau / period - 1e-9))
+
+
+def zoh_samples(params, period: float) -> int:
+    """The zero-order hold ``max(τ_open, τ_close)`` of seed 001 §3.2 in whole samples (at least 1)."""
+    return max(1, delay_samples(params.tau_open, period), delay_samples(params.tau_close, period))
+
+
 class ModeMPC(ControllerBase):
     """Shared part of DVMPC1 and DVMPC2: velocity estimate, history of applied modes, reference
     preview, the zero-order hold and the call of the search.  ``native``: force the compiled (True)
@@ -309,13 +319,12 @@ class ModeMPC(ControllerBase):
     def __init__(self, params, settings=None, *, native=None):
         super().__init__(params, settings)
         period = self.period
-        self._search = self._make_search(params, native)
         self._p = params.to_vector()
         self._ts = period
-        self.d_open = int(np.ceil(params.tau_open / period - 1e-9))
-        self.d_close = int(np.ceil(params.tau_close / period - 1e-9))
-        self.hold_samples = max(1, self.d_open, self.d_close)
-        self._n_hist = max(1, self.d_open, self.d_close)
+        self.d_open, self.d_close = delay_samples(params.tau_open, period), delay_samples(params.tau_close, period)
+        # the hold covers both delays, and so does the history of applied modes the search needs
+        self.hold_samples = self._n_hist = zoh_samples(params, period)
+        self._search = self._make_search(params, native)
         self._vel = BackwardDifference(period)
         self.last_result: SearchResult | None = None
         self.last_problem: SearchProblem | None = None
