@@ -108,8 +108,6 @@ def test_noisy_valve_fit_from_the_shipped_locked_log():
         assert 0 < res.stderr[k] < 0.1 * abs(res.x[k])
     # the exact-simulator replay reproduces the pressures within 1 % of their span
     assert res.validation[0]["nrmse"]["pa"] < 0.01 and res.validation[0]["nrmse"]["pb"] < 0.01
-    # the fitted file works wherever a plant is accepted
-    assert load_plant  # noqa: B018
 
 
 def test_fitted_toml_loads_as_a_plant(tmp_path):
