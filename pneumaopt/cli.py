@@ -77,7 +77,7 @@ def _simulate(args) -> int:
         raise DataError(f"--plot {args.plot!r}: unsupported figure format {Path(args.plot).suffix or '(no suffix)'!r}; "
                         f"expected one of {', '.join(FORMATS)}. Give the figure file one of these suffixes.")
     run = run_scenario(args.plant, args.controller, args.scenario, mass=args.mass, sensors=args.sensors,
-                       seed=args.seed)
+                       seed=args.seed, duration=args.duration)
     log = run.log() if (args.out or args.plot) else None
     written = {}
     if args.out and log is not None:
@@ -188,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "relay) or a config TOML ([controller] name = ... and a settings table)")
     s.add_argument("--scenario", default="multistep", metavar="NAME",
                    help="multistep (default), step30, randsteps, sine02 or sine1 (DESIGN §7)")
+    s.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="run only the first S seconds of the scenario (e.g. the slow mimpc reference)")
     s.add_argument("--mass", type=float, default=None, metavar="KG", help="moving mass of the simulated plant [kg] "
                                                             "(default: the plant's)")
     s.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",

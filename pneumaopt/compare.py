@@ -392,7 +392,8 @@ def _plant_name(plant) -> str:
 
 
 def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *, mass: float | None = None,
-                 sensors: str = "ideal", seed: int = 0, native: bool | None = None) -> RunResult:
+                 sensors: str = "ideal", seed: int = 0, native: bool | None = None,
+                 duration: float | None = None) -> RunResult:
     """Run ``controller`` on ``plant`` through ``scenario`` closed loop.
 
     plant      : preset name, plant TOML path or parameter set — the nominal plant, which the
@@ -403,6 +404,8 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
                  plant's own); the controller keeps the nominal plant's
     sensors    : ``"ideal"`` or ``"bench"``; ``seed`` seeds the bench's noise
     native     : passed to the :class:`~pneumaopt.simulation.Simulator`
+    duration   : run only the first ``duration`` seconds of the scenario (e.g. a short run of the
+                 slow MI-MPC reference); default the scenario's whole duration
 
     Raises :class:`ConfigError` for a scenario outside the stroke or a controller that cannot be
     loaded or built for the plant.  A diverged run is returned with ``success`` False.
@@ -413,6 +416,12 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
         raise DataError(f"scenario must be a scenario name or a Scenario, got {type(scenario).__name__}.")
     if mass is not None:
         sc = sc.with_mass(mass)
+    length = sc.duration
+    if duration is not None:
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration <= sc.duration:
+            raise ConfigError(f"duration must be a number of seconds in (0, {sc.duration:g}] (the scenario "
+                              f"'{sc.name}' lasts {sc.duration:g} s), got {duration!r}.")
+        length = float(duration)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ConfigError(f"seed must be an integer, got {seed!r}.")
     sens = sensor_model(sensors, int(seed))
@@ -422,7 +431,7 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
     simulated = sc.plant(params)                # the plant with the mass override
     sim = Simulator(simulated, sensors=sens, native=native)
     t0 = time.perf_counter()
-    res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), sc.duration,
+    res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), length,
                               y0=sc.initial_position(simulated))
     wall = time.perf_counter() - t0
     model_mass = float(getattr(getattr(ctrl, "params", None), "mass", params.mass))

@@ -256,3 +256,16 @@ def test_compare_cli_json_on_lin2021(capsys, tmp_path):
     assert {t["controller"] for t in table["timing"]} == {"smc-ds", "pid-ds", "pid-pwm"}
     assert (tmp_path / "table3_lin2021.csv").is_file() and (tmp_path / "table3_lin2021.png").is_file()
     assert len(list((tmp_path / "logs" / "table3_lin2021").glob("*.csv"))) == len(table["rows"])
+
+
+def test_simulate_duration_runs_the_first_seconds_only(capsys):
+    assert cli.main(["simulate", "--plant", "qi2019", "--controller", "smc3", "--duration", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["timing"]["steps"] == 500 and out["timing"]["simulated_s"] == pytest.approx(0.5)
+    full = run_scenario("qi2019", "smc3", "multistep")
+    short = run_scenario("qi2019", "smc3", "multistep", duration=0.5)
+    assert np.array_equal(short.result.x, full.result.x[:500])  # the same run, cut
+    for bad in ("0", "9", "-1"):
+        assert cli.main(["simulate", "--plant", "qi2019", "--controller", "smc3", "--duration", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "duration must be" in err[0]
