@@ -10,9 +10,18 @@ about the run and never guesses silently:
 * **Locked piston.**  ``# locked: true`` (as ``pneumaopt replay --locked`` writes) marks a valve test
   with the piston held; the piston states are then frozen in the fit.
 * **Rest.**  The smooth friction law inside the optimiser cannot hold a piston at rest, so samples
-  where the measured position stays within :data:`REST_TOL_QUANTA` encoder steps for
-  ±:data:`REST_HALF_WINDOW` samples are fitted with the piston held (as the exact simulator's
-  static band holds it); the breakaway then happens when the data show it.
+  where the data show the piston at rest are fitted with the piston held (as the exact simulator's
+  static band holds it); the breakaway then happens when the data show it.  A rest is seeded where
+  the reading stays within :data:`REST_TOL_QUANTA` encoder steps for ±:data:`REST_HALF_WINDOW`
+  samples (5 samples: shorter sticks, a few ms in closed loop, must be seen too), then extended to
+  every neighbouring sample whose reading lies inside the seed's range (:func:`rest_mask`): it
+  starts at the first sample that reads the resting value and ends at the last one, within about
+  one encoder step of the true stop and breakaway.
+* **Direction of motion.**  Where the measured position shows the piston moving one way (the
+  Savitzky–Golay velocity beyond ±:data:`DIRECTION_SPEED`, and the slow stretches next to a rest or
+  between two stretches of one sign) the fit uses that branch of the friction law; around a
+  reversal without a rest it blends the branches (:func:`direction_mask`,
+  :mod:`identification.shooting`).
 * **End stops.**  Samples within ``end_margin`` of either end stop are excluded (the hard,
   inelastic stops are not differentiable); the log is cut into *windows* of usable samples, each
   with its own initial state.
@@ -29,9 +38,11 @@ from pneumaopt.errors import DataError
 from pneumaopt.logs import Log
 
 #: half-width [samples] of the window in which a resting piston's reading must not change
-REST_HALF_WINDOW = 5
+REST_HALF_WINDOW = 2
 #: encoder steps the reading may move inside the window and still count as at rest
 REST_TOL_QUANTA = 1.0
+#: speed [m/s] beyond which the measured velocity shows the direction of motion (3 blend widths)
+DIRECTION_SPEED = 0.015
 #: cut-off of the seed 001 bench's pressure low-pass [Hz] (``# sensors: bench``)
 BENCH_CUTOFF_HZ = 95.0
 
@@ -47,6 +58,7 @@ class Experiment:
     cutoff_hz   : pressure low-pass cut-off [Hz] (0: none)
     locked      : the piston is held for the whole run
     rest        : (N,) bool — samples fitted with the piston held
+    direction   : (N,) int — +1 / −1 the direction of motion the data show, 0 around a reversal
     usable      : (N,) bool — samples inside the stroke margin (fitted)
     quantum     : encoder step [m] estimated from the data (0 when it cannot be seen)
     log         : the source log
@@ -61,6 +73,7 @@ class Experiment:
     cutoff_hz: float
     locked: bool
     rest: np.ndarray
+    direction: np.ndarray
     usable: np.ndarray
     quantum: float
     log: Log
@@ -116,6 +129,63 @@ def _quantum(y: np.ndarray) -> float:
     return q if np.all(np.abs(ratios - np.rint(ratios)) < 1e-3) else 0.0
 
 
+def rest_mask(y: np.ndarray, tol: float, half_window: int = REST_HALF_WINDOW) -> np.ndarray:
+    """Samples at which the piston is at rest: seeds where the reading spans at most ``tol`` over
+    ``±half_window`` samples, each run of seeds extended both ways over the samples whose reading
+    stays inside the run's range."""
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    w = half_window
+    pad = np.pad(y, w, mode="edge")
+    win = sliding_window_view(pad, 2 * w + 1)
+    rest = (win.max(axis=1) - win.min(axis=1)) <= tol
+    d = np.diff(np.concatenate(([0], rest.astype(np.int8), [0])))
+    eps = 1e-12
+    for a, b in zip(np.flatnonzero(d > 0), np.flatnonzero(d < 0)):
+        lo, hi = y[a:b].min() - eps, y[a:b].max() + eps
+        while a > 0 and lo <= y[a - 1] <= hi:
+            a -= 1
+        while b < n and lo <= y[b] <= hi:
+            b += 1
+        rest[a:b] = True
+    return rest
+
+
+def direction_mask(y: np.ndarray, rest: np.ndarray, Ts: float, speed: float = DIRECTION_SPEED) -> np.ndarray:
+    """Per sample the direction of motion the data show: +1, −1, or 0 around a reversal.
+
+    Moving samples have the sign of the Savitzky–Golay velocity where it exceeds ``speed``; a slow
+    stretch between them takes the sign of its neighbours when they agree or when one side is a
+    rest or the end of the log (the piston speeding up from, or slowing into, a rest), and 0 when
+    they disagree (a reversal without a rest: the fit blends the branches there).  Rest samples
+    take the direction of the motion that leaves the rest."""
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    v = savgol_filter(y, 21, 3, deriv=1, delta=Ts) if n >= 23 else np.gradient(y, Ts)
+    lab = np.where(v > speed, 1, np.where(v < -speed, -1, 0)).astype(np.int8)
+    lab[rest] = 2  # a rest
+    out = lab.copy()
+    d = np.diff(np.concatenate(([0], (lab == 0).astype(np.int8), [0])))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        left = int(lab[a - 1]) if a > 0 else 2
+        right = int(lab[b]) if b < n else 2
+        sides = {s for s in (left, right) if s != 2}
+        if len(sides) == 1:
+            out[a:b] = sides.pop()
+        elif sides:
+            out[a:b] = 0  # a reversal without a rest
+        else:  # a slow creep between rests (or the ends of the log): the way it went
+            out[a:b] = 1 if y[min(b, n - 1)] >= y[max(a - 1, 0)] else -1
+    # a rest takes the direction of the motion that leaves it (it matters from the breakaway on),
+    # the last one of the log that of the motion into it
+    d = np.diff(np.concatenate(([0], (lab == 2).astype(np.int8), [0])))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        nxt = int(out[b]) if b < n else 0
+        prev = int(out[a - 1]) if a > 0 else 0
+        out[a:b] = nxt if nxt != 0 else (prev if prev != 0 else 1)
+    return out.astype(np.int8)
+
+
 def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, rest_detection: bool = True,
                         name: str | None = None) -> Experiment:
     """Prepare ``log`` for fitting (see the module doc for the rules)."""
@@ -130,6 +200,7 @@ def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, re
     n = y.size
     if locked:
         rest = np.ones(n, dtype=bool)
+        direction = np.zeros(n, dtype=np.int8)
         usable = np.ones(n, dtype=bool)
         if np.ptp(y) > max(4 * q, 1e-6):
             raise DataError(f"{where}: the log says 'locked: true' but the position moves by "
@@ -138,13 +209,12 @@ def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, re
         tol = REST_TOL_QUANTA * q + 1e-12
         rest = np.zeros(n, dtype=bool)
         if rest_detection:
-            w = REST_HALF_WINDOW
-            pad = np.pad(y, w, mode="edge")
-            win = sliding_window_view(pad, 2 * w + 1)
-            rest = (win.max(axis=1) - win.min(axis=1)) <= tol
+            rest = rest_mask(y, tol)
+        direction = direction_mask(y, rest, log.period)
         usable = (y > end_margin) & (y < stroke - end_margin)
     return Experiment(name=str(where), Ts=log.period, valves=np.asarray(log.valves, dtype=np.int8), y=y,
                       pa=None if log.pa is None else np.asarray(log.pa, dtype=float),
                       pb=None if log.pb is None else np.asarray(log.pb, dtype=float),
-                      cutoff_hz=_cutoff(meta, str(where)), locked=locked, rest=rest, usable=usable, quantum=q,
+                      cutoff_hz=_cutoff(meta, str(where)), locked=locked, rest=rest, direction=direction,
+                      usable=usable, quantum=q,
                       log=log)

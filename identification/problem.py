@@ -26,7 +26,7 @@ import numpy as np
 from pneumaopt.native import compile_functions
 
 from .experiments import Experiment
-from .shooting import SENS_KEYS, StepKey, kernel_functions, pulse_data
+from .shooting import SENS_KEYS, StepKey, kernel_functions, motion_data, pulse_data
 
 #: state scales of the decision variables [m, m/s, Pa × 4]
 Z_SCALE = np.array([0.1, 0.1, 1e5, 1e5, 1e5, 1e5])
@@ -148,7 +148,7 @@ class MultipleShooting:
         # -- measurements and weights per interval sample (n_int, N, 3) and per end node (n_end, 3)
         self.meas = np.zeros((self.n_int, N, 3))
         self.wt = np.zeros((self.n_int, N, 3))
-        self.lock = np.zeros((self.n_int, N))
+        self.motion = np.zeros((self.n_int, 2, N))
         self.Dint = np.zeros((self.n_int, self.D[0].shape[0], N))
         self.wc = np.zeros(self.n_int)
         self.filt = np.zeros(self.n_int, dtype=bool)
@@ -162,7 +162,7 @@ class MultipleShooting:
                 self.wt[q, :, 1:] = 1.0 / options.sigma_p
             if e.locked:
                 self.wt[q, :, 0] = 0.0
-            self.lock[q] = e.rest[sl]
+            self.motion[q] = motion_data(np.full(N, e.locked), e.direction[sl])
             self.Dint[q] = self.D[self.ie[q]][:, sl]
             self.wc[q] = e.wc
             self.filt[q] = e.cutoff_hz > 0
@@ -271,10 +271,10 @@ class MultipleShooting:
             fv, fs = self.kern.sets[t]
             for q in chunks[t]:
                 if sens:
-                    Z, S = fs(Zn[self.ia[q]], p, self.Dint[q], self.lock[q][None, :], self.wc[q])
+                    Z, S = fs(Zn[self.ia[q]], p, self.Dint[q], self.motion[q], self.wc[q])
                     Zout[q], Sout[q] = Z, S
                 else:
-                    Zout[q] = fv(Zn[self.ia[q]], p, self.Dint[q], self.lock[q][None, :], self.wc[q])[0]
+                    Zout[q] = fv(Zn[self.ia[q]], p, self.Dint[q], self.motion[q], self.wc[q])[0]
 
         list(self.pool.map(work, range(len(chunks))))
         return p, Zn, Zout, Sout
@@ -465,10 +465,12 @@ class MultipleShooting:
 
 
 def simulate_fit_model(params, valves, x0, *, Ts: float = 1e-3, cutoff_hz: float = 0.0, locked: bool = False,
-                       options: FitOptions | None = None) -> np.ndarray:
+                       direction: np.ndarray | None = None, options: FitOptions | None = None) -> np.ndarray:
     """The fit's own forward model over a whole command sequence (no rest holding, no end stops):
-    the states ``z = [y, v, pa, pb, pa_f, pb_f]`` at every sample, shape (N, 6).  Noise-free logs
-    made with it are what the fit can reproduce exactly (the recovery tests use them)."""
+    the states ``z = [y, v, pa, pb, pa_f, pb_f]`` at every sample, shape (N, 6).  ``direction``
+    (N,) is the friction direction per sample (:func:`~identification.shooting.smooth_rhs`; default
+    0, the centred blend).  Noise-free logs made with it are what the fit can reproduce exactly when
+    it is given the same directions (the recovery tests do)."""
     from .shooting import surface_order
     options = options or FitOptions()
     valves = np.asarray(valves, dtype=np.int8)
@@ -482,14 +484,17 @@ def simulate_fit_model(params, valves, x0, *, Ts: float = 1e-3, cutoff_hz: float
     p = params.to_vector()
     Z = np.zeros((n_all, 6))
     z = np.array([x0[0], x0[1], x0[2], x0[3], x0[2], x0[3]], dtype=float)
-    lock = np.full((1, N), 1.0 if locked else 0.0)
+    d_all = np.zeros(n_all) if direction is None else np.asarray(direction, dtype=float)
     k = 0
     while k < n_all:
         m = min(N, n_all - k)
+        motion = np.zeros((2, N))
+        motion[0] = 1.0 if locked else 0.0
+        motion[1, :m] = d_all[k:k + m]
         Dq = np.full((D.shape[0], N), 1e7)
         Dq[0::1 + 4 * K] = 0.0
         Dq[:, :m] = D[:, k:k + m]
-        out = fv(z, p, Dq, lock, 2 * np.pi * cutoff_hz)[0]
+        out = fv(z, p, Dq, motion, 2 * np.pi * cutoff_hz)[0]
         Z[k] = z
         Z[k + 1:k + m] = out[:, : m - 1].T
         z = out[:, m - 1]

@@ -43,7 +43,8 @@ def test_smooth_rhs_equals_the_model_away_from_jumps_and_rest():
     pr = load_plant("qi2019")
     m = get_model("qi2019")
     z, u = ca.SX.sym("z", 6), ca.SX.sym("u", 4)
-    f = ca.Function("f", [z, u, m.p], [smooth_rhs(m, z, u, m.p, 5e-3, 0.0, 0.0, surface_order(pr))])
+    d = ca.SX.sym("d")
+    f = ca.Function("f", [z, u, m.p, d], [smooth_rhs(m, z, u, m.p, 5e-3, [0.0, d], 0.0, surface_order(pr))])
     jumps = np.array([0.53 * 6e5, 6e5 / 0.53, 1e5 / 0.53, 0.53e5])
     rng = np.random.default_rng(0)
     checked = 0
@@ -54,31 +55,43 @@ def test_smooth_rhs_equals_the_model_away_from_jumps_and_rest():
             continue
         x = np.array([0.3, v, pa, pb])
         uu = rng.uniform(0, 1, 4)
-        a = np.array(f(np.r_[x, pa, pb], uu, pr.to_vector())).ravel()[:4]
         b = np.array(m.xdot(x, uu, pr.to_vector())).ravel()
-        assert np.all(np.abs(a - b) <= 1e-6 * (np.abs(b) + 1.0))
+        for direction in (-1.0, 0.0, 1.0):  # the branch shift only matters within ~0.04 m/s of rest
+            a = np.array(f(np.r_[x, pa, pb], uu, pr.to_vector(), direction)).ravel()[:4]
+            assert np.all(np.abs(a - b) <= 1e-6 * (np.abs(b) + 1.0))
         checked += 1
 
 
 # ---- recovery of a known truth from noise-free logs of the fit's own model -----------------------------
-def _own_model_log(params, modes, *, y0, locked, cutoff=95.0):
+def _own_model_experiment(params, modes, *, y0, locked, cutoff=95.0):
     """A noise-free log made with the fit's forward model (smooth friction and flow blends), so the
-    truth is an exact zero-residual point of the fit."""
+    truth is an exact zero-residual point of the fit: prepared with no rest holding and with the
+    friction directions it was made with (those the data show, found from a first run)."""
+    import dataclasses
+    from identification.experiments import direction_mask, experiment_from_log
     valves = modes_to_valves(modes)
-    Z = simulate_fit_model(params, valves, [y0, 0.0, params.p_atm, params.p_atm], cutoff_hz=cutoff, locked=locked)
+    x0 = [y0, 0.0, params.p_atm, params.p_atm]
+    direction = np.zeros(len(modes), dtype=np.int8)
+    if not locked:
+        first = simulate_fit_model(params, valves, x0, cutoff_hz=cutoff)
+        direction = direction_mask(first[:, 0], np.zeros(len(modes), dtype=bool), 1e-3)
+    Z = simulate_fit_model(params, valves, x0, cutoff_hz=cutoff, locked=locked, direction=direction)
     meta = {"pressure_cutoff_hz": repr(cutoff), "locked": "true" if locked else "false"}
-    return Log.from_columns({"t": np.arange(len(modes)) * 1e-3, "mode": modes, "y": Z[:, 0], "pa": Z[:, 4],
-                             "pb": Z[:, 5]}, meta=meta, path="own_model_" + ("locked" if locked else "free"))
+    log = Log.from_columns({"t": np.arange(len(modes)) * 1e-3, "mode": modes, "y": Z[:, 0], "pa": Z[:, 4],
+                            "pb": Z[:, 5]}, meta=meta, path="own_model_" + ("locked" if locked else "free"))
+    e = experiment_from_log(log, stroke=params.stroke, rest_detection=False)
+    return dataclasses.replace(e, direction=direction)
 
 
 def test_noise_free_recovery_of_valve_and_friction():
     # Noise-free logs from the fit's own forward model: the truth is an exact zero of the residual,
     # so IPOPT must return it to well within 1e-4 relative (the issue's bound) from starts 10-20 %
-    # off.  Logs from the exact simulator would not do: its stick-slip and exact flow jumps differ
-    # from the smooth approximations inside the optimiser by more than 1e-4.
+    # off.  (Logs from the exact simulator differ from the fit model by its smooth approximations;
+    # how little is checked in test_fit_model_follows_the_exact_simulator.)
     T = truth()
-    locked = _own_model_log(T, valve_test_modes(2.0, 5), y0=0.3, locked=True)
-    free = _own_model_log(T, openloop_modes(T, 3.0, 6), y0=0.3, locked=False)
+    locked = _own_model_experiment(T, valve_test_modes(2.0, 5), y0=0.3, locked=True)
+    free = _own_model_experiment(T, openloop_modes(T, 3.0, 6), y0=0.3, locked=False)
+    assert set(np.unique(free.direction)) == {-1, 0, 1}  # both branches and the blend are exercised
     start = {k: getattr(T, k) * f for k, f in zip(T.keys(), np.resize([1.15, 0.88, 1.1, 0.9], len(T.keys())))}
     start["tau_open"], start["tau_close"] = 4.0e-3, 1.0e-3  # the delay grid's kind of start
     opts = FitOptions(rest_detection=False, tol=1e-12, max_iter=100, sigma_y=1e-5, sigma_p=100.0)
@@ -86,6 +99,60 @@ def test_noise_free_recovery_of_valve_and_friction():
     assert res.success, res.message
     for k in res.free:
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
+
+
+# ---- the fit model against the exact simulator -------------------------------------------------------
+def test_fit_model_follows_the_exact_simulator():
+    # Noise-free open-loop and closed-loop logs of the exact simulator, with the true parameters and
+    # every shooting node on the simulator's true state: over each 20 ms interval the fit model must
+    # land within 30 um / 10 mm/s / 0.6 kPa of the simulator, and within 6 um / 0.7 mm/s / 0.1 kPa
+    # RMS (measured: 1.0 and 4.1 um, 0.17 and 0.57 mm/s, 12 and 82 Pa).  A blend of the friction
+    # branches centred at v = 0 misses by 22 and 42 um RMS, the arithmetic flow blend by 120 Pa, the
+    # centred +-5-sample rest detection by up to 100 mm/s at short sticks.
+    from identification.experiments import experiment_from_log
+    from identification.make_data import step_reference
+    from identification.problem import MultipleShooting
+    from pneumaopt.controllers.base import controller_class
+    from pneumaopt.sensors import SensorModel
+    from pneumaopt.simulation import Simulator
+    T = truth()
+    sensors = SensorModel(pressure_cutoff=95.0)
+    runs = [Simulator(T, sensors=sensors).run(openloop_modes(T, 4.0, 12), y0=0.3),
+            Simulator(T, sensors=sensors).run_closed_loop(controller_class("smc3")(T), step_reference(4.0, 13),
+                                                          4.0, y0=0.3)]
+    free = ("fs_pos", "fc_neg")
+    for r in runs:
+        log = Log.from_columns(r.log_columns(include_true_velocity=False), meta={"pressure_cutoff_hz": "95"})
+        e = experiment_from_log(log, stroke=T.stroke)
+        ms = MultipleShooting(T, free, {k: (0.5 * getattr(T, k), 2 * getattr(T, k)) for k in free}, [e], FitOptions())
+        Z = np.column_stack([r.x, r.pa, r.pb])[ms.node_sample]
+        _, _, g = ms.residuals(ms.pack(np.array([getattr(T, k) for k in free]), Z))
+        g = g * np.array([0.1, 0.1, 1e5, 1e5, 1e5, 1e5])  # SI
+        assert np.abs(g[:, 0]).max() < 30e-6 and np.sqrt(np.mean(g[:, 0] ** 2)) < 6e-6
+        assert np.abs(g[:, 1]).max() < 10e-3 and np.sqrt(np.mean(g[:, 1] ** 2)) < 0.7e-3
+        assert np.abs(g[:, 2:4]).max() < 600 and np.sqrt(np.mean(g[:, 2:4] ** 2)) < 100
+
+
+def test_rest_and_direction_from_the_position():
+    from identification.experiments import direction_mask, rest_mask
+    q = 1e-5
+    # approach, a 6-sample stick, motion on the same way, a reversal without a stop, a long rest
+    v = np.r_[np.linspace(0.2, 0.0, 40), np.zeros(6), np.linspace(0.0, 0.3, 40), np.linspace(0.3, -0.3, 80),
+              np.linspace(-0.3, 0.0, 40), np.zeros(60), np.linspace(0.0, -0.2, 40)]
+    y = 0.3 + np.cumsum(v) * 1e-3
+    y = np.round(y / q) * q
+    rest = rest_mask(y, q + 1e-12)
+    stick = slice(40, 46)
+    # the stick and the long rest are held, give or take the last/first encoder step around them
+    assert rest[stick].all() and not rest[30:37].any() and not rest[48:205].any()
+    assert rest[206:266].all() and not rest[268:].any()
+    d = direction_mask(y, rest, 1e-3)
+    assert (d[:40] == 1).all() and (d[46:120] == 1).all()  # slowing into the stick, leaving it the same way
+    assert (d[stick] == 1).all()  # a rest takes the direction that leaves it
+    # the reversal (v = 0 between samples 125 and 126): |v| < 15 mm/s for ~4 samples, blended there
+    blend = np.flatnonzero(d == 0)
+    assert 1 <= blend.size <= 5 and np.abs(blend - 125.5).max() < 4
+    assert (d[blend.max() + 1:] == -1).all()  # slowing into the rest, the rest, leaving it
 
 
 # ---- noisy logs from the exact simulator -------------------------------------------------------------
