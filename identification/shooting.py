@@ -74,8 +74,9 @@ class _FixedFlows:
         return self._model.volumes(y, P)
 
 
-#: time constant [s] that stops a motion against the data's direction of motion (see smooth_rhs)
-WRONG_WAY_TAU = 1e-3
+#: time constant [s] of the last approach to a stop, and of the return of a motion against the
+#: data's direction of motion (see smooth_rhs)
+STOP_TAU = 3e-4
 
 
 def motion_data(rest: np.ndarray, direction: np.ndarray) -> np.ndarray:
@@ -112,7 +113,7 @@ def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
     w = 0.5 * (1.0 + ca.tanh(v / v_eps))
     acc_blend = (fnet - (w * f_pos + (1.0 - w) * f_neg)) / P["mass"]
     acc_d = (fnet - ca.if_else(d > 0, f_pos, f_neg)) / P["mass"]
-    acc_one = ca.if_else(d * v > 0, acc_d, d * ca.fmax(0.0, d * acc_d) - v / WRONG_WAY_TAU)
+    acc_one = d * ca.fmax(d * acc_d, -d * v / STOP_TAU)
     acc = ca.if_else(d == 0, acc_blend, acc_one)
     dpa, dpb = PlantModel.pressure_rates(model, x, u, P)
     surfaces = model.flow_discontinuities(P)
