@@ -227,6 +227,26 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         bounds["tau_close"] = (bounds["tau_close"][0], min(bounds["tau_close"][1], mid))
     start_params = base.replace(**est)
     timings["starts_s"] = time.perf_counter() - t0
+    # -- stage 1 (valve and volume keys together with motion keys): the pressure keys alone,
+    # the motion keys held at their starts, on the locked logs (else on every log)
+    stage1 = [k for k in free_keys if k in PRESSURE_KEYS]
+    stages = []
+    est0 = dict(est)
+    if stage1 and len(stage1) < len(free_keys):
+        t0 = time.perf_counter()
+        exps1 = [e for e in exps if e.locked] or exps
+        try:
+            prob1 = MultipleShooting(start_params, stage1, {k: bounds[k] for k in stage1}, exps1, options)
+        except ValueError:
+            prob1 = None
+        if prob1 is not None:
+            th1, _, st1, _ = prob1.solve(np.array([est[k] for k in stage1]), prob1.initial_nodes())
+            if np.all(np.isfinite(th1)):
+                est.update({k: float(np.clip(v, *bounds[k])) for k, v in zip(stage1, th1)})
+                start_params = base.replace(**est)
+            stages.append({"free": stage1, "logs": [e.name for e in exps1], "x": {k: est[k] for k in stage1},
+                           "status": str(st1.get("return_status", "unknown")), "iterations": int(st1.get("iter_count", -1))})
+        timings["stage1_s"] = time.perf_counter() - t0
     # -- output error by multiple shooting
     t0 = time.perf_counter()
     try:
@@ -280,14 +300,15 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
             "cost": cost, "logs": [_file_id(e) for e in exps],
             "fit_options": {k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
                             for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
-            "start": {k: float(est[k]) for k in free_keys},
+            "start": {k: float(est0[k]) for k in free_keys},
+            "stages": stages,
             "nrmse": {row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
                                     if x is not None and np.isfinite(x)} for row in val}}
     if info.get("delay_grid_samples") is not None:
         prov["delay_grid_samples"] = info["delay_grid_samples"]
     return IdentificationResult(success=success, status=status, message=msg, params=fitted, free=free_keys,
                                 x={k: float(v) for k, v in zip(free_keys, theta)},
-                                start={k: float(est[k]) for k in free_keys}, stderr=stderr, corr=corr,
+                                start={k: float(est0[k]) for k in free_keys}, stderr=stderr, corr=corr,
                                 unidentified=unident, warnings=warns, validation=val, cost=cost, nit=nit,
                                 wall_s=wall, timings=timings, options=options, replays=runs, experiments=exps,
                                 provenance=prov)
