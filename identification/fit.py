@@ -16,8 +16,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from pneumaopt.errors import DataError, SolverError
 from pneumaopt.logs import Log, read_log
@@ -29,6 +27,8 @@ from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_
 from .problem import FitOptions, MultipleShooting
 from .starts import friction_starts, valve_starts
 
+#: block length [s] of the sandwich covariance (see _covariance)
+COV_BLOCK_S = 0.5
 #: relative standard error above which a parameter counts as not identified
 MAX_REL_SE = 0.5
 #: correlation magnitude above which a pair counts as not separately identified
@@ -47,7 +47,8 @@ class IdentificationResult:
     free         : the fitted keys
     x            : key -> fitted value [SI]
     start        : key -> starting value [SI]
-    stderr       : key -> standard error [SI]
+    stderr       : key -> standard error [SI] (block sandwich: robust to correlated residuals)
+    stderr_white : key -> the purely statistical standard error (independent residuals assumed)
     corr         : (nf, nf) correlation matrix in ``free`` order
     unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
     warnings     : sentences about the above
@@ -73,6 +74,7 @@ class IdentificationResult:
     wall_s: float
     timings: dict
     options: FitOptions
+    stderr_white: dict = dataclasses.field(default_factory=dict)
     replays: list = dataclasses.field(default_factory=list, repr=False)
     experiments: list = dataclasses.field(default_factory=list, repr=False)
     provenance: dict = dataclasses.field(default_factory=dict)
@@ -85,7 +87,7 @@ class IdentificationResult:
         """A JSON-ready summary."""
         return {"success": bool(self.success), "status": self.status, "message": self.message,
                 "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
-                "stderr": self.stderr,
+                "stderr": self.stderr, "stderr_white": self.stderr_white,
                 "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
                 "unidentified": self.unidentified, "warnings": self.warnings, "validation": self.validation,
@@ -267,9 +269,10 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     fitted = base.replace(**{k: float(v) for k, v in zip(free_keys, theta)})
     # -- uncertainty
     t0 = time.perf_counter()
-    se, corr = _covariance(prob, w)
+    se, corr, se_white = _covariance(prob, w)
     timings["covariance_s"] = time.perf_counter() - t0
     stderr = {k: float(s) for k, s in zip(free_keys, se)}
+    stderr_white = {k: float(s) for k, s in zip(free_keys, se_white)}
     unident, warns = [], []
     for i, k in enumerate(free_keys):
         rel = se[i] / abs(theta[i]) if theta[i] != 0 else np.inf
@@ -311,41 +314,129 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 start={k: float(est0[k]) for k in free_keys}, stderr=stderr, corr=corr,
                                 unidentified=unident, warnings=warns, validation=val, cost=cost, nit=nit,
                                 wall_s=wall, timings=timings, options=options, replays=runs, experiments=exps,
-                                provenance=prov)
+                                provenance=prov, stderr_white=stderr_white)
 
 
-def _covariance(prob: MultipleShooting, w: np.ndarray):
-    """Standard errors [SI] and correlations of the free parameters at ``w``.
+def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:
+    """The shooting intervals of each window (consecutive intervals share a node)."""
+    out, cur = [], [0]
+    for q in range(1, prob.n_int):
+        if prob.ia[q] == prob.ib[q - 1]:
+            cur.append(q)
+        else:
+            out.append(np.array(cur))
+            cur = [q]
+    out.append(np.array(cur))
+    return out
 
-    The covariance of the scaled variables is ``s²·[K⁻¹]_θθ`` with the KKT matrix
-    ``K = [[JᵀWJ, Gᵀ], [G, 0]]`` (``J`` residual Jacobian, ``W`` the loss weights, ``G`` the
-    continuity Jacobian): the Gauss–Newton covariance of the parameters with the node states
-    eliminated by the constraints.  ``s²`` is the weighted residual sum of squares over its degrees
-    of freedom (residuals minus free parameters minus window initial states)."""
+
+def _pinv_sym(A: np.ndarray, rcond: float = 1e-10) -> np.ndarray:
+    """Pseudo-inverse of a symmetric positive semi-definite matrix (directions the data do not
+    inform, such as the position of a locked piston, are left out)."""
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    keep = lam > rcond * max(lam.max(), 0.0)
+    return (V[:, keep] / lam[keep]) @ V[:, keep].T
+
+
+def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOCK_S):
+    """Standard errors [SI] and correlations of the free parameters at ``w``; also the purely
+    statistical ("white-noise") standard errors.
+
+    The node states are eliminated window by window: the continuity Jacobians chain each
+    interval's sensitivities into the derivative of every residual with respect to the window's
+    initial state ``z0`` and the parameters ``θ`` (condensing, as single shooting would see them),
+    and the window's ``z0`` is then eliminated by its Schur complement.  This gives the
+    Gauss–Newton matrix ``S`` of ``θ`` alone.
+
+    * White-noise errors: ``s²·S⁻¹``, with ``s²`` the weighted residual sum of squares over its
+      degrees of freedom.  They hold when the residuals are independent: they are not (the
+      pressure sensor's low-pass correlates neighbouring samples, and what the model leaves out
+      persists for many samples), and they come out 10–20× too small.
+    * Reported errors: the sandwich ``S⁻¹ B S⁻¹`` with ``B = Σ_b g_b g_bᵀ`` summed over blocks of
+      ``block_s`` seconds, ``g_b`` a block's score (its residuals' gradient with respect to ``θ``,
+      the window's initial state eliminated), and the loss's own curvature ``ρ''`` in ``S``
+      (the cluster-robust covariance of an M-estimator).  Correlation inside a block is kept,
+      between blocks ignored; blocks of 0.5 s span the slowest residual correlation of the shipped
+      logs (a pressure offset left after a valve event) several times.
+    """
     d = prob.derivatives(w)
-    nf, nw, ng = prob.nf, prob.nw, 6 * prob.n_int
-    sp_h, sp_g = prob._h[0], prob._jg[0]
-    H = sp.csc_matrix((d["h"], np.array(sp_h.row()), np.array(sp_h.colind())), shape=(nw, nw))
-    H = H + sp.triu(H, 1).T
-    G = sp.csc_matrix((d["jg"], np.array(sp_g.row()), np.array(sp_g.colind())), shape=(ng, nw))
-    K = sp.bmat([[H, G.T], [G, None]], format="csc")
-    r2 = float(np.sum(d["W"] * d["r"] ** 2) + np.sum(d["re"] ** 2))
-    dof = max(prob.n_res - (nw - ng), 1)
+    nf, N = prob.nf, prob.options.interval
+    Jy, r, W, re, We = d["Jy"], d["r"], d["W"], d["re"], d["We"]
+    Ge, Gt = d["Ge"], d["Gt"]
+    curv = W ** 3  # rho'' of the soft-L1 loss (1/s^3; rho'/r = 1/s)
+    curv_e = We ** 3
+    from .problem import Z_SCALE
+    end_of = {int(nd): i for i, nd in enumerate(prob.ends)}
+    per_block = max(1, int(round(block_s / (N * prob.Ts))))
+    S_white = np.zeros((nf, nf))
+    S_rob = np.zeros((nf, nf))
+    scores = []
+    r2 = 0.0
+    n_win = 0
+    for qs in _windows_of(prob):
+        n_win += 1
+        T = np.zeros((6, 6 + nf))
+        T[:, :6] = np.eye(6)
+        A_w = np.zeros((6 + nf, 6 + nf))
+        C_w = np.zeros((6 + nf, 6 + nf))
+        g_blocks = []
+        g_cur = np.zeros(6 + nf)
+        for j, q in enumerate(qs):
+            Jq = Jy[q].reshape(N * 3, 6 + nf)
+            Jr = Jq[:, :6] @ T
+            Jr[:, 6:] += Jq[:, 6:]
+            wq, cq, rq = W[q].ravel(), curv[q].ravel(), r[q].ravel()
+            A_w += Jr.T @ (wq[:, None] * Jr)
+            C_w += Jr.T @ (cq[:, None] * Jr)
+            g_cur += Jr.T @ (wq * rq)
+            r2 += float(np.sum(wq * rq * rq))
+            T = np.concatenate([-Ge[q] @ T[:, :6], -Ge[q] @ T[:, 6:] - Gt[q]], axis=1)
+            last = j == len(qs) - 1
+            if last and int(prob.ib[q]) in end_of:
+                i = end_of[int(prob.ib[q])]
+                sel = [0, 4 if prob.filt_end[i] else 2, 5 if prob.filt_end[i] else 3]
+                for s_i, c in enumerate(sel):
+                    dd = prob.wt_end[i, s_i] * Z_SCALE[c]
+                    if dd == 0.0:
+                        continue
+                    row = dd * T[c]
+                    A_w += We[i, s_i] * np.outer(row, row)
+                    C_w += curv_e[i, s_i] * np.outer(row, row)
+                    g_cur += row * We[i, s_i] * re[i, s_i]
+                    r2 += float(We[i, s_i] * re[i, s_i] ** 2)
+            if (j + 1) % per_block == 0 or last:
+                g_blocks.append(g_cur)
+                g_cur = np.zeros(6 + nf)
+        P = _pinv_sym(A_w[:6, :6])
+        S_white += A_w[6:, 6:] - A_w[6:, :6] @ P @ A_w[:6, 6:]
+        Pc = _pinv_sym(C_w[:6, :6])
+        K = C_w[6:, :6] @ Pc
+        S_rob += C_w[6:, 6:] - K @ C_w[:6, 6:]
+        scores += [g[6:] - K @ g[:6] for g in g_blocks]
+    dof = max(prob.n_res - nf - 6 * n_win, 1)
     s2 = r2 / dof
-    rhs = np.zeros((nw + ng, nf))
-    rhs[np.arange(nf), np.arange(nf)] = 1.0
-    try:
-        lu = spla.splu(K)
-        X = lu.solve(rhs)
-        C = X[:nf, :] * s2
-    except RuntimeError:
-        C = np.full((nf, nf), np.inf)
-    C = 0.5 * (C + C.T)
-    diag = np.diag(C)
-    se_s = np.sqrt(np.where(diag > 0, diag, np.inf))
-    se = se_s * prob.scale
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = C / np.outer(se_s, se_s)
-    corr = np.where(np.isfinite(corr), corr, 0.0)
-    np.fill_diagonal(corr, 1.0)
-    return se, corr
+
+    def inv(M):
+        try:
+            return np.linalg.inv(0.5 * (M + M.T))
+        except np.linalg.LinAlgError:
+            return np.full((nf, nf), np.inf)
+
+    C_white = s2 * inv(S_white)
+    Si = inv(S_rob)
+    B = np.einsum("bi,bj->ij", np.array(scores), np.array(scores)) if scores else np.zeros((nf, nf))
+    C = Si @ B @ Si
+
+    def se_corr(Cs):
+        Cs = 0.5 * (Cs + Cs.T)
+        diag = np.diag(Cs)
+        se_s = np.sqrt(np.where(diag > 0, diag, np.inf))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = Cs / np.outer(se_s, se_s)
+        corr = np.where(np.isfinite(corr), corr, 0.0)
+        np.fill_diagonal(corr, 1.0)
+        return se_s * prob.scale, corr
+
+    se, corr = se_corr(C)
+    se_white, _ = se_corr(C_white)
+    return se, corr, se_white

@@ -47,6 +47,12 @@ class FitOptions:
     rest_detection : hold the piston where the data show it at rest
     max_iter    : IPOPT iterations
     tol         : IPOPT tolerance
+    obj_change_tol : IPOPT also stops ("solved to acceptable level") after three iterations in a row
+                  that change the objective by less than this, relative, with the continuity
+                  defects below 1e-8 (scaled).  Near the optimum ``δᵀSδ = 2(f − f*)``, so a relative
+                  excess ``ε`` leaves the parameters ``√(n·ε)`` white-noise standard errors from the
+                  optimum (``n`` residuals): 1e-8 with 9e4 residuals is 0.03 of a standard error.
+                  The Gauss–Newton iterations converge linearly, and this saves the last ~10 of them
     threads     : worker threads for the integration
     verbose     : print IPOPT's iteration log
     """
@@ -61,6 +67,7 @@ class FitOptions:
     rest_detection: bool = True
     max_iter: int = 60
     tol: float = 1e-8
+    obj_change_tol: float = 1e-8
     threads: int = 2
     verbose: bool = False
 
@@ -380,7 +387,7 @@ class MultipleShooting:
         rho, _ = self.loss(r)
         rho_e, _ = self.loss(re)
         f = float(rho.sum() + rho_e.sum())
-        out = dict(f=f, grad=grad, g=g, jg=jg_data, h=h_data, Jy=Jy, r=r, re=re, W=W)
+        out = dict(f=f, grad=grad, g=g, jg=jg_data, h=h_data, Jy=Jy, r=r, re=re, W=W, We=We, Ge=Ge, Gt=Gt)
         self._cache_s = (key, out)
         return out
 
@@ -451,9 +458,13 @@ class MultipleShooting:
         out = fg(x, ca.MX(0, 1))
         opts = {"hess_lag": hs, "print_time": False,
                 "ipopt": {"print_level": 5 if self.options.verbose else 0, "max_iter": self.options.max_iter,
-                          "tol": self.options.tol, "acceptable_tol": 1e-5, "acceptable_iter": 5,
+                          "tol": self.options.tol,
+                          # stop also once the objective has settled (see FitOptions.obj_change_tol)
+                          "acceptable_tol": 1e20, "acceptable_obj_change_tol": self.options.obj_change_tol,
+                          "acceptable_constr_viol_tol": 1e-8, "acceptable_iter": 3,
                           "mu_strategy": "adaptive", "sb": "yes", "nlp_scaling_method": "none",
-                          "bound_relax_factor": 0.0, "honor_original_bounds": "yes"}}
+                          "bound_relax_factor": 0.0, "honor_original_bounds": "yes",
+                          "print_timing_statistics": "yes" if self.options.verbose else "no"}}
         solver = ca.nlpsol("identify", "ipopt", {"x": x, "f": out[0], "g": out[1]}, opts)
         lb, ub = self.w_bounds()
         w0 = np.clip(self.pack(theta0, Z0), lb, ub)
