@@ -171,6 +171,22 @@ def _check_excitation(exps: list[Experiment], free, options: FitOptions):
                             f"piston free and moving, or drop 'friction' from --free.")
 
 
+def _stage(params, keys, bounds, exps, options: FitOptions) -> dict | None:
+    """A preliminary fit of ``keys`` alone on ``exps`` (the other keys held at ``params``);
+    None when the logs cannot be cut into intervals or the fit returns non-finite values."""
+    try:
+        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options)
+    except ValueError:
+        return None
+    th, Z, st, _ = prob.solve(np.array([getattr(params, k) for k in keys]), prob.initial_nodes())
+    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(Z))):
+        return None
+    return {"free": list(keys), "logs": [e.name for e in exps],
+            "x": {k: float(np.clip(v, *bounds[k])) for k, v in zip(keys, th)},
+            "status": str(st.get("return_status", "unknown")), "iterations": int(st.get("iter_count", -1)),
+            "nodes": {id(e): Z[prob.node_exp == j] for j, e in enumerate(exps)}}
+
+
 def _file_id(e: Experiment) -> dict:
     out = {"name": e.name, "samples": e.n}
     if e.log.path and Path(e.log.path).is_file():
@@ -229,26 +245,27 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         bounds["tau_close"] = (bounds["tau_close"][0], min(bounds["tau_close"][1], mid))
     start_params = base.replace(**est)
     timings["starts_s"] = time.perf_counter() - t0
-    # -- stage 1 (valve and volume keys together with motion keys): the pressure keys alone,
-    # the motion keys held at their starts, on the locked logs (else on every log)
-    stage1 = [k for k in free_keys if k in PRESSURE_KEYS]
+    # -- with both pressure keys (valve, volumes) and motion keys (friction, mass) free: first the
+    # pressure keys alone on the locked logs (else on every log), then the motion keys alone on
+    # the logs with the piston free, each with the other keys held; then all jointly from there.
+    # The joint fit from the equation-error starts alone can fall into a poor local minimum when
+    # the starts are far off (a branch's Coulomb friction to zero, 10-20 % off starts)
     stages = []
+    nodes: dict = {}
     est0 = dict(est)
-    if stage1 and len(stage1) < len(free_keys):
+    p_keys = [k for k in free_keys if k in PRESSURE_KEYS]
+    m_keys = [k for k in free_keys if k not in PRESSURE_KEYS]
+    if p_keys and m_keys:
         t0 = time.perf_counter()
-        exps1 = [e for e in exps if e.locked] or exps
-        try:
-            prob1 = MultipleShooting(start_params, stage1, {k: bounds[k] for k in stage1}, exps1, options)
-        except ValueError:
-            prob1 = None
-        if prob1 is not None:
-            th1, _, st1, _ = prob1.solve(np.array([est[k] for k in stage1]), prob1.initial_nodes())
-            if np.all(np.isfinite(th1)):
-                est.update({k: float(np.clip(v, *bounds[k])) for k, v in zip(stage1, th1)})
-                start_params = base.replace(**est)
-            stages.append({"free": stage1, "logs": [e.name for e in exps1], "x": {k: est[k] for k in stage1},
-                           "status": str(st1.get("return_status", "unknown")), "iterations": int(st1.get("iter_count", -1))})
-        timings["stage1_s"] = time.perf_counter() - t0
+        for keys, sub in ((p_keys, [e for e in exps if e.locked] or exps),
+                          (m_keys, [e for e in exps if not e.locked])):
+            row = _stage(base.replace(**est), keys, bounds, sub, options)
+            if row is not None:
+                est.update(row["x"])
+                nodes.update(row.pop("nodes"))
+                stages.append(row)
+        start_params = base.replace(**est)
+        timings["stages_s"] = time.perf_counter() - t0
     # -- output error by multiple shooting
     t0 = time.perf_counter()
     try:
@@ -259,7 +276,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     timings["setup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     theta0 = np.array([est[k] for k in free_keys])
-    theta, Z, stats, w = prob.solve(theta0, prob.initial_nodes())
+    Z0 = prob.initial_nodes()
+    for j, e in enumerate(exps):  # the node states the stages found, where they fit the same log
+        if id(e) in nodes and nodes[id(e)].shape == Z0[prob.node_exp == j].shape:
+            Z0[prob.node_exp == j] = nodes[id(e)]
+    theta, Z, stats, w = prob.solve(theta0, Z0)
     timings["ipopt_s"] = time.perf_counter() - t0
     if not np.all(np.isfinite(theta)):
         raise SolverError("the fit diverged: IPOPT returned non-finite parameters. Check the logs and the "

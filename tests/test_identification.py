@@ -56,9 +56,12 @@ def test_smooth_rhs_equals_the_model_away_from_jumps_and_rest():
         x = np.array([0.3, v, pa, pb])
         uu = rng.uniform(0, 1, 4)
         b = np.array(m.xdot(x, uu, pr.to_vector())).ravel()
-        for direction in (-1.0, 0.0, 1.0):  # the branch shift only matters within ~0.04 m/s of rest
+        for direction in (0.0, np.sign(v)):  # blended, or the branch of the data's direction
             a = np.array(f(np.r_[x, pa, pb], uu, pr.to_vector(), direction)).ravel()[:4]
             assert np.all(np.abs(a - b) <= 1e-6 * (np.abs(b) + 1.0))
+        # against the data's direction the motion is returned to rest at least at rate |v|/STOP_TAU
+        a = np.array(f(np.r_[x, pa, pb], uu, pr.to_vector(), -np.sign(v))).ravel()
+        assert a[1] * np.sign(v) <= -abs(v) / 3e-4 * (1 - 1e-12) and np.allclose(a[2:4], b[2:4], rtol=1e-6)
         checked += 1
 
 
@@ -94,7 +97,7 @@ def test_noise_free_recovery_of_valve_and_friction():
     assert set(np.unique(free.direction)) == {-1, 0, 1}  # both branches and the blend are exercised
     start = {k: getattr(T, k) * f for k, f in zip(T.keys(), np.resize([1.15, 0.88, 1.1, 0.9], len(T.keys())))}
     start["tau_open"], start["tau_close"] = 4.0e-3, 1.0e-3  # the delay grid's kind of start
-    opts = FitOptions(rest_detection=False, tol=1e-12, max_iter=100, sigma_y=1e-5, sigma_p=100.0)
+    opts = FitOptions(rest_detection=False, tol=1e-12, obj_change_tol=0.0, max_iter=100, sigma_y=1e-5, sigma_p=100.0)
     res = identify(T, [locked, free], "valve,friction", options=opts, start=start)
     assert res.success, res.message
     for k in res.free:
