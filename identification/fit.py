@@ -277,10 +277,12 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     t0 = time.perf_counter()
     theta0 = np.array([est[k] for k in free_keys])
     Z0 = prob.initial_nodes()
+    from_stages = 0
     for j, e in enumerate(exps):  # the node states the stages found, where they fit the same log
         if id(e) in nodes and nodes[id(e)].shape == Z0[prob.node_exp == j].shape:
             Z0[prob.node_exp == j] = nodes[id(e)]
-    theta, Z, stats, w = prob.solve(theta0, Z0)
+            from_stages += 1
+    theta, Z, stats, w = prob.solve(theta0, Z0, nodes_first=from_stages < len(exps))
     timings["ipopt_s"] = time.perf_counter() - t0
     if not np.all(np.isfinite(theta)):
         raise SolverError("the fit diverged: IPOPT returned non-finite parameters. Check the logs and the "

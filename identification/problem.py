@@ -28,6 +28,8 @@ from pneumaopt.native import compile_functions
 from .experiments import Experiment
 from .shooting import SENS_KEYS, StepKey, kernel_functions, motion_data, pulse_data
 
+#: IPOPT iterations of the node states alone (FitOptions.nodes_first)
+NODES_FIRST_ITER = 4
 #: state scales of the decision variables [m, m/s, Pa × 4]
 Z_SCALE = np.array([0.1, 0.1, 1e5, 1e5, 1e5, 1e5])
 
@@ -53,6 +55,10 @@ class FitOptions:
                   excess ``ε`` leaves the parameters ``√(n·ε)`` white-noise standard errors from the
                   optimum (``n`` residuals): 1e-8 with 9e4 residuals is 0.03 of a standard error.
                   The Gauss–Newton iterations converge linearly, and this saves the last ~10 of them
+    nodes_first : before the parameters move, fit the node states alone (4 IPOPT iterations) with the
+                  parameters held at their starts: the first parameter step then starts from continuous trajectories
+                  that follow the data, not from node velocities differentiated from the position
+                  (from those, friction starts 10-20 % off sent a Coulomb friction to zero)
     threads     : worker threads for the integration
     verbose     : print IPOPT's iteration log
     """
@@ -68,6 +74,7 @@ class FitOptions:
     max_iter: int = 60
     tol: float = 1e-8
     obj_change_tol: float = 1e-8
+    nodes_first: bool = True
     threads: int = 2
     verbose: bool = False
 
@@ -392,8 +399,9 @@ class MultipleShooting:
         return out
 
     # ---- IPOPT --------------------------------------------------------------------------------
-    def solve(self, theta0: np.ndarray, Z0: np.ndarray):
-        """Run IPOPT from ``theta0`` [SI] and node states ``Z0``; returns (theta, Z, stats)."""
+    def solve(self, theta0: np.ndarray, Z0: np.ndarray, nodes_first: bool = True):
+        """Run IPOPT from ``theta0`` [SI] and node states ``Z0``; returns (theta, Z, stats, w).
+        ``nodes_first`` False skips FitOptions.nodes_first (``Z0`` from an earlier fit)."""
         prob = self
         nw, ng = self.nw, 6 * self.n_int
         sp_jg, sp_h = self._jg[0], self._h[0]
@@ -468,6 +476,16 @@ class MultipleShooting:
         solver = ca.nlpsol("identify", "ipopt", {"x": x, "f": out[0], "g": out[1]}, opts)
         lb, ub = self.w_bounds()
         w0 = np.clip(self.pack(theta0, Z0), lb, ub)
+        if self.options.nodes_first and nodes_first:
+            # the node states alone first, the parameters held at their starts (see FitOptions)
+            lbf, ubf = lb.copy(), ub.copy()
+            lbf[: self.nf] = ubf[: self.nf] = w0[: self.nf]
+            o1 = dict(opts, ipopt=dict(opts["ipopt"], max_iter=NODES_FIRST_ITER))
+            first = ca.nlpsol("identify_nodes", "ipopt", {"x": x, "f": out[0], "g": out[1]}, o1)
+            sol = first(x0=w0, lbx=lbf, ubx=ubf, lbg=0, ubg=0)
+            w1 = np.asarray(sol["x"]).ravel()
+            if np.all(np.isfinite(w1)):
+                w0 = np.clip(w1, lb, ub)
         sol = solver(x0=w0, lbx=lb, ubx=ub, lbg=0, ubg=0)
         w = np.asarray(sol["x"]).ravel()
         stats = solver.stats()
