@@ -9,14 +9,15 @@ about the run and never guesses silently:
   bench, 95 Hz), ``# sensors: ideal`` (none).  A log without either is taken as unfiltered.
 * **Locked piston.**  ``# locked: true`` (as ``pneumaopt replay --locked`` writes) marks a valve test
   with the piston held; the piston states are then frozen in the fit.
-* **Rest.**  The smooth friction law inside the optimiser cannot hold a piston at rest, so samples
-  where the data show the piston at rest are fitted with the piston held (as the exact simulator's
-  static band holds it); the breakaway then happens when the data show it.  A rest is seeded where
-  the reading stays within :data:`REST_TOL_QUANTA` encoder steps for ±:data:`REST_HALF_WINDOW`
-  samples (5 samples: shorter sticks, a few ms in closed loop, must be seen too), then extended to
-  every neighbouring sample whose reading lies inside the seed's range (:func:`rest_mask`): it
-  starts at the first sample that reads the resting value and ends at the last one, within about
-  one encoder step of the true stop and breakaway.
+* **Rest.**  Where the data show the piston at rest the fit does not hold it by force: its stick
+  law (:func:`identification.shooting.smooth_rhs`) holds a resting model piston until the model's
+  own net force breaks it away, in the direction the data show next.  The rests only decide those
+  directions.  A rest is seeded where the reading stays within :data:`REST_TOL_QUANTA` encoder
+  steps for ±:data:`REST_HALF_WINDOW` samples (5 samples: sticks of a few ms in closed loop must
+  be seen too), then extended to every neighbouring sample whose reading lies inside the seed's
+  range (:func:`rest_mask`): it starts at the first sample that reads the resting value and ends
+  at the last one.  (Holding the model where the data show rest released it one to three samples
+  late with a 0.01 mm encoder, 11 mm/s behind the truth.)
 * **Direction of motion.**  Where the measured position shows the piston moving one way (the
   Savitzky–Golay velocity beyond ±:data:`DIRECTION_SPEED`, and the slow stretches next to a rest or
   between two stretches of one sign) the fit uses that branch of the friction law; around a
@@ -57,7 +58,7 @@ class Experiment:
     y, pa, pb   : (N,) measurements [m, Pa abs]; ``pa``/``pb`` None when not logged
     cutoff_hz   : pressure low-pass cut-off [Hz] (0: none)
     locked      : the piston is held for the whole run
-    rest        : (N,) bool — samples fitted with the piston held
+    rest        : (N,) bool — samples where the data show the piston at rest
     direction   : (N,) int — +1 / −1 the direction of motion the data show, 0 around a reversal
     usable      : (N,) bool — samples inside the stroke margin (fitted)
     quantum     : encoder step [m] estimated from the data (0 when it cannot be seen)

@@ -46,7 +46,7 @@ class FitOptions:
     sigma_p     : residual scale of the pressures [Pa]
     loss_scale  : soft-L1 threshold in residual scales (inf: plain least squares)
     end_margin  : samples closer than this to an end stop are not fitted [m]
-    rest_detection : hold the piston where the data show it at rest
+    rest_detection : find the rests in the data (they set the friction direction that follows them)
     max_iter    : IPOPT iterations
     tol         : IPOPT tolerance
     obj_change_tol : IPOPT also stops ("solved to acceptable level") after three iterations in a row

@@ -12,20 +12,23 @@ low-pass riding along), with three changes that make the output differentiable i
   each valve, a 0/1 *base* (a pulse that covers the whole sample for every delay within the fit's
   bounds) and up to ``K`` *slots* (pulse pairs relative to the sample, in sub-steps) for the pairs
   whose shifted intervals can meet inside the sample (see :func:`pulse_data`).
-* **Friction branch from the data.**  The exact law switches between its two moving branches at
-  ``v = 0`` and holds a resting piston in its static band.  The fit blends the model's two
-  ``friction_moving`` branches by ``(1 + tanh((v + d·3·v_eps) / v_eps))/2``, ``v_eps`` = 5 mm/s by
-  default (:class:`~identification.problem.FitOptions`), where ``d`` is the direction of motion the
-  data show (:attr:`~identification.experiments.Experiment.direction`: +1 / −1, also while the
-  piston speeds up from a rest or slows down into one; 0 around a reversal without a rest).  With
-  ``d = ±1`` the blend is shifted by three widths, so the friction is that branch's from ``v = 0`` on
-  (breakaway at the static friction, to 0.25 %) and turns against motion the wrong way within a
-  few mm/s; with ``d = 0`` it is centred.  A piston that the data show at rest is held there (see
-  :mod:`identification.experiments`).  The blend is stiff near its centre (slope
-  ``(fs_pos + fs_neg) / (2 v_eps)``); 5 mm/s keeps RK4 at the fit's ``h = 0.2 ms`` inside its
-  stability region for the masses of both seeds (``h·slope/M`` ≈ 1 for qi2019 at 2.14 kg).  A blend
-  centred everywhere gives a breakaway friction of only ``(fs_pos − fs_neg)/2`` at ``v = 0``: the
-  piston then leaves every rest too fast (10 mm/s too fast after 20 ms on the shipped logs), which
+* **Friction branch from the data, with a stick law.**  The exact law switches between its two
+  moving branches at ``v = 0`` and holds a resting piston in its static band.  Where the data show
+  the direction of motion ``d`` (:attr:`~identification.experiments.Experiment.direction`: +1 / −1,
+  also while the piston speeds up from a rest, slows down into one, or rests) the fit uses that
+  branch of the model's ``friction_moving`` with the acceleration
+  ``a = d·max(d·a_d, −d·v/τ)``, ``a_d = (F_net − F_d(v))/M``, :data:`STOP_TAU` ``τ`` = 0.3 ms: a
+  piston at rest stays exactly at rest until its net force exceeds the static friction in
+  direction ``d`` (the model's own breakaway, whatever the data's encoder shows), it starts at the
+  static friction, and the last 0.3 ms of an approach to a stop end exponentially instead of in a
+  switch (continuous, so IPOPT converges: with a switch the trajectories jumped with the
+  parameters and it did not).  Around a reversal without a rest (``d`` = 0) the branches are
+  blended by ``(1 + tanh(v / v_eps))/2``, ``v_eps`` = 5 mm/s by default
+  (:class:`~identification.problem.FitOptions`); the blend is stiff near ``v = 0`` (slope
+  ``(fs_pos + fs_neg) / (2 v_eps)``), and 5 mm/s keeps RK4 at the fit's ``h = 0.2 ms`` inside its
+  stability region for the masses of both seeds (``h·slope/M`` ≈ 1 for qi2019 at 2.14 kg).  The
+  blend everywhere gave a breakaway friction of only ``(fs_pos − fs_neg)/2`` at ``v = 0``: the
+  piston then left every rest too fast (10 mm/s too fast after 20 ms on the shipped logs), which
   biased Coulomb friction by 12 % and drove a viscous coefficient to zero.
 * **Smooth flow-law branches** (plants whose flow laws jump, such as qi2019 at the choke ratio):
   each valve's flow on the two branches of a jump pressure ``s`` (the model's ``valve_flows`` with
@@ -96,11 +99,9 @@ def harmonic_blend(m1, m2, sig):
 def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
     """Right-hand side of the 6-state fit model ``z = [y, v, pa, pb, pa_f, pb_f]`` (SX).
 
-    motion : ``(lock, d)``: lock 1 holds the piston (y and v frozen); the friction is
-             ``w·F₊(v) + (1 − w)·F₋(v)`` (``F±`` the model's moving branches) with
-             ``w = (1 + tanh((v + d·BRANCH_SHIFT·v_eps) / v_eps))/2``: for ``d = +1`` the +y branch
-             from ``v = 0`` on (``w(0) = 0.9975``), for ``d = −1`` the −y branch, for ``d = 0`` the
-             centred blend
+    motion : ``(lock, d)``: lock 1 holds the piston (y and v frozen: a locked-piston log); ``d`` the
+             data's direction of motion: ±1 that branch with the stick law, 0 the tanh blend of
+             the two branches (see the module doc)
     wc     : filter cut-off [rad/s] (0: no filter)
     order  : the indices of the model's jump pressures in increasing order (see :func:`surface_order`).
     """

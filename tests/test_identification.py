@@ -104,6 +104,20 @@ def test_noise_free_recovery_of_valve_and_friction():
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
 
 
+def test_noise_free_recovery_of_volumes_and_mass():
+    # the optional groups, each alone from starts 20 % off: the dead volumes from a locked-piston
+    # valve test (the pressure rates scale with 1/V), the mass from a free-piston log
+    T = truth().replace(v_dead_a=6.0e-6, v_dead_b=4.2e-6, mass=2.5)
+    locked = _own_model_experiment(T, valve_test_modes(2.0, 8), y0=0.3, locked=True)
+    free = _own_model_experiment(T, openloop_modes(T, 2.0, 9), y0=0.3, locked=False)
+    opts = FitOptions(rest_detection=False, tol=1e-12, obj_change_tol=0.0, max_iter=100, sigma_y=1e-5, sigma_p=100.0)
+    for logs, group, keys in (([locked], "volumes", ("v_dead_a", "v_dead_b")), ([free], "mass", ("mass",))):
+        res = identify(T, logs, group, options=opts, start={k: 1.2 * getattr(T, k) for k in keys})
+        assert res.success and res.free == keys, res.message
+        for k in keys:
+            assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
+
+
 # ---- the fit model against the exact simulator -------------------------------------------------------
 def test_fit_model_follows_the_exact_simulator():
     # Noise-free open-loop and closed-loop logs of the exact simulator, with the true parameters and
