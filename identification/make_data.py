@@ -93,10 +93,19 @@ def step_reference(duration: float, seed: int, low: float = 0.15, high: float = 
     return ref
 
 
+def _truth_keys(params) -> list[str]:
+    """The keys a log's header reports: the changed ones of :data:`TRUTH_CHANGES` for qi2019, those
+    that differ from the preset for another model."""
+    if params.MODEL == "qi2019":
+        return list(TRUTH_CHANGES)
+    preset = load_plant(params.MODEL)
+    return [k for k in params.keys() if getattr(params, k) != getattr(preset, k)]
+
+
 def _meta(kind: str, params, seed: int, extra: dict | None = None) -> dict:
     meta = {"synthetic": "yes — made by identification/make_data.py with pneumaopt.simulation.Simulator",
             "experiment": kind, "model": params.MODEL,
-            "truth": " ".join(f"{k}={getattr(params, k)!r}" for k in TRUTH_CHANGES),
+            "truth": " ".join(f"{k}={getattr(params, k)!r}" for k in _truth_keys(params)),
             "sensors": "bench", "sensor_seed": str(seed), "pressure_cutoff_hz": "95.0",
             "encoder_resolution_m": "1e-05", "pressure_noise_pa": "1000.0", "sampling_period_s": repr(TS)}
     meta.update(extra or {})
