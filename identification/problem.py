@@ -174,8 +174,8 @@ class MultipleShooting:
             if e.has_pressures:
                 self.meas[q, :, 1], self.meas[q, :, 2] = e.pa[sl], e.pb[sl]
                 self.wt[q, :, 1:] = 1.0 / options.sigma_p
-            if e.locked:
-                self.wt[q, :, 0] = 0.0
+            # a locked piston's measured position is fitted too: it fixes the chamber volumes
+            # (unweighted, shifting y against the dead volumes left only their sum determined)
             self.motion[q] = motion_data(np.full(N, e.locked), e.direction[sl])
             self.Dint[q] = self.D[self.ie[q]][:, sl]
             self.wc[q] = e.wc
@@ -187,7 +187,7 @@ class MultipleShooting:
         for i, nd in enumerate(self.ends):
             e, k = experiments[self.node_exp[nd]], self.node_sample[nd]
             self.meas_end[i, 0] = e.y[k]
-            self.wt_end[i, 0] = 0.0 if e.locked else 1.0 / options.sigma_y
+            self.wt_end[i, 0] = 1.0 / options.sigma_y
             if e.has_pressures:
                 self.meas_end[i, 1:] = e.pa[k], e.pb[k]
                 self.wt_end[i, 1:] = 1.0 / options.sigma_p

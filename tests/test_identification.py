@@ -104,14 +104,20 @@ def test_noise_free_recovery_of_valve_and_friction():
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
 
 
-def test_noise_free_recovery_of_mass():
-    # the optional mass group alone, from a start 20 % off, from a free-piston log
-    T = truth().replace(mass=2.5)
+def test_noise_free_recovery_of_volumes_and_mass():
+    # the optional groups, each alone from starts 20 % off: the dead volumes from locked-piston
+    # valve tests towards either end (the pressure rates scale with 1/V; at mid-stroke a dead
+    # volume is only 4 % of its chamber), the mass from a free-piston log
+    T = truth().replace(v_dead_a=6.0e-6, v_dead_b=4.2e-6, mass=2.5)
+    locked = [_own_model_experiment(T, valve_test_modes(1.5, 8 + i), y0=y0, locked=True)
+              for i, y0 in enumerate((0.1, 0.5))]
     free = _own_model_experiment(T, openloop_modes(T, 2.0, 9), y0=0.3, locked=False)
     opts = FitOptions(rest_detection=False, tol=1e-12, obj_change_tol=0.0, max_iter=100, sigma_y=1e-5, sigma_p=100.0)
-    res = identify(T, [free], "mass", options=opts, start={"mass": 3.0})
-    assert res.success and res.free == ("mass",), res.message
-    assert abs(res.x["mass"] / T.mass - 1.0) < 1e-4, res.x["mass"]
+    for logs, group, keys in ((locked, "volumes", ("v_dead_a", "v_dead_b")), ([free], "mass", ("mass",))):
+        res = identify(T, logs, group, options=opts, start={k: 1.2 * getattr(T, k) for k in keys})
+        assert res.success and res.free == keys, res.message
+        for k in keys:
+            assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
 
 
 # ---- the fit model against the exact simulator -------------------------------------------------------
