@@ -99,10 +99,16 @@ class Experiment:
         return list(zip(np.flatnonzero(d > 0).tolist(), np.flatnonzero(d < 0).tolist()))
 
     def velocity(self) -> np.ndarray:
-        """Velocity estimate [m/s] from the measured position (Savitzky–Golay, 21 samples)."""
-        if self.n < 23:
-            return np.gradient(self.y, self.Ts)
-        return savgol_filter(self.y, 21, 3, deriv=1, delta=self.Ts)
+        """Velocity estimate [m/s] from the measured position (:func:`sg_velocity`)."""
+        return sg_velocity(self.y, self.Ts)
+
+
+def sg_velocity(y: np.ndarray, Ts: float) -> np.ndarray:
+    """Velocity estimate [m/s] from a position record (Savitzky–Golay, 21 samples, cubic; central
+    differences for records shorter than 23 samples)."""
+    if y.size < 23:
+        return np.gradient(y, Ts)
+    return savgol_filter(y, 21, 3, deriv=1, delta=Ts)
 
 
 def _cutoff(meta: dict, where: str) -> float:
@@ -162,7 +168,7 @@ def direction_mask(y: np.ndarray, rest: np.ndarray, Ts: float, speed: float = DI
     take the direction of the motion that leaves the rest."""
     y = np.asarray(y, dtype=float)
     n = y.size
-    v = savgol_filter(y, 21, 3, deriv=1, delta=Ts) if n >= 23 else np.gradient(y, Ts)
+    v = sg_velocity(y, Ts)
     lab = np.where(v > speed, 1, np.where(v < -speed, -1, 0)).astype(np.int8)
     lab[rest] = 2  # a rest
     out = lab.copy()

@@ -24,7 +24,7 @@ from pneumaopt.simulation import Simulator
 
 from .experiments import Experiment, experiment_from_log
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
-from .problem import FitOptions, MultipleShooting
+from .problem import Z_SCALE, FitOptions, MultipleShooting
 from .starts import friction_starts, valve_starts
 
 #: block length [s] of the sandwich covariance (see _covariance)
@@ -388,7 +388,6 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
     Ge, Gt = d["Ge"], d["Gt"]
     curv = W ** 3  # rho'' of the soft-L1 loss (1/s^3; rho'/r = 1/s)
     curv_e = We ** 3
-    from .problem import Z_SCALE
     end_of = {int(nd): i for i, nd in enumerate(prob.ends)}
     per_block = max(1, int(round(block_s / (N * prob.Ts))))
     S_white = np.zeros((nf, nf))

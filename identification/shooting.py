@@ -82,10 +82,10 @@ class _FixedFlows:
 STOP_TAU = 3e-4
 
 
-def motion_data(rest: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """The (2, N) per-sample motion inputs of the kernels: the hold flag and the direction of
-    motion (+1, −1, 0) of :func:`smooth_rhs`."""
-    return np.stack([np.asarray(rest, dtype=float), np.asarray(direction, dtype=float)])
+def motion_data(lock: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """The (2, N) per-sample motion inputs of the kernels: the hold flag (a locked-piston log) and
+    the direction of motion (+1, −1, 0) of :func:`smooth_rhs`."""
+    return np.stack([np.asarray(lock, dtype=float), np.asarray(direction, dtype=float)])
 
 
 def harmonic_blend(m1, m2, sig):
@@ -110,13 +110,14 @@ def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
     lock, d = motion[0], motion[1]
     v = x[1]
     fnet = model.net_force(x, P)
+    # the branches once, shared by the blend (the model's friction_smooth, written out so that SX
+    # does not build them twice: 25 % of the sensitivity kernel's time) and the stick law
     f_pos, f_neg = model.friction_moving(v, 1, P), model.friction_moving(v, -1, P)
     w = 0.5 * (1.0 + ca.tanh(v / v_eps))
     acc_blend = (fnet - (w * f_pos + (1.0 - w) * f_neg)) / P["mass"]
-    acc_d = (fnet - ca.if_else(d > 0, f_pos, f_neg)) / P["mass"]
-    acc_one = d * ca.fmax(d * acc_d, -d * v / STOP_TAU)
+    f_d = ca.if_else(d > 0, f_pos, f_neg)
+    acc_one = d * ca.fmax(d * (fnet - f_d) / P["mass"], -d * v / STOP_TAU)
     acc = ca.if_else(d == 0, acc_blend, acc_one)
-    dpa, dpb = PlantModel.pressure_rates(model, x, u, P)
     surfaces = model.flow_discontinuities(P)
     surfaces = [surfaces[i] for i in order]
     if surfaces:
@@ -134,6 +135,8 @@ def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
                 out = harmonic_blend(out, branch[j + 1][v_idx], sig)
             flows.append(out)
         dpa, dpb = PlantModel.pressure_rates(_FixedFlows(model, flows), x, u, P)
+    else:
+        dpa, dpb = model.pressure_rates(x, u, P)
     free = 1.0 - lock
     return ca.vertcat(free * x[1], free * acc, dpa, dpb, wc * (x[2] - z[4]), wc * (x[3] - z[5]))
 
