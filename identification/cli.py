@@ -12,6 +12,7 @@ import math
 import sys
 from pathlib import Path
 
+from pneumaopt import atomic
 from pneumaopt.errors import DataError
 from pneumaopt.params import load_plant
 
@@ -56,14 +57,14 @@ def write_report(result: IdentificationResult, folder: Path) -> list[str]:
         axes[0].legend(fontsize=8, loc="best")
         axes[2].set_xlabel("t [s]")
         out = folder / f"fit_{Path(e.name).stem}.png"
-        fig.savefig(out, dpi=110)
+        atomic.save_figure(fig, out, dpi=110)
         written.append(str(out))
     lines = ["log,samples,locked,nrmse_y,nrmse_pa,nrmse_pb"]
     for row in result.validation:
         n = row["nrmse"]
         cells = ["" if n[s] is None or not math.isfinite(n[s]) else repr(n[s]) for s in ("y", "pa", "pb")]
         lines.append(f"{row['name']},{row['samples']},{str(row['locked']).lower()}," + ",".join(cells))
-    (folder / "validation.csv").write_text("\n".join(lines) + "\n")
+    atomic.write_text(folder / "validation.csv", "\n".join(lines) + "\n")
     written.append(str(folder / "validation.csv"))
     return written
 
@@ -81,7 +82,7 @@ def run(args) -> int:
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
     result = identify(args.plant, args.log, args.free)
-    out.write_text(result.to_toml())
+    atomic.write_text(out, result.to_toml())  # a kill or a full disk never leaves half a plant file
     load_plant(out)  # the file must work anywhere a PLANT is accepted
     written = {"plant": str(out)}
     if args.report is not None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pneumaopt import atomic
 from pneumaopt.logs import write_log
 from pneumaopt.params import load_plant
 from pneumaopt.sensors import SensorModel
@@ -143,7 +144,7 @@ def main(argv=None) -> int:
     out = Path(argv[0]) if argv else Path(__file__).resolve().parent.parent / "data"
     out.mkdir(parents=True, exist_ok=True)
     p = truth()
-    (out / "truth_bench.toml").write_text(
+    atomic.write_text(out / "truth_bench.toml",
         "# synthetic truth of data/bench_*.csv (identification/make_data.py): qi2019 with the valve and\n"
         "# friction values moved 10-30 % from seed 001 Table 1\n"
         + p.to_toml(provenance={"synthetic": "yes", "base": "qi2019 preset", "changed": sorted(TRUTH_CHANGES)}))

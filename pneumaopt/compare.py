@@ -72,7 +72,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__
+from . import __version__, atomic
 from .controllers.base import REGISTRY, ControllerConfig, controller_class, load_controller
 from .errors import ConfigError, DataError, suggest
 from .metrics import METRIC_KEYS, METRIC_UNITS
@@ -692,7 +692,7 @@ def _figure(panels: list[tuple[str, list[RunResult]]], path: Path, title: str) -
         ax.legend(loc="best", fontsize="small")
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title)
-    fig.savefig(path, dpi=120)
+    atomic.save_figure(fig, path, dpi=120)
     return path
 
 
@@ -747,7 +747,7 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
         keys = [f"{r.config.name}_{r.mass:g}kg" for r in runs]
         rows["log"] = _write_logs(runs, keys, folder / "logs" / name, files)
         csv = folder / f"{name}.csv"
-        rows.to_csv(csv, index=False)
+        atomic.write_text(csv, rows.to_csv(index=False))
         files["csv"] = csv
         nominal = [r for r in runs if math.isclose(r.mass, params.mass)] or [r for r in runs if r.mass == masses[0]]
         files["figure"] = _figure([(f"{scenario}, {nominal[0].mass:g} kg (nominal)", nominal)],
@@ -815,7 +815,7 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
     if folder is not None:
         rows["log"] = _write_logs(runs, [c[0] for c in cases], folder / "logs" / name, files)
         csv = folder / f"{name}.csv"
-        rows.to_csv(csv, index=False)
+        atomic.write_text(csv, rows.to_csv(index=False))
         files["csv"] = csv
         panels = []
         for scn in scenarios:

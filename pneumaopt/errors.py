@@ -46,6 +46,11 @@ class LogError(DataError):
         super().__init__(f"{where}: {rule}{got}. {fix}")
 
 
+class OutputError(DataError):
+    """A file cannot be written where asked (full disk, no permission, missing folder); the previous
+    file of that name, if any, is left unchanged (see :mod:`pneumaopt.atomic`)."""
+
+
 class ModelError(PneumaOptError):
     """A model cannot be built or evaluated as asked (unknown model, inconsistent options)."""
 

@@ -29,6 +29,7 @@ from .compare import jsonable
 from .controllers.dvmpc2 import DVMPC2
 from .controllers.mimpc import MinlpSearch
 from .controllers.predictor import searcher, zoh_samples
+from . import atomic
 from .errors import DataError
 from .params import load_plant
 from .scenarios import get_scenario
@@ -84,7 +85,7 @@ class GapReport:
     def write(self, out: Path) -> list[Path]:
         out.mkdir(parents=True, exist_ok=True)
         files = [out / "gap.json", out / "gap.png"]
-        files[0].write_text(json.dumps(jsonable({"summary": self.summary(), "rows": self.rows}), indent=1,
+        atomic.write_text(files[0], json.dumps(jsonable({"summary": self.summary(), "rows": self.rows}), indent=1,
                                        allow_nan=False))
         from matplotlib.figure import Figure
         fig = Figure(figsize=(7, 4))
@@ -98,7 +99,7 @@ class GapReport:
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(files[1], dpi=110)
+        atomic.save_figure(fig, files[1], dpi=110)
         return files
 
 

@@ -57,6 +57,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from . import atomic
 from .errors import DataError, LogError
 from .valves import MODE_VALVES, modes_to_valves, valves_to_modes
 
@@ -806,7 +807,9 @@ def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[
 
     Layout: the metadata comments, the header, then one row per sample with the columns in the
     order t, mode (if any), v1..v4, y, v, pa, pb, ps, y_ref, extras.  Floats are written with
-    ``repr`` (shortest round-trip text), mode and valve commands as integers.  Returns the path.
+    ``repr`` (shortest round-trip text), mode and valve commands as integers.  The file is written
+    atomically (:mod:`pneumaopt.atomic`): an existing file is replaced whole or not at all.
+    Returns the path.
     """
     if isinstance(log_or_columns, Log):
         log = log_or_columns
@@ -832,10 +835,5 @@ def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[
     if not out.parent.is_dir():
         raise DataError(f"cannot write log {str(out)!r}: directory {str(out.parent)!r} does not exist. "
                         f"Create it first.")
-    try:
-        with open(out, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write("".join(parts))
-    except OSError as exc:
-        raise DataError(f"cannot write log {str(out)!r}: {exc.strerror or exc}. Check the path and the "
-                        f"permissions.") from None
+    atomic.write_text(out, "".join(parts))  # a kill or a full disk never leaves half a log
     return out

@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from . import atomic
 from .errors import DataError
 from .logs import VALVE_COLUMNS, Log
 
@@ -114,9 +115,5 @@ def plot_log(log: Log, out, *, title: str | None = None, dpi: int = 120) -> Path
         title = log.meta.get("title") or (Path(log.path).name if log.path else None)
     if title:
         fig.suptitle(title)
-    try:
-        fig.savefig(out, format=fmt, dpi=dpi)
-    except OSError as exc:
-        raise DataError(f"cannot write figure {str(out)!r}: {exc.strerror or exc}. Check the path and "
-                        f"the permissions.") from None
+    atomic.save_figure(fig, out, format=fmt, dpi=dpi)
     return out

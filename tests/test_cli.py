@@ -427,7 +427,7 @@ def test_output_directory_that_cannot_be_created(tmp_path, capsys, shipped_repla
 def test_output_path_that_is_a_directory(tmp_path, capsys):
     assert run(replay_argv(COMMANDS, tmp_path)) == 2
     line = one_line(capsys.readouterr().err)
-    assert str(tmp_path) in line and "cannot write log" in line
+    assert str(tmp_path) in line and "cannot write" in line and "folder" in line
 
 
 # ------------------------------------------------------------------------------------------------

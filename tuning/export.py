@@ -25,7 +25,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from pneumaopt import __version__
+from pneumaopt import __version__, atomic
 from pneumaopt.controllers.base import ControllerConfig, controller_class
 
 from .job import Job
@@ -98,9 +98,7 @@ def tuned_config(job: Job, best: Mapping[str, Any], *, evaluations: int, date: s
 
 def write_tuned(path: "str | Path", config: ControllerConfig) -> Path:
     path = Path(path)
-    tmp = path.with_suffix(".toml.tmp")
-    tmp.write_text(config.to_toml(), encoding="utf-8")
-    tmp.replace(path)
+    atomic.write_text(path, config.to_toml())
     return path
 
 
@@ -126,7 +124,7 @@ def history_frame(job: Job, records: Sequence[Mapping[str, Any]]):
 
 
 def write_history(path: "str | Path", job: Job, records) -> Path:
-    history_frame(job, records).to_csv(path, index=False)
+    atomic.write_text(path, history_frame(job, records).to_csv(index=False))
     return Path(path)
 
 

@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from pneumaopt import atomic
 from pneumaopt.errors import ConfigError
 
 from .backends import get_backend
@@ -165,10 +166,8 @@ def _check_folder(job: Job, out: Path) -> bool:
         raise ConfigError(f"output folder '{out}' has a journal.jsonl but no job.json, so the job it belongs to is "
                           "unknown. Use another --out folder or delete this one.")
     out.mkdir(parents=True, exist_ok=True)
-    tmp = ident.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"job": job.path, "job_sha256": job.text_hash, "problem_sha256": phash},
-                              indent=1, sort_keys=True), encoding="utf-8")
-    tmp.replace(ident)
+    atomic.write_text(ident, json.dumps({"job": job.path, "job_sha256": job.text_hash, "problem_sha256": phash},
+                                        indent=1, sort_keys=True))
     return False
 
 
@@ -221,7 +220,7 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
     files["history"] = str(write_history(out / "history.csv", job, records))
     if plot:
         fig = convergence_figure(job, records)
-        fig.savefig(out / "convergence.png", dpi=110)
+        atomic.save_figure(fig, out / "convergence.png", dpi=110)
         files["convergence"] = str(out / "convergence.png")
     best = best_record(records)
     if best is not None:
@@ -242,7 +241,7 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
                      repaired=journal.repaired, job=job)
     from pneumaopt.compare import jsonable
     summary = out / "summary.json"
-    summary.write_text(json.dumps(jsonable(res.to_dict()), indent=1, sort_keys=True, allow_nan=False), encoding="utf-8")
+    atomic.write_text(summary, json.dumps(jsonable(res.to_dict()), indent=1, sort_keys=True, allow_nan=False))
     res.files["summary"] = str(summary)
     return res
 
