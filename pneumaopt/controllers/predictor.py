@@ -269,16 +269,27 @@ class CompiledSearch:
                             int(out[2]), bool(out[3]))
 
 
-def _c_source(model_name: str) -> str:
-    # under the three modes the delayed openings are always one of the modes' own patterns (a valve
-    # is open only where the two delayed commands agree), so one specialised step per pattern
+def search_functions(model_name: str) -> list:
+    """The CasADi functions ``csrc/dvmpc_search.c`` calls, in the order they are generated before it.
+
+    Under the three modes the delayed openings are always one of the modes' own patterns (a valve
+    is open only where the two delayed commands agree), so one specialised step per pattern.  The C
+    export (:mod:`pneumaopt.export`) inlines the same functions and the same search text."""
     model = get_model(model_name)
-    steps = [build_pred_step(model, _VALVES[m], f"pred_step{m}") for m in (1, 2, 3)]
-    generated = generate_source(steps, f"{model_name}_pred")
+    return [build_pred_step(model, _VALVES[m], f"pred_step{m}") for m in (1, 2, 3)]
+
+
+def search_source(functions) -> str:
+    """The text of ``csrc/dvmpc_search.c`` preceded by the work-size defines it needs for ``functions``."""
     search = resources.files("pneumaopt.controllers").joinpath("csrc/dvmpc_search.c").read_text()
-    defines = (f"#define PRED_SZ_W {max(s.sz_w() for s in steps)}\n"
-               f"#define PRED_SZ_IW {max(s.sz_iw() for s in steps)}\n")
-    return generated + "\n" + defines + search
+    defines = (f"#define PRED_SZ_W {max(s.sz_w() for s in functions)}\n"
+               f"#define PRED_SZ_IW {max(s.sz_iw() for s in functions)}\n")
+    return defines + search
+
+
+def _c_source(model_name: str) -> str:
+    steps = search_functions(model_name)
+    return generate_source(steps, f"{model_name}_pred") + "\n" + search_source(steps)
 
 
 @lru_cache(maxsize=None)

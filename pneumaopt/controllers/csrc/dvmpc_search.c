@@ -12,9 +12,16 @@
  * explored cheapest first; a child whose partial cost is not below the best feasible cost found so
  * far is pruned (exact: every cost term is non-negative and accumulates along the horizon).  With
  * prune = 0 it enumerates every sequence (the brute-force reference).
+ *
+ * DV_API qualifies dv_solve: exported from the shared library by default; the C export of a
+ * controller defines it as `static` so that the search stays internal to its translation unit.
  */
 #include <math.h>
 #include <string.h>
+
+#ifndef DV_API
+#define DV_API CASADI_SYMBOL_EXPORT
+#endif
 
 #define DV_MAX_MOVES 10
 #define DV_MAX_PLAN 4096
@@ -136,8 +143,8 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
 
 /* x0[4]: measured y, estimated v, measured pa, pb.  hist[n_hist]: modes applied at t_{k-n_hist}..t_{k-1}.
  * out: [cost, feasible, nodes, fallback]; seq[n_moves]: the chosen modes.  Returns 0, or -1 on bad sizes. */
-CASADI_SYMBOL_EXPORT int dv_solve(const long long *ints, const double *reals, const double *p, const double *x0,
-                                  const long long *hist, const double *yref, long long *seq, double *out) {
+DV_API int dv_solve(const long long *ints, const double *reals, const double *p, const double *x0,
+                    const long long *hist, const double *yref, long long *seq, double *out) {
     dv_ctx c;
     long long i, np;
     c.n_moves = ints[0]; c.n_delta = ints[1]; c.d_open = ints[2]; c.d_close = ints[3];
