@@ -1,4 +1,5 @@
-"""``pneumaopt identify``: the command-line face of :func:`identification.identify` (DESIGN §10).
+"""``pneumaopt identify``: the command-line face of :func:`identification.identify` (DESIGN §10):
+its arguments (:func:`add_arguments`) and what it does (:func:`run`), named in :data:`pneumaopt.cli.COMMANDS`.
 
 Writes the fitted plant TOML (``--out``), optionally a report folder (``--report DIR``: one figure
 per log, measured vs the exact-simulator replay, and ``validation.csv``), and prints a summary — or,
@@ -67,6 +68,21 @@ def write_report(result: IdentificationResult, folder: Path) -> list[str]:
     atomic.write_text(folder / "validation.csv", "\n".join(lines) + "\n")
     written.append(str(folder / "validation.csv"))
     return written
+
+
+def add_arguments(i) -> None:
+    """The arguments of ``pneumaopt identify``."""
+    i.description = ("Fit the free parameter groups of a plant from one or more bench logs "
+                     "(DESIGN §8); writes a fitted plant TOML usable anywhere a PLANT is.")
+    i.add_argument("--plant", required=True, help="preset name or plant TOML fixing what is known (and bounds / "
+                                                  "starting values of the free parameters)")
+    i.add_argument("--log", action="append", required=True, metavar="CSV",
+                   help="a bench log (DESIGN §4); repeat for several experiments")
+    i.add_argument("--free", default="valve,friction",
+                   help="comma-separated groups to fit: valve, friction, volumes, mass (default valve,friction)")
+    i.add_argument("--out", required=True, help="fitted plant TOML")
+    i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
+    i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
 
 
 def run(args) -> int:

@@ -1,5 +1,5 @@
-"""``pneumaopt tune JOB.toml [--out DIR] [--workers N] [--json]`` (dispatched from
-:mod:`pneumaopt.cli`).
+"""``pneumaopt tune JOB.toml [--out DIR] [--workers N] [--json]``: its arguments
+(:func:`add_arguments`) and what it does (:func:`run`), named in :data:`pneumaopt.cli.COMMANDS`.
 
 The output folder defaults to ``<job file name without .toml>.out`` in the current folder (running
 a shipped job never writes into the package's ``data/``).  ``--plant`` tunes on another plant (e.g.
@@ -25,11 +25,26 @@ def default_out(job_path: "str | Path") -> Path:
     return Path.cwd() / (Path(job_path).stem + ".out")
 
 
+def add_arguments(t) -> None:
+    """The arguments of ``pneumaopt tune``."""
+    t.description = ("Tune a controller by blackbox optimisation of closed-loop simulations "
+                     "(DESIGN §9). Re-running on an existing --out folder resumes the job.")
+    t.add_argument("job", metavar="JOB.toml", help="tuning job file")
+    t.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: JOB.out in the current folder)")
+    t.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: the job's)")
+    t.add_argument("--plant", default=None, help="tune on this plant instead of the job's (preset or plant TOML, "
+                                                 "e.g. one fitted by 'pneumaopt identify')")
+    t.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="Dask scheduler address (default: the job's, else $PNEUMAOPT_DASK_SCHEDULER)")
+    t.add_argument("--seconds", type=float, default=None, help="wall-time budget of this run [s]")
+    t.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
+
+
 def run(args) -> int:
-    job = load_job(args.job, plant=getattr(args, "plant", None))
+    job = load_job(args.job, plant=args.plant)
     out = Path(args.out) if args.out else default_out(args.job)
-    res = tune(job, out, workers=args.workers, scheduler=getattr(args, "scheduler", None),
-               seconds=getattr(args, "seconds", None))
+    res = tune(job, out, workers=args.workers, scheduler=args.scheduler, seconds=args.seconds)
     if args.json:
         from pneumaopt.compare import jsonable
         print(json.dumps(jsonable(res.to_dict()), allow_nan=False, sort_keys=True))

@@ -48,8 +48,10 @@ from pneumaopt.metrics import METRIC_KEYS
 from pneumaopt.params import PRESETS, read_plant
 from pneumaopt.scenarios import SCENARIOS, get_scenario
 
-#: the backends by name
-BACKENDS = ("nomad", "nlopt:cobyla", "nlopt:bobyqa", "nlopt:newuoa", "nlopt:sbplx", "nlopt:direct", "random")
+from .backends import REGISTRY as BACKEND_REGISTRY
+
+#: the backends by name (the registry of :mod:`tuning.backends`)
+BACKENDS = BACKEND_REGISTRY
 #: aggregations over scenarios
 AGGREGATES = ("mean", "max")
 

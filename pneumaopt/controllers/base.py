@@ -26,6 +26,7 @@ import tomli_w
 
 from ..errors import ConfigError, suggest
 from ..fieldset import FieldSet, number
+from ..registry import Registry
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +130,7 @@ class ControllerBase:
 
 
 #: controller name -> "module:Class" (imported on first use: one module per controller)
-REGISTRY: dict[str, str] = {
+REGISTRY = Registry("controller", {
     "relay": "pneumaopt.controllers.relay:Relay",
     "smc3": "pneumaopt.controllers.smc3:SMC3",
     "dvmpc1": "pneumaopt.controllers.dvmpc1:DVMPC1",
@@ -138,21 +139,15 @@ REGISTRY: dict[str, str] = {
     "pid-ds": "pneumaopt.controllers.pid_ds:PIDDS",
     "pid-pwm": "pneumaopt.controllers.pid_pwm:PIDPWM",
     "mimpc": "pneumaopt.controllers.mimpc:MIMPC",
-}
+})
 
-
-def register(name: str, target: str) -> None:
-    """Add a controller to the registry (``target`` = "package.module:Class")."""
-    REGISTRY[name] = target
+#: add a controller (``target`` = "package.module:Class")
+register = REGISTRY.register
 
 
 def controller_class(name: str):
     """The class of controller ``name``."""
-    if name not in REGISTRY:
-        raise ConfigError(f"unknown controller {name!r}." + suggest(name, REGISTRY))
-    module, cls = REGISTRY[name].split(":")
-    import importlib
-    return getattr(importlib.import_module(module), cls)
+    return REGISTRY.load(name)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,28 +5,27 @@
 A backend is a function ``run(problem) -> str`` (its stop message) that asks
 :meth:`tuning.problem.Problem.evaluate` for blocks of points until it converges or
 ``problem.stopped`` is set.  A backend holds no problem data of its own; the record of what was
-evaluated is the journal, never the backend's state.
+evaluated is the journal, never the backend's state.  :data:`REGISTRY` names them as the
+controllers and plant models are named: backend name -> ``"module:function"``.
 """
 from __future__ import annotations
 
 from typing import Callable
 
-from pneumaopt.errors import ConfigError
+from pneumaopt.registry import Registry
+
+#: backend name -> "module:function" (imported on first use)
+REGISTRY = Registry("backend", {
+    "nomad": "tuning.backends.nomad:run",
+    "nlopt:cobyla": "tuning.backends.nlopt:cobyla",
+    "nlopt:bobyqa": "tuning.backends.nlopt:bobyqa",
+    "nlopt:newuoa": "tuning.backends.nlopt:newuoa",
+    "nlopt:sbplx": "tuning.backends.nlopt:sbplx",
+    "nlopt:direct": "tuning.backends.nlopt:direct",
+    "random": "tuning.backends.random:run",
+})
 
 
 def get_backend(name: str) -> Callable:
     """The ``run(problem)`` function of backend ``name`` (e.g. ``"nomad"``, ``"nlopt:cobyla"``)."""
-    if name == "nomad":
-        from .nomad import run
-        return run
-    if name == "random":
-        from .random import run
-        return run
-    if name.startswith("nlopt:"):
-        from . import nlopt as nlopt_backend
-        algorithm = name.split(":", 1)[1]
-        if algorithm not in nlopt_backend.ALGORITHMS:
-            raise ConfigError(f"unknown nlopt algorithm {algorithm!r}; expected one of "
-                              f"{', '.join(nlopt_backend.ALGORITHMS)}.")
-        return lambda problem: nlopt_backend.run(problem, algorithm)
-    raise ConfigError(f"unknown backend {name!r}.")
+    return REGISTRY.load(name)

@@ -40,6 +40,26 @@ ALGORITHMS = {"cobyla": "LN_COBYLA", "bobyqa": "LN_BOBYQA", "newuoa": "LN_NEWUOA
               "direct": "GN_DIRECT_L"}
 
 
+def cobyla(problem) -> str:
+    return run(problem, "cobyla")
+
+
+def bobyqa(problem) -> str:
+    return run(problem, "bobyqa")
+
+
+def newuoa(problem) -> str:
+    return run(problem, "newuoa")
+
+
+def sbplx(problem) -> str:
+    return run(problem, "sbplx")
+
+
+def direct(problem) -> str:
+    return run(problem, "direct")
+
+
 def run(problem, algorithm: str) -> str:
     code = getattr(_nlopt, ALGORITHMS[algorithm])
     n = problem.n

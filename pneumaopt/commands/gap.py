@@ -1,0 +1,38 @@
+"""``pneumaopt gap``: how far DVMPC2's search is from the MINLP optimum."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import DataError
+from . import out_path
+
+
+def add_arguments(g) -> None:
+    g.description = ("Sample states from a closed-loop DVMPC2 run and solve each horizon problem "
+                     "by DVMPC2's search, by Bonmin (move-blocked and free switching) and by "
+                     "relaxation + rounding; report cost gaps, first-mode agreement, solve times "
+                     "and solver statuses. Slow: seconds to minutes per state.")
+    g.add_argument("--plant", default="qi2019", help="preset name or plant TOML (default qi2019)")
+    g.add_argument("--scenario", default="multistep", help="scenario of the closed-loop run (default multistep)")
+    g.add_argument("--samples", type=int, default=8, help="states to sample (default 8)")
+    g.add_argument("--time-limit", type=float, default=20.0, help="wall-time cap of one Bonmin/IPOPT solve [s]")
+    g.add_argument("--out", default=None, metavar="DIR", help="write gap.json and the gap distribution gap.png")
+    g.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def run(args) -> int:
+    from ..compare import jsonable
+    from ..gap import gap_report
+
+    if args.samples < 1 or not (args.time_limit > 0):
+        raise DataError(f"pneumaopt gap: --samples must be >= 1 and --time-limit > 0, got {args.samples} and "
+                        f"{args.time_limit}")
+    rep = gap_report(args.plant, args.scenario, samples=args.samples, time_limit=args.time_limit)
+    if args.out:
+        rep.write(out_path(Path(args.out) / "gap.json").parent)
+    if args.json:
+        print(json.dumps(jsonable(rep.summary()), allow_nan=False))
+    else:
+        print(rep.format())
+    return 0

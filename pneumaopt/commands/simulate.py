@@ -1,0 +1,66 @@
+"""``pneumaopt simulate``: one controller closed loop through a named scenario."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import DataError, SolverError
+from . import out_path
+
+
+def add_arguments(s) -> None:
+    s.description = ("Closed-loop simulation of a controller on a plant through a named scenario "
+                     "(its start position and duration). The controller is built from the plant as "
+                     "given; --mass changes only the simulated plant's mass (the controller keeps "
+                     "its model: the mass-mismatch test). Prints the metrics (DESIGN §6), the "
+                     "per-step compute time and the controller's step statuses.")
+    s.add_argument("--plant", required=True, help="preset name (qi2019, lin2021) or plant TOML file")
+    s.add_argument("--controller", required=True, metavar="CTRL",
+                   help="controller name with default settings (smc3, dvmpc1, dvmpc2, smc-ds, pid-ds, pid-pwm, "
+                        "relay) or a config TOML ([controller] name = ... and a settings table)")
+    s.add_argument("--scenario", default="multistep", metavar="NAME",
+                   help="multistep (default), step30, randsteps, sine02 or sine1 (DESIGN §7)")
+    s.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="run only the first S seconds of the scenario (e.g. the slow mimpc reference)")
+    s.add_argument("--mass", type=float, default=None, metavar="KG", help="moving mass of the simulated plant [kg] "
+                                                            "(default: the plant's)")
+    s.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
+                   help="sensor model: ideal, or the seed 001 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
+                        "low-pass)")
+    s.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
+    s.add_argument("--out", default=None, metavar="CSV", help="write the run's log (CSV, DESIGN §4)")
+    s.add_argument("--plot", default=None, metavar="FIG", help="write a figure of the run (.png, .pdf or .svg)")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
+
+
+def run(args) -> int:
+    from ..compare import jsonable, run_scenario
+    from ..logs import write_log
+    from ..plotting import FORMATS, plot_log
+
+    if args.plot is not None and Path(args.plot).suffix.lower() not in FORMATS:
+        raise DataError(f"--plot {args.plot!r}: unsupported figure format {Path(args.plot).suffix or '(no suffix)'!r}; "
+                        f"expected one of {', '.join(FORMATS)}. Give the figure file one of these suffixes.")
+    run = run_scenario(args.plant, args.controller, args.scenario, mass=args.mass, sensors=args.sensors,
+                       seed=args.seed, duration=args.duration)
+    log = run.log() if (args.out or args.plot) else None
+    written = {}
+    if args.out and log is not None:
+        written["log"] = str(write_log(out_path(args.out), log))
+    if args.plot and log is not None and log.n >= 2:
+        title = f"{run.config.name} on {run.plant}, {run.scenario.label}"
+        written["plot"] = str(plot_log(log, out_path(args.plot), title=title))
+    if args.json:
+        doc = run.summary()
+        doc.update({"log": written.get("log"), "plot": written.get("plot")})
+        print(json.dumps(jsonable(doc), allow_nan=False))
+    else:
+        text = run.format()
+        for key in ("log", "plot"):
+            if key in written:
+                text += f"\n  {key + ' written':<22} {written[key]}"
+        print(text)
+    if not run.success:
+        kept = f"; the {run.n_valid} samples before it are in {written['log']}" if "log" in written else ""
+        raise SolverError(f"{run.config.name} on {run.plant}, scenario {run.scenario.label}: {run.message}{kept}")
+    return 0
