@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from pneumaopt.compare import run_scenario
+from pneumaopt.run import run_scenario
 from pneumaopt.controllers.base import ControllerConfig, controller_class
 from tuning import load_job, tune
 

@@ -16,18 +16,9 @@ from pathlib import Path
 from pneumaopt import atomic
 from pneumaopt.errors import DataError
 from pneumaopt.params import load_plant
+from pneumaopt.results import jsonable
 
 from .fit import IdentificationResult, identify
-
-
-def _json_safe(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
 
 
 def write_report(result: IdentificationResult, folder: Path) -> list[str]:
@@ -103,7 +94,7 @@ def run(args) -> int:
     written = {"plant": str(out)}
     if args.report is not None:
         written["report"] = write_report(result, Path(args.report))
-    summary = _json_safe(result.summary())
+    summary = jsonable(result.summary())
     summary["written"] = written
     if args.json:
         print(json.dumps(summary, sort_keys=True))

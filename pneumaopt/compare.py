@@ -1,36 +1,12 @@
-"""Closed-loop runs of named scenarios, and the seeds' comparison tables reproduced in simulation.
-
-This module is behind ``pneumaopt simulate`` (:func:`run_scenario`, one closed-loop run) and
-``pneumaopt compare`` (:func:`run_table2`, :func:`run_table3`, :func:`compare`).  The command line
-only parses arguments and dispatches here.
-
-One run (:func:`run_scenario`)
-------------------------------
-The controller is built from the plant parameters **as loaded** (the nominal plant); the simulator
-runs the plant with the scenario's mass override applied (:meth:`Scenario.plant`).  This is the
-mass-mismatch experiment of seed 001 Table 2 and seed 000 §5.3: the controllers keep the model and
-settings of the nominal mass (DESIGN §7).  Both masses are recorded (:attr:`RunResult.mass`, the
-simulated plant's; :attr:`RunResult.model_mass`, the one in the controller's model).  The run starts
-at rest at the scenario's start position with both chambers at P0 and lasts the scenario's
-duration; a scenario that leaves the plant's stroke is a :class:`~pneumaopt.errors.ConfigError`.
-
-Timing: ``step_us_*`` are the median, 99th percentile and maximum of the wall time of each
-``controller.step`` call [µs] (:attr:`SimResult.compute_s`); ``throughput`` is the simulated time
-divided by the wall time of the whole closed loop (plant integration, sensors and controller)
-[simulated s per wall s].  Both depend on the machine; they are reported, never compared.
-
-The tracking errors ``max_abs_e`` and ``mean_abs_e`` [mm] are the largest and the mean of
-``|y_ref − y|`` over the whole run (the measured position, as for every metric); seed 000 §3.4
-quotes them ("maximum error", "average error") for its 0.2 Hz sine.
-
-A run that diverges keeps what was computed: :meth:`RunResult.log` holds the samples before the
-first non-finite state, the metrics are NaN and :attr:`RunResult.success` is False.
+"""The seeds' comparison tables reproduced in simulation: the report behind ``pneumaopt compare``
+(:func:`run_table2`, :func:`run_table3`, :func:`compare`).  Each run is a closed-loop run of a named
+scenario (:func:`pneumaopt.run.run_scenario`); the papers' numbers are :mod:`pneumaopt.published`.
 
 The tables
 ----------
-The paper values (:data:`TABLE2_PAPER`, :data:`TABLE3_PAPER`, :data:`SINE_PAPER`) are data with
-their source.  They are the seeds' **experiments** (Table 2: means of five runs on the bench; Table 3:
-means of 20 tests) except the 0.2 Hz sine, which is seed 000's simulation (§3.4).  Our numbers are
+The paper values (:data:`~pneumaopt.published.TABLE2_PAPER`, :data:`~pneumaopt.published.TABLE3_PAPER`,
+:data:`~pneumaopt.published.SINE_PAPER`) are data with their source in :mod:`pneumaopt.published`:
+mostly the papers' experiments, the 0.2 Hz sine a simulation.  Our numbers are
 simulations of the preset plants with each controller's default settings (the seeds' values), so
 they are expected to agree in order of magnitude and, where the seeds say so, in ordering — not in
 value.  The orderings the seeds claim are checked and reported as "holds" / "does not hold" with the
@@ -62,87 +38,27 @@ Decisions where the seeds and DESIGN are silent:
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import time
 import types
-from collections import Counter
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__, atomic
-from .controllers.base import REGISTRY, ControllerConfig, controller_class, load_controller
+from . import atomic
+from .controllers.base import ControllerConfig
 from .errors import ConfigError, DataError, suggest
-from .metrics import METRIC_KEYS, METRIC_UNITS
-from .params import PlantParameters, load_plant
-from .scenarios import MASS_VARIANTS, Scenario, get_scenario
-from .sensors import IDEAL, SensorModel
-from .simulation import SimResult, Simulator
+from .metrics import METRIC_UNITS
+from .params import load_plant
+from .published import (SINE_PAPER, SINE_PAPER_SETTINGS, TABLE2_METRICS, TABLE2_PAPER, TABLE2_SOURCE, TABLE3_METRICS,
+                        TABLE3_PAPER, TABLE3_SOURCE)
+from .results import fmt
+from .run import ERROR_KEYS, ERROR_UNITS, RunResult, require_controllers, resolve_controller, run_scenario, \
+    sensor_model, step_timing
+from .scenarios import MASS_VARIANTS, get_scenario
 
-__all__ = ["SENSORS", "TABLE2_PAPER", "TABLE2_SOURCE", "TABLE3_PAPER", "TABLE3_SOURCE", "SINE_PAPER",
-           "SINE_PAPER_SETTINGS", "TABLE2_CONTROLLERS", "TABLE3_CONTROLLERS", "TABLE3_SCENARIOS", "TABLES",
-           "RunResult", "Ordering", "TableResult", "CompareResult", "sensor_model", "resolve_controller",
-           "require_controllers", "run_scenario", "run_table2", "run_table3", "compare", "jsonable"]
-
-#: the sensor models by name (``--sensors``)
-SENSORS = ("ideal", "bench")
-
-#: the tracking-error keys added to the metrics of DESIGN §6 [mm]
-ERROR_KEYS = ("max_abs_e", "mean_abs_e")
-ERROR_UNITS = {"max_abs_e": "mm", "mean_abs_e": "mm"}
-
-# ---- the papers' numbers (data) ---------------------------------------------------------------------
-#: source of :data:`TABLE2_PAPER`
-TABLE2_SOURCE = ("seed 001 (Qi, Bone & Zhang 2019) Table 2 'Experimental results': bench experiments on the "
-                 "rodless cylinder, averages of five runs, multistep reference (Fig. 3), controllers tuned at "
-                 "the nominal 2.14 kg")
-
-#: seed 001 Table 2: (controller, total mass [kg]) -> SPS [1/s], RMSE [mm], ITAE [s*mm], SSE [mm], OS [mm]
-TABLE2_PAPER: Mapping[tuple[str, float], Mapping[str, float]] = types.MappingProxyType({
-    ("smc3", 2.14): {"sps": 7.75, "rmse": 64.7, "itae": 15.81, "sse": 0.876, "os": 8.02},
-    ("dvmpc1", 2.14): {"sps": 22.08, "rmse": 51.3, "itae": 7.98, "sse": 1.145, "os": 4.16},
-    ("dvmpc2", 2.14): {"sps": 5.70, "rmse": 32.2, "itae": 2.95, "sse": 0.578, "os": 3.78},
-    ("smc3", 3.36): {"sps": 7.80, "rmse": 63.3, "itae": 16.99, "sse": 1.637, "os": 12.56},
-    ("dvmpc1", 3.36): {"sps": 25.43, "rmse": 51.0, "itae": 9.07, "sse": 1.778, "os": 8.71},
-    ("dvmpc2", 3.36): {"sps": 7.25, "rmse": 32.3, "itae": 3.81, "sse": 1.172, "os": 8.11},
-    ("smc3", 0.95): {"sps": 7.20, "rmse": 60.9, "itae": 11.71, "sse": 0.326, "os": 1.92},
-    ("dvmpc1", 0.95): {"sps": 36.23, "rmse": 48.5, "itae": 6.78, "sse": 0.968, "os": 0.67},
-    ("dvmpc2", 0.95): {"sps": 5.15, "rmse": 26.7, "itae": 2.34, "sse": 0.782, "os": 1.03},
-})
-
-#: the metrics of Table 2, in the paper's column order
-TABLE2_METRICS = ("sps", "rmse", "itae", "sse", "os")
-
-#: source of :data:`TABLE3_PAPER`
-TABLE3_SOURCE = ("seed 000 (Lin et al. 2021) Table 3: bench experiments on the single-rod cylinder, averages "
-                 "of 20 step tests (Fig. 10), total mass 1.2 kg, settings of §5.1")
-
-#: seed 000 Table 3 (step30): controller -> rise time [s], overshoot [%], SSE [mm]
-TABLE3_PAPER: Mapping[str, Mapping[str, float]] = types.MappingProxyType({
-    "smc-ds": {"rise": 0.31, "os_pct": 0.83, "sse": 0.18},
-    "pid-ds": {"rise": 0.35, "os_pct": 3.33, "sse": 0.25},
-    "pid-pwm": {"rise": 0.36, "os_pct": 5.57, "sse": 0.28},
-})
-
-#: the step metrics of Table 3, in the paper's row order
-TABLE3_METRICS = ("rise", "os_pct", "sse")
-
-#: seed 000's sine numbers: (controller, scenario) -> values [mm] and where they come from
-SINE_PAPER: Mapping[tuple[str, str], Mapping[str, Any]] = types.MappingProxyType({
-    ("smc-ds", "sine02"): {"max_abs_e": 2.54, "mean_abs_e": 0.97,
-                           "note": "seed 000 §3.4, simulation (Fig. 7), sigma = 150"},
-    ("smc-ds", "sine1"): {"mean_abs_e": 1.68,
-                          "note": "seed 000 §5.2, experiment (Fig. 12), 0.2 Hz then 1 Hz wave, §5.2 settings"},
-})
-
-#: the SMC-DS settings seed 000 used for its sines (see the module docs)
-SINE_PAPER_SETTINGS: Mapping[str, tuple[str, Mapping[str, float]]] = types.MappingProxyType({
-    "sine02": ("paper §3.4 (sigma=150)", {"sigma": 150.0}),
-    "sine1": ("paper §5.2 (sigma=28, eps=4.5, k=55, e_min=2 mm)",
-              {"sigma": 28.0, "eps": 4.5, "k": 55.0, "e_min": 0.002}),
-})
+__all__ = ["TABLE2_CONTROLLERS", "TABLE3_CONTROLLERS", "TABLE3_SCENARIOS", "TABLES", "Ordering", "TableResult",
+           "CompareResult", "run_table2", "run_table3", "compare"]
 
 TABLE2_CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
 TABLE3_CONTROLLERS = ("smc-ds", "pid-ds", "pid-pwm")
@@ -160,284 +76,10 @@ def _label(name: str) -> str:
     return _LABEL.get(name, name)
 
 
-# ---- helpers ---------------------------------------------------------------------------------------
-def jsonable(value):
-    """``value`` with numpy scalars and arrays made plain and non-finite floats made ``None``
-    (JSON has no NaN), recursively through dicts, lists and tuples."""
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return [jsonable(v) for v in value.tolist()]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
-def sensor_model(name: str, seed: int = 0) -> SensorModel:
-    """The sensor model called ``name`` (``"ideal"`` or ``"bench"``, seed 001 §5.1) with noise seed ``seed``."""
-    if name == "ideal":
-        return IDEAL
-    if name == "bench":
-        return SensorModel.bench(int(seed))
-    raise ConfigError(f"unknown sensor model {name!r}; expected one of {', '.join(SENSORS)}." + suggest(str(name), SENSORS))
 
 
-def resolve_controller(spec) -> ControllerConfig:
-    """:func:`~pneumaopt.controllers.load_controller`, with a registered controller whose module
-    cannot be imported (not installed, or not written yet) reported as a :class:`ConfigError`."""
-    if isinstance(spec, ControllerConfig):
-        _importable(spec.name)
-        return spec
-    try:
-        return load_controller(spec)
-    except (ImportError, AttributeError) as exc:
-        name = str(spec)
-        raise ConfigError(_missing_message(name if name in REGISTRY else "", exc)) from None
-
-
-def _missing_message(name: str, exc: Exception) -> str:
-    target = REGISTRY.get(name, "")
-    what = f"controller '{name}' is registered as '{target}', but" if target else "a controller module"
-    return (f"{what} cannot be loaded ({exc}). Install or finish that module, or choose one of the controllers "
-            f"that load: {', '.join(n for n in sorted(REGISTRY) if _loads(n))}.")
-
-
-def _loads(name: str) -> bool:
-    try:
-        controller_class(name)
-        return True
-    except (ImportError, AttributeError, ConfigError):
-        return False
-
-
-def _importable(name: str) -> None:
-    try:
-        controller_class(name)
-    except (ImportError, AttributeError) as exc:
-        raise ConfigError(_missing_message(name, exc)) from None
-
-
-def require_controllers(names: Iterable[str]) -> None:
-    """Raise one :class:`ConfigError` naming every controller of ``names`` that cannot be loaded."""
-    names = list(names)
-    unknown = [n for n in names if n not in REGISTRY]
-    if unknown:
-        raise ConfigError(f"unknown controller {unknown[0]!r}." + suggest(unknown[0], REGISTRY))
-    missing = [n for n in names if not _loads(n)]
-    if missing:
-        raise ConfigError(f"controller(s) {', '.join(repr(n) for n in missing)} are registered "
-                          f"({', '.join(REGISTRY[n] for n in missing)}) but their modules cannot be loaded. "
-                          f"Install or finish those modules, or run a table without them.")
-
-
-def _timing(compute_s: np.ndarray | None) -> dict[str, float]:
-    if compute_s is None or compute_s.size == 0:
-        return {"step_us_median": math.nan, "step_us_p99": math.nan, "step_us_max": math.nan, "steps": 0}
-    us = np.asarray(compute_s, dtype=float) * 1e6
-    return {"step_us_median": float(np.median(us)), "step_us_p99": float(np.percentile(us, 99)),
-            "step_us_max": float(np.max(us)), "steps": int(us.size)}
-
-
-# ---- one run --------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class RunResult:
-    """One closed-loop run of a scenario.
-
-    plant      : the plant as given (a preset name or a TOML path)
-    params     : the nominal plant parameters (the controller's model)
-    scenario   : the scenario, with its mass override if any
-    config     : the controller config (name, settings, provenance, source)
-    sensors    : the sensor model's name; ``seed`` its noise seed
-    mass       : the simulated plant's moving mass [kg]
-    model_mass : the moving mass [kg] of the controller's model (the nominal plant's)
-    result     : the :class:`~pneumaopt.simulation.SimResult`
-    wall_s     : wall time of the closed loop [s]
-    controller : the controller object after the run
-    """
-
-    plant: str
-    params: PlantParameters
-    scenario: Scenario
-    config: ControllerConfig
-    sensors: str
-    seed: int
-    mass: float
-    model_mass: float
-    result: SimResult
-    wall_s: float
-    controller: Any = None
-
-    @property
-    def success(self) -> bool:
-        return bool(self.result.success)
-
-    @property
-    def message(self) -> str:
-        return self.result.message
-
-    @property
-    def n_valid(self) -> int:
-        """Number of samples before the first diverged state (all of them for a good run)."""
-        return self.result.n_valid
-
-    def metrics(self) -> dict[str, float]:
-        """The metrics of DESIGN §6 (:meth:`SimResult.metrics`); all NaN for a diverged run."""
-        if not self.success:
-            return {k: math.nan for k in METRIC_KEYS}
-        return self.result.metrics()
-
-    def errors(self) -> dict[str, float]:
-        """``max_abs_e`` and ``mean_abs_e`` [mm] over the whole run (NaN for a diverged run)."""
-        if not self.success:
-            return {k: math.nan for k in ERROR_KEYS}
-        e = np.abs(self.result.y_ref - self.result.y) * 1e3
-        return {"max_abs_e": float(e.max()), "mean_abs_e": float(e.mean())}
-
-    def timing(self) -> dict[str, float]:
-        """Per-step compute times [µs] and the closed-loop throughput [simulated s per wall s]."""
-        out = _timing(self.result.compute_s)
-        sim_s = self.n_valid * (self.result.t[1] - self.result.t[0] if self.result.t.size > 1 else 0.0)
-        out["simulated_s"] = float(sim_s)
-        out["wall_s"] = float(self.wall_s)
-        out["throughput"] = float(sim_s / self.wall_s) if self.wall_s > 0 else math.nan
-        return out
-
-    def status_counts(self) -> dict[str, int]:
-        """How many controller steps reported each status (``{"ok": 3900, "hold": 80, ...}``)."""
-        return dict(sorted(Counter(self.result.statuses or []).items(), key=lambda kv: (-kv[1], kv[0])))
-
-    def meta(self) -> dict[str, str]:
-        """Metadata for the run's log (``# key: value`` comments)."""
-        pr = self.result
-        meta = {"source": "pneumaopt simulate (closed loop, simulated)", "pneumaopt": __version__,
-                "plant": self.plant, "model": self.params.MODEL, "controller": self.config.name,
-                "controller_config": self.config.source or self.config.name,
-                "settings": json.dumps(self.config.settings.to_dict(), sort_keys=True),
-                "scenario": self.scenario.name, "duration_s": repr(self.scenario.duration),
-                "mass_kg": repr(self.mass), "controller_model_mass_kg": repr(self.model_mass),
-                "sensors": self.sensors, "seed": str(self.seed),
-                "sampling_period_s": repr(float(pr.t[1] - pr.t[0]) if pr.t.size > 1 else 1e-3),
-                "status": "ok" if self.success else pr.message}
-        return meta
-
-    def log(self):
-        """The run as a :class:`~pneumaopt.logs.Log` (DESIGN §4 columns, plus ``mode`` when every
-        command is a mode), truncated before the first non-finite sample; ``None`` if there is none."""
-        from .logs import Log
-        from .valves import valves_to_modes
-        n = self.n_valid
-        if n < 1:
-            return None
-        cols = dict(self.result.log_columns())
-        modes = valves_to_modes(self.result.valves)
-        if modes is not None:
-            cols = {"t": cols["t"], "mode": np.asarray(modes), **{k: v for k, v in cols.items() if k != "t"}}
-        cols = {k: np.asarray(v)[:n] for k, v in cols.items()}
-        return Log.from_columns(cols, meta=self.meta())
-
-    def format(self) -> str:
-        """A short human summary: what ran, the metrics with units, timing and statuses."""
-        src = self.config.source or self.config.name
-        how = "default settings" if src == self.config.name else f"settings from {src}"
-        lines = [f"{self.config.name} ({how}) on plant {self.plant} ({self.params.MODEL}), scenario "
-                 f"{self.scenario.name} ({self.scenario.duration:g} s), moving mass {self.mass:g} kg (controller "
-                 f"model {self.model_mass:g} kg), sensors {self.sensors}"
-                 + (f" (seed {self.seed})" if self.sensors != "ideal" else "")]
-        names = {"itae": "ITAE", "itae_global": "ITAE (global time)", "rmse": "RMSE", "os": "overshoot", "sse": "steady-state error", "rise": "rise time (10-90 %)",
-                 "sps": "switching (SPS)", "max_abs_e": "max |e|", "mean_abs_e": "mean |e|"}
-        values = {**self.metrics(), **self.errors()}
-        units = {**METRIC_UNITS, **ERROR_UNITS}
-        for key, value in values.items():
-            if key == "os_pct":
-                continue
-            text = "undefined" if math.isnan(value) else f"{value:.4g} {units[key]}"
-            if key == "os" and not math.isnan(values["os_pct"]):
-                text += f" ({values['os_pct']:.4g} % of the step)"
-            lines.append(f"  {names.get(key, key):<22} {text}")
-        t = self.timing()
-        lines.append(f"  {'controller step':<22} median {_fmt(t['step_us_median'], 3)} us, p99 "
-                     f"{_fmt(t['step_us_p99'], 3)} us, max {_fmt(t['step_us_max'], 3)} us over {t['steps']} calls")
-        lines.append(f"  {'throughput':<22} {_fmt(t['throughput'], 3)} simulated s per wall s")
-        lines.append(f"  {'statuses':<22} " + ", ".join(f"{k} {v}" for k, v in self.status_counts().items()))
-        if not self.success:
-            lines.append(f"  FAILED: {self.message}")
-        return "\n".join(lines)
-
-    def summary(self) -> dict[str, Any]:
-        """The run as plain data (what ``pneumaopt simulate --json`` prints)."""
-        return {"metrics": self.metrics(), "units": dict(METRIC_UNITS), "errors": self.errors(),
-                "timing": self.timing(),
-                "controller": {"name": self.config.name, "settings": self.config.settings.to_dict(),
-                               "source": self.config.source or self.config.name,
-                               "provenance": dict(self.config.provenance)},
-                "plant": self.plant, "model": self.params.MODEL, "scenario": self.scenario.name,
-                "duration": self.scenario.duration, "mass": self.mass, "model_mass": self.model_mass,
-                "sensors": self.sensors, "seed": self.seed, "status": self.status_counts(),
-                "success": self.success, "message": self.message}
-
-
-def _plant_name(plant) -> str:
-    if isinstance(plant, PlantParameters):
-        return plant.MODEL
-    return str(plant)
-
-
-def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *, mass: float | None = None,
-                 sensors: str = "ideal", seed: int = 0, native: bool | None = None,
-                 duration: float | None = None) -> RunResult:
-    """Run ``controller`` on ``plant`` through ``scenario`` closed loop.
-
-    plant      : preset name, plant TOML path or parameter set — the nominal plant, which the
-                 controller is built from
-    controller : controller name (default settings), config TOML path or :class:`ControllerConfig`
-    scenario   : scenario name or :class:`~pneumaopt.scenarios.Scenario`
-    mass       : moving mass [kg] of the simulated plant (default: the scenario's override, else the
-                 plant's own); the controller keeps the nominal plant's
-    sensors    : ``"ideal"`` or ``"bench"``; ``seed`` seeds the bench's noise
-    native     : passed to the :class:`~pneumaopt.simulation.Simulator`
-    duration   : run only the first ``duration`` seconds of the scenario (e.g. a short run of the
-                 slow MI-MPC reference); default the scenario's whole duration
-
-    Raises :class:`ConfigError` for a scenario outside the stroke or a controller that cannot be
-    loaded or built for the plant.  A diverged run is returned with ``success`` False.
-    """
-    params = load_plant(plant)
-    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
-    if not isinstance(sc, Scenario):
-        raise DataError(f"scenario must be a scenario name or a Scenario, got {type(scenario).__name__}.")
-    if mass is not None:
-        sc = sc.with_mass(mass)
-    length = sc.duration
-    if duration is not None:
-        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not 0 < duration <= sc.duration:
-            raise ConfigError(f"duration must be a number of seconds in (0, {sc.duration:g}] (the scenario "
-                              f"'{sc.name}' lasts {sc.duration:g} s), got {duration!r}.")
-        length = float(duration)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ConfigError(f"seed must be an integer, got {seed!r}.")
-    sens = sensor_model(sensors, int(seed))
-    sc.check(params)
-    config = resolve_controller(controller)
-    ctrl = config.build(params)                 # the nominal plant: the controller's model
-    simulated = sc.plant(params)                # the plant with the mass override
-    sim = Simulator(simulated, sensors=sens, native=native)
-    t0 = time.perf_counter()
-    res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), length,
-                              y0=sc.initial_position(simulated))
-    wall = time.perf_counter() - t0
-    model_mass = float(getattr(getattr(ctrl, "params", None), "mass", params.mass))
-    return RunResult(plant=_plant_name(plant), params=params, scenario=sc, config=config, sensors=sensors,
-                     seed=int(seed), mass=float(simulated.mass), model_mass=model_mass, result=res, wall_s=wall,
-                     controller=ctrl)
 
 
 # ---- orderings ------------------------------------------------------------------------------------
@@ -540,10 +182,6 @@ class TableResult:
                 "files": {k: str(v) for k, v in self.files.items()}}
 
 
-def _fmt(x, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "-"
-    return f"{x:.{digits}g}"
 
 
 def _grid(header: list[list[str]], rows: list[list[str]], left: int = 2) -> str:
@@ -567,7 +205,7 @@ def _format_table2(rows) -> str:
     for _, r in rows.iterrows():
         line = [_label(r["controller"]), f"{r['mass_kg']:g}"]
         for m in TABLE2_METRICS:
-            line += [_fmt(r[f"{m}_paper"]), _fmt(r[m])]
+            line += [fmt(r[f"{m}_paper"]), fmt(r[m])]
         body.append(line)
     return _grid([head1, head2], body)
 
@@ -587,8 +225,8 @@ def _format_table3(rows) -> str:
         for _, r in steps.iterrows():
             line = [_label(r["controller"]), r["scenario"]]
             for m in ("rise", "os_pct", "sse"):
-                line += [_fmt(r[f"{m}_paper"]), _fmt(r[m])]
-            line += [_fmt(r["os"]), _fmt(r["sps"])]
+                line += [fmt(r[f"{m}_paper"]), fmt(r[m])]
+            line += [fmt(r["os"]), fmt(r["sps"])]
             body.append(line)
         parts.append(_grid([head1, head2], body))
     if len(sines):
@@ -596,9 +234,9 @@ def _format_table3(rows) -> str:
         head2 = ["", "", "", "sim", "paper", "sim", "paper", "sim", "sim"]
         body = []
         for _, r in sines.iterrows():
-            body.append([_label(r["controller"]), r["scenario"], r["settings"], _fmt(r["rmse"]),
-                         _fmt(r["max_abs_e_paper"]), _fmt(r["max_abs_e"]), _fmt(r["mean_abs_e_paper"]),
-                         _fmt(r["mean_abs_e"]), _fmt(r["sps"])])
+            body.append([_label(r["controller"]), r["scenario"], r["settings"], fmt(r["rmse"]),
+                         fmt(r["max_abs_e_paper"]), fmt(r["max_abs_e"]), fmt(r["mean_abs_e_paper"]),
+                         fmt(r["mean_abs_e"]), fmt(r["sps"])])
         text = _grid([head1, head2], body, left=3)
         notes = sorted({r["paper_note"] for _, r in sines.iterrows() if r["paper_note"]})
         parts.append(text + "".join(f"\n  paper values: {n}" for n in notes))
@@ -609,8 +247,8 @@ def _format_timing(timing) -> str:
     head = [["controller", "steps", "median [us]", "p99 [us]", "max [us]", "throughput [sim s/wall s]"]]
     body = []
     for _, r in timing.iterrows():
-        body.append([_label(r["controller"]), f"{int(r['steps'])}", _fmt(r["step_us_median"], 3),
-                     _fmt(r["step_us_p99"], 3), _fmt(r["step_us_max"], 3), _fmt(r["throughput"], 3)])
+        body.append([_label(r["controller"]), f"{int(r['steps'])}", fmt(r["step_us_median"], 3),
+                     fmt(r["step_us_p99"], 3), fmt(r["step_us_max"], 3), fmt(r["throughput"], 3)])
     return _grid(head, body, left=1)
 
 
@@ -621,7 +259,7 @@ def _timing_frame(runs: Sequence[RunResult]):
     for name in names:
         mine = [r for r in runs if r.config.name == name]
         steps = np.concatenate([r.result.compute_s for r in mine if r.result.compute_s is not None] or [np.empty(0)])
-        t = _timing(steps)
+        t = step_timing(steps)
         sim_s = sum(r.timing()["simulated_s"] for r in mine)
         wall = sum(r.wall_s for r in mine)
         out.append({"controller": name, "steps": t["steps"], "step_us_median": t["step_us_median"],

@@ -25,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .compare import jsonable
 from .controllers.dvmpc2 import DVMPC2
 from .controllers.mimpc import MinlpSearch
 from .controllers.predictor import searcher, zoh_samples
 from . import atomic
 from .errors import DataError
 from .params import load_plant
+from .results import jsonable
 from .scenarios import get_scenario
 from .simulation import Simulator
 

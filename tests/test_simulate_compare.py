@@ -11,9 +11,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pneumaopt import cli, compare
-from pneumaopt.compare import (TABLE2_PAPER, TABLE3_PAPER, jsonable, require_controllers, run_scenario, run_table2,
-                               run_table3)
+from pneumaopt import cli, run as run_module
+from pneumaopt.compare import run_table2, run_table3
+from pneumaopt.published import TABLE2_PAPER, TABLE3_PAPER
+from pneumaopt.results import jsonable
+from pneumaopt.run import require_controllers, run_scenario
 from pneumaopt.controllers import REGISTRY, load_controller
 from pneumaopt.errors import ConfigError
 from pneumaopt.logs import read_log
@@ -175,7 +177,7 @@ def test_diverged_run_exits_1_and_keeps_what_was_computed(capsys, monkeypatch, t
             res.success, res.status, res.message = False, "diverged", self._diverged(0.7)
             return res
 
-    monkeypatch.setattr(compare, "Simulator", Diverging)
+    monkeypatch.setattr(run_module, "Simulator", Diverging)
     out_csv = tmp_path / "run.csv"
     rc, out, err = _main_error(capsys, "simulate", "--plant", "lin2021", "--controller", "smc3", "--scenario",
                                "step30", "--out", str(out_csv), "--json")

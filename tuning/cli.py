@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from pneumaopt.errors import SolverError
+from pneumaopt.results import jsonable
 
 from .job import load_job
 from .runner import tune
@@ -46,7 +47,6 @@ def run(args) -> int:
     out = Path(args.out) if args.out else default_out(args.job)
     res = tune(job, out, workers=args.workers, scheduler=args.scheduler, seconds=args.seconds)
     if args.json:
-        from pneumaopt.compare import jsonable
         print(json.dumps(jsonable(res.to_dict()), allow_nan=False, sort_keys=True))
     else:
         print(res.format())

@@ -23,6 +23,8 @@ import os
 import time
 from typing import Any, Callable, Mapping, Sequence
 
+from pneumaopt.results import jsonable
+
 from .job import Job
 
 #: significant digits of the evaluation key (points closer than this are the same evaluation)
@@ -44,12 +46,12 @@ def task(job: Job, settings: Mapping[str, float], scenario_index: int) -> dict[s
 
 
 def simulate_task(t: Mapping[str, Any]) -> dict[str, float]:
-    """Run one task closed loop (:func:`pneumaopt.compare.run_scenario`) and return its metrics.
+    """Run one task closed loop (:func:`pneumaopt.run.run_scenario`) and return its metrics.
 
     Raises :class:`RuntimeError` for a diverged run (the message says why)."""
-    from pneumaopt.compare import run_scenario
     from pneumaopt.controllers.base import ControllerConfig, controller_class
     from pneumaopt.params import MODELS
+    from pneumaopt.run import run_scenario
 
     params = MODELS[t["plant_model"]].from_dict(t["plant_params"])
     cls = controller_class(t["controller"]).settings_cls
@@ -109,7 +111,7 @@ def assemble(job: Job, index: int, x: Mapping[str, float], outcomes: Sequence[Ma
                 v = m.get(key, math.nan)
                 if not isinstance(v, float) or not math.isfinite(v):
                     reasons.append(f"{sc.label}: metric '{key}' is {v!r} (not finite)")
-    rec["metrics"] = {lab: {k: (v if math.isfinite(v) else None) for k, v in m.items()} for lab, m in metrics.items()}
+    rec["metrics"] = jsonable(metrics)
     rec["wall_s"] = float(sum(o.get("wall_s", 0.0) for o in outcomes))
     rec["worker"] = [o.get("worker", "") for o in outcomes]
     if reasons:

@@ -91,7 +91,7 @@ def _worker_main(conn, evaluator) -> None:
     """The loop of one local worker process: receive a task, send back its outcome."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     try:                                            # import before the first task starts its clock
-        import pneumaopt.compare  # noqa: F401
+        import pneumaopt.run  # noqa: F401
         from .evaluate import resolve
         resolve(evaluator)
     except Exception:                               # reported by the first task that needs it

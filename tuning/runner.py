@@ -37,6 +37,7 @@ from typing import Any, Callable, Mapping
 
 from pneumaopt import atomic
 from pneumaopt.errors import ConfigError
+from pneumaopt.results import jsonable
 
 from .backends import get_backend
 from .export import best_record, convergence_figure, tuned_config, write_history, write_tuned
@@ -239,7 +240,6 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
                      failed=sum(1 for r in records if r["status"] != "ok"), start=start,
                      wall_s=time.monotonic() - t0, workers=getattr(executor, "workers", nworkers), files=files,
                      repaired=journal.repaired, job=job)
-    from pneumaopt.compare import jsonable
     summary = out / "summary.json"
     atomic.write_text(summary, json.dumps(jsonable(res.to_dict()), indent=1, sort_keys=True, allow_nan=False))
     res.files["summary"] = str(summary)

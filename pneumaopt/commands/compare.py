@@ -23,7 +23,8 @@ def add_arguments(c) -> None:
 
 
 def run(args) -> int:
-    from ..compare import compare, jsonable
+    from ..compare import compare
+    from ..results import jsonable
 
     res = compare(args.table, out=args.out, sensors=args.sensors, seed=args.seed)
     if args.json:

@@ -22,8 +22,8 @@ def add_arguments(g) -> None:
 
 
 def run(args) -> int:
-    from ..compare import jsonable
     from ..gap import gap_report
+    from ..results import jsonable
 
     if args.samples < 1 or not (args.time_limit > 0):
         raise DataError(f"pneumaopt gap: --samples must be >= 1 and --time-limit > 0, got {args.samples} and "

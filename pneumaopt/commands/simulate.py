@@ -34,7 +34,8 @@ def add_arguments(s) -> None:
 
 
 def run(args) -> int:
-    from ..compare import jsonable, run_scenario
+    from ..results import jsonable
+    from ..run import run_scenario
     from ..logs import write_log
     from ..plotting import FORMATS, plot_log
 
