@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from pneumaopt.errors import DataError, SolverError
-from pneumaopt.logs import Log, read_log
+from pneumaopt.logs import Log, check_plausible, read_log
 from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 
@@ -126,7 +126,7 @@ def validate(params, experiments: Sequence[Experiment]):
     return rows, runs
 
 
-def _load_logs(logs, stroke: float, need_pressures: bool, options: FitOptions):
+def _load_logs(logs, stroke: float, need_pressures: bool, options: FitOptions, plant=None, notes=None):
     exps = []
     for item in logs:
         if isinstance(item, Experiment):
@@ -136,6 +136,10 @@ def _load_logs(logs, stroke: float, need_pressures: bool, options: FitOptions):
             log, name = item, item.path or f"log{len(exps) + 1}"
         else:
             log, name = read_log(item, stroke=stroke, require=("y",)), Path(item).name
+        # magnitudes against the plant: a log in bar or mm is refused, not fitted to nonsense
+        found = check_plausible(log, plant=plant, where=log.path or name)
+        if notes is not None:
+            notes.extend(found)
         if need_pressures and not log.has_pressures:
             raise DataError(f"log '{log.path or name}' has no chamber pressures 'pa' and 'pb', but the free "
                             f"parameters include valve or volume parameters, which only pressures inform. "
@@ -217,7 +221,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     model = base.MODEL
     free_keys = parse_free(free if isinstance(free, str) else ",".join(free), model)
     need_p = any(k in PRESSURE_KEYS for k in free_keys)
-    exps = _load_logs(logs, base.stroke, need_p, options)
+    log_notes: list[str] = []
+    exps = _load_logs(logs, base.stroke, need_p, options, plant=base, notes=log_notes)
     _check_excitation(exps, free_keys, options)
     timings = {}
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
@@ -296,7 +301,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     timings["covariance_s"] = time.perf_counter() - t0
     stderr = {k: float(s) for k, s in zip(free_keys, se)}
     stderr_white = {k: float(s) for k, s in zip(free_keys, se_white)}
-    unident, warns = [], []
+    unident, warns = [], list(log_notes)
     for i, k in enumerate(free_keys):
         rel = se[i] / abs(theta[i]) if theta[i] != 0 else np.inf
         partners = [free_keys[j] for j in range(len(free_keys)) if j != i and abs(corr[i, j]) > MAX_CORR]

@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("pneumaopt.commands.compare",
                 "the seeds' comparison tables in simulation, beside the papers' numbers"),
     "gap": ("pneumaopt.commands.gap", "how far DVMPC2's search is from the MINLP optimum (Bonmin)"),
+    "import": ("pneumaopt.commands.import_log", "convert a bench export (another CSV layout) into a log"),
     "identify": ("identification.cli", "fit plant parameters from CSV logs"),
     "tune": ("tuning.cli", "run a constrained controller-tuning job"),
 }

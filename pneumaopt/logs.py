@@ -61,7 +61,7 @@ from . import atomic
 from .errors import DataError, LogError
 from .valves import MODE_VALVES, modes_to_valves, valves_to_modes
 
-__all__ = ["Log", "read_log", "write_log", "MODE_VALVES", "VALVE_COLUMNS", "COLUMN_ORDER",
+__all__ = ["Log", "read_log", "write_log", "format_log", "check_plausible", "guess_pressure_unit", "MODE_VALVES", "VALVE_COLUMNS", "COLUMN_ORDER",
            "modes_to_valves", "valves_to_modes"]
 
 #: the valve command columns, in valve order
@@ -635,6 +635,17 @@ def read_log(path, *, stroke: float | None = None, require: tuple[str, ...] = ("
     Returns the :class:`Log`.  Raises :class:`LogError` for the first rule the file breaks, naming
     the file, the line, the column, the cell text, the rule and the fix.
     """
+    try:
+        return _read_log(path, stroke=stroke, require=require)
+    except LogError as exc:
+        hint = _import_hint(exc, stroke)
+        if not hint:
+            raise
+        raise LogError(exc.path, exc.rule, exc.fix + hint, line=exc.line, column=exc.column,
+                       value=exc.value) from None
+
+
+def _read_log(path, *, stroke, require) -> Log:
     stroke = _check_stroke_arg(stroke)
     require = _check_require_arg(require)
     where = str(path)
@@ -794,23 +805,221 @@ def _is_number(text: str) -> bool:
 
 
 # ------------------------------------------------------------------------------------------------
+# foreign layouts: refusals that point to ``pneumaopt import``
+# ------------------------------------------------------------------------------------------------
+_KEY_WORDS = {  # lower-case fragments of a logger's column names that suggest a log column
+    "t": ("time", "zeit", "temps", "tiempo", "timestamp", "sec"),
+    "y": ("position", "pos", "weg", "stroke", "hub", "displacement", "x_"),
+    "mode": ("mode", "modus"),
+    "pa": ("p_a", "pa ", "druck a", "pressure a", "chamber a", "kammer a", "p1"),
+    "pb": ("p_b", "pb ", "druck b", "pressure b", "chamber b", "kammer b", "p2"),
+    "ps": ("p_s", "supply", "versorgung", "zuluft"),
+}
+
+
+def _guess_source(key: str, names: list[str]) -> str | None:
+    low = [(n, n.lower() + " ") for n in names]
+    if key in VALVE_COLUMNS:
+        k = key[1]
+        for n, l in low:
+            if k in l and any(w in l for w in ("do", "valve", "ventil", "vent", "y" + k, "out")):
+                return n
+        return None
+    for n, l in low:
+        if any(w in l for w in _KEY_WORDS.get(key, ())):
+            return n
+    return None
+
+
+def _quote(name: str) -> str:
+    """``name`` as a shell word (quoted with ' when it holds blanks or shell characters)."""
+    return name if re.fullmatch(r"[A-Za-z0-9_./+:=\-]+", name) else "'" + name.replace("'", "'\\''") + "'"
+
+
+def _import_command(path: str, flags: str) -> str:
+    """The ``pneumaopt import`` command line for ``path`` with ``flags``, in double quotes."""
+    return f'"pneumaopt import {_quote(path)} --out LOG{" " + flags if flags else ""}"'
+
+
+def _import_hint(exc: LogError, stroke: float | None) -> str:
+    """The ``pneumaopt import`` command that would read a file the strict reader refused because of
+    a foreign layout, or "" when the refusal is not about the layout."""
+    path = exc.path
+    if path.startswith("<") or not Path(path).is_file():
+        return ""
+    rule = exc.rule
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig", errors="replace")
+    except OSError:
+        return ""
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if rule.startswith(("decimal commas", "fields are separated")):
+        header = lines[exc.line - 1] if exc.line and exc.line <= len(lines) else ""
+        delim = "tab" if "\t" in header and ";" not in header else "';'"
+        dec = " --decimal ','" if rule.startswith("decimal commas") or re.search(r"\d,\d", text[:20000]) else ""
+        return (f" If this is a bench export, bring it in with {_import_command(path, '--delimiter ' + delim + dec)}"
+                f" plus --column KEY=SOURCE and --unit KEY=UNIT for its names and units.")
+    if rule.startswith(("missing required column", "missing the command columns", "incomplete valve columns")):
+        start = (exc.line or 1) - 1
+        for k in range(start + 1, min(len(lines), start + 400)):
+            for d, label in ((",", None), (";", "';'"), ("\t", "tab")):
+                fields = [f.strip() for f in lines[k].split(d)]
+                if "t" in fields and ("mode" in fields or all(v in fields for v in VALVE_COLUMNS)):
+                    extra = f" --delimiter {label}" if label else ""
+                    return (f" The header looks like line {k + 1}, after a preamble: bring the file in with "
+                            f"{_import_command(path, f'--header-row {k + 1}{extra}')} (the preamble is kept "
+                            f"as comments).")
+        header = lines[start] if start < len(lines) else ""
+        names = [n.strip() for n in header.split(",") if n.strip()]
+        if ";" in header and len(header.split(";")) > len(names):
+            names = [n.strip() for n in header.split(";") if n.strip()]
+        flags = []
+        for key in ("t", "y", "mode", "v1", "v2", "v3", "v4", "pa", "pb"):
+            if key in names:
+                continue
+            guess = _guess_source(key, names)
+            if guess is not None:
+                flags.append(f"--column {key}={_quote(guess)}")
+        if not flags:
+            flags = ["--column t=SOURCE --column y=SOURCE --column mode=SOURCE"]
+        return (f" If this is a bench export with its own column names, map them: "
+                f"{_import_command(path, ' '.join(flags))} (and --unit KEY=UNIT for ms, mm, bar...).")
+    if rule.startswith("time step is not uniform"):
+        m = re.search(r"expected ([0-9.eE+-]+) s", rule)
+        dt = m.group(1) if m else "DT"
+        return (f" A logger's jittered time stamps come onto a uniform grid with "
+                f"{_import_command(path, '--resample ' + dt)}.")
+    if rule.startswith("position outside the stroke") and stroke is not None:
+        try:
+            value = float(str(exc.value))
+        except ValueError:
+            return ""
+        for unit, f in (("mm", 1e-3), ("um", 1e-6)):
+            if 0 <= value * f <= stroke and value > stroke:
+                return f" The values look like {unit}: convert them with {_import_command(path, f'--unit {exc.column}={unit}')}."
+        return ""
+    if rule.startswith("pressure must be > 0"):
+        return (f" If the sensor reads gauge pressure, convert with "
+                f"{_import_command(path, f'--unit {exc.column}=Pa_g --p-atm 101325')} (or bar_g, kPa_g, psi_g; "
+                f"--p-atm is the atmosphere the sensor was referred to).")
+    return ""
+
+
+# ------------------------------------------------------------------------------------------------
+# magnitudes against the plant
+# ------------------------------------------------------------------------------------------------
+#: a pressure column whose median is below this fraction of p_atm is refused: a cylinder venting to
+#: the atmosphere spends most of a run at or above p_atm, so a median under a quarter of it is a unit
+#: (bar, kPa, MPa, psi) or gauge reading, never a measurement in Pa abs (margin: a factor 4)
+PRESSURE_LOW_FRACTION = 0.25
+#: a pressure above this multiple of the plant's supply is refused (a unit ×1000 or a wrong plant);
+#: between WARN and REFUSE times the supply it is a warning (compression of a closed chamber by a
+#: decelerating mass can exceed the supply briefly, so such a log could be meant)
+PRESSURE_REFUSE_SUPPLY = 3.0
+PRESSURE_WARN_SUPPLY = 1.5
+_PRESSURE_UNITS = (("bar", 1e5), ("kPa", 1e3), ("psi", 6894.757293168361), ("MPa", 1e6), ("Pa", 1.0))
+
+
+def guess_pressure_unit(values: np.ndarray, p_atm: float = 101325.0, p_supply: float = 6e5) -> str:
+    """The unit (``bar``, ``kPa_g``, ...) that ``values`` of a chamber or supply pressure look like.
+
+    A chamber venting to the atmosphere sits at p_atm: readings whose low end (5th percentile) is
+    near 0 — below 5 % of the largest reading, or any negative reading — are gauge, and their scale
+    is the one that puts the largest reading nearest ``p_supply`` (log scale, at most 1.2 p_supply:
+    ambiguous for a run that stays far below the supply); otherwise the scale is the one that puts
+    the low end nearest ``p_atm``.  (A hint for messages, never a conversion.)
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return "Pa"
+    low, top = float(np.percentile(v, 5)), float(v.max())
+    gauge = v.min() < 0 or low <= 0.05 * top
+    best, score = "Pa", np.inf
+    for unit, f in _PRESSURE_UNITS:
+        if gauge:  # the scale is only determined by how close the run came to the supply
+            high = top * f + p_atm
+            sc = abs(np.log(high / p_supply)) if 0 < high <= 1.2 * p_supply else np.inf
+        else:
+            sc = abs(np.log(low * f / p_atm)) if low > 0 else np.inf
+        if sc < score:
+            best, score = unit + ("_g" if gauge else ""), sc
+    return best
+
+
+def check_plausible(log: Log, *, plant=None, where: str | None = None) -> list[str]:
+    """Check a log's magnitudes against the plant: pressures in Pa abs and positions in m.
+
+    log   : the :class:`Log`
+    plant : a parameter set (``stroke``, ``p_atm``, ``p_supply``) or None (then only the plant-free
+            rule: pressures far below one atmosphere)
+    where : the file named in messages (default ``log.path``)
+
+    Refuses (:class:`LogError`) a pressure column whose median is below
+    :data:`PRESSURE_LOW_FRACTION` · p_atm or whose maximum is above :data:`PRESSURE_REFUSE_SUPPLY` ·
+    p_supply, and positions outside [0, stroke]; the message names the unit the values look like and
+    the ``pneumaopt import`` flags that convert them.  Returns warnings (one line each) for maxima
+    between :data:`PRESSURE_WARN_SUPPLY` and :data:`PRESSURE_REFUSE_SUPPLY` times the supply.
+    """
+    where = where or log.path or "<log>"
+    p_atm = float(getattr(plant, "p_atm", 101325.0))
+    p_supply = getattr(plant, "p_supply", None)
+    src = where if not where.startswith("<") else "RAW"
+    warnings: list[str] = []
+    for name in PRESSURE_COLUMNS:
+        p = getattr(log, name)
+        if p is None:
+            continue
+        med, top = float(np.median(p)), float(np.max(p))
+        if med < PRESSURE_LOW_FRACTION * p_atm:
+            unit = guess_pressure_unit(p, p_atm, float(p_supply) if p_supply else 6e5)
+            raise LogError(where, f"pressures are far below one atmosphere (median {med:.4g}, largest {top:.4g}; "
+                                  f"a log holds Pa absolute, the atmosphere is {p_atm:.6g} Pa): the values look like "
+                                  f"{unit}{' (gauge; another gauge unit if the run stayed far below the supply)' if unit.endswith('_g') else ''}",
+                           f"Convert the file with "
+                           + _import_command(src, f"--unit {name}={unit}" + (f" --p-atm {p_atm:g}" if unit.endswith("_g") else ""))
+                           + " (and the same --unit for the other pressure columns).", column=name, value=med)
+        if p_supply:
+            ratio = top / float(p_supply)
+            if ratio > PRESSURE_REFUSE_SUPPLY:
+                i = int(np.argmax(p))
+                raise LogError(where, f"pressure {top:.6g} Pa (row {i}) is {ratio:.3g} x the plant's supply "
+                                      f"{float(p_supply):.6g} Pa abs",
+                               "Check the unit (a log holds Pa absolute; convert with "
+                               f"{_import_command(src, f'--unit {name}=UNIT')}) or give the plant whose p_supply "
+                               "this log had.",
+                               column=name, value=top)
+            if ratio > PRESSURE_WARN_SUPPLY:
+                warnings.append(f"{where}: column '{name}' reaches {top:.6g} Pa, {ratio:.3g} x the plant's supply "
+                                f"{float(p_supply):.6g} Pa: compression by the moving mass, or check the unit and "
+                                f"the plant's p_supply.")
+    stroke = getattr(plant, "stroke", None)
+    if stroke is not None:
+        for name in POSITION_COLUMNS:
+            y = getattr(log, name)
+            if y is None:
+                continue
+            bad = np.flatnonzero((y < 0) | (y > stroke))
+            if bad.size:
+                i = int(bad[0])
+                fix = f"Positions are in m from the chamber-A end, 0 <= y <= L = {stroke:g} m."
+                for unit, f in (("mm", 1e-3), ("um", 1e-6)):
+                    if y.max() > stroke and y.min() >= 0 and y.max() * f <= stroke:
+                        fix += f" The values look like {unit}: convert with {_import_command(src, f'--unit {name}={unit}')}."
+                        break
+                raise LogError(where, f"position outside the stroke [0, {stroke:g}] m (row {i})", fix,
+                               column=name, value=float(y[i]))
+    return warnings
+
+
+# ------------------------------------------------------------------------------------------------
 # writing
 # ------------------------------------------------------------------------------------------------
-def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[str, Any] | None = None) -> Path:
-    """Write a log as CSV (DESIGN §4) so that :func:`read_log` gives it back bit-identical.
-
-    path           : str or Path — the file to write (its directory must exist); overwritten
-    log_or_columns : a :class:`Log`, or a mapping column name -> 1-D array_like as accepted by
-                     :meth:`Log.from_columns` (validated by the same rules)
-    meta           : extra ``# key: value`` metadata written before the header; it updates the log's
-                     own ``meta`` (str -> str, other values converted with ``str``)
-
-    Layout: the metadata comments, the header, then one row per sample with the columns in the
-    order t, mode (if any), v1..v4, y, v, pa, pb, ps, y_ref, extras.  Floats are written with
-    ``repr`` (shortest round-trip text), mode and valve commands as integers.  The file is written
-    atomically (:mod:`pneumaopt.atomic`): an existing file is replaced whole or not at all.
-    Returns the path.
-    """
+def format_log(log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[str, Any] | None = None,
+               comments: Iterable[str] = (), where: str = "<log>") -> str:
+    """The text :func:`write_log` writes (same arguments); ``comments`` are free-form lines written
+    as ``# line`` after the metadata (a line of the form ``key: value`` reads back as metadata, and
+    of repeated keys the last is kept)."""
     if isinstance(log_or_columns, Log):
         log = log_or_columns
     elif isinstance(log_or_columns, Mapping):
@@ -818,9 +1027,8 @@ def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[
     else:
         raise DataError(f"write_log needs a Log or a mapping of column name -> array, got "
                         f"{type(log_or_columns).__name__}.")
-    out = Path(path)
     all_meta = dict(log.meta)
-    all_meta.update(_check_meta(meta or {}, str(out)))
+    all_meta.update(_check_meta(meta or {}, where))
     columns = log.to_columns()
     texts = []
     for name, arr in columns.items():
@@ -829,11 +1037,38 @@ def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[
         else:
             texts.append(list(map(float.__repr__, arr.tolist())))
     parts = [f"# {k}: {v}\n" for k, v in all_meta.items()]
+    for line in comments:
+        line = str(line)
+        if "\n" in line or "\r" in line:
+            raise DataError(f"{where}: a comment line contains a line break ({line!r}); comments are single lines.")
+        parts.append(f"# {line.strip()}\n")
     parts.append(",".join(columns) + "\n")
     parts.append("\n".join(map(",".join, zip(*texts))))
     parts.append("\n")
+    return "".join(parts)
+
+
+def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[str, Any] | None = None,
+              comments: Iterable[str] = ()) -> Path:
+    """Write a log as CSV (DESIGN §4) so that :func:`read_log` gives it back bit-identical.
+
+    path           : str or Path — the file to write (its directory must exist); overwritten
+    log_or_columns : a :class:`Log`, or a mapping column name -> 1-D array_like as accepted by
+                     :meth:`Log.from_columns` (validated by the same rules)
+    meta           : extra ``# key: value`` metadata written before the header; it updates the log's
+                     own ``meta`` (str -> str, other values converted with ``str``)
+    comments       : free-form comment lines written after the metadata (see :func:`format_log`)
+
+    Layout: the metadata comments, the header, then one row per sample with the columns in the
+    order t, mode (if any), v1..v4, y, v, pa, pb, ps, y_ref, extras.  Floats are written with
+    ``repr`` (shortest round-trip text), mode and valve commands as integers.  The file is written
+    atomically (:mod:`pneumaopt.atomic`): an existing file is replaced whole or not at all.
+    Returns the path.
+    """
+    out = Path(path)
+    text = format_log(log_or_columns, meta=meta, comments=comments, where=str(out))
     if not out.parent.is_dir():
         raise DataError(f"cannot write log {str(out)!r}: directory {str(out.parent)!r} does not exist. "
                         f"Create it first.")
-    atomic.write_text(out, "".join(parts))  # a kill or a full disk never leaves half a log
+    atomic.write_text(out, text)  # a kill or a full disk never leaves half a log
     return out

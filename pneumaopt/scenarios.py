@@ -252,7 +252,12 @@ class Scenario:
 
     def plant(self, params):
         """``params`` with the mass override applied (``params.replace(mass=...)``), else ``params``."""
-        return params if self.mass is None else params.replace(mass=self.mass)
+        if self.mass is None:
+            return params
+        from .params.base import check_magnitudes
+        out = params.replace(mass=self.mass)
+        check_magnitudes(out, f"scenario '{self.name}' (--mass)", keys=("mass",))
+        return out
 
     def check(self, params) -> None:
         """Raise :class:`ConfigError` unless the start and the whole reference lie in [0, stroke]."""

@@ -9,7 +9,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..errors import ConfigError, suggest
-from .base import PlantFile, PlantParameters, parse_plant_toml
+from .base import PlantFile, PlantParameters, check_magnitudes, parse_plant_toml
 from .lin2021 import Lin2021Parameters
 from .qi2019 import Qi2019Parameters
 
@@ -48,7 +48,9 @@ def read_plant(spec: "str | Path | PlantParameters") -> PlantFile:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"plant file '{path}' cannot be read: {exc}.") from None
-        return parse_plant_toml(text, where=str(path), registry=MODELS)
+        plant = parse_plant_toml(text, where=str(path), registry=MODELS)
+        check_magnitudes(plant.parameters, str(path))  # a mass in g or a stroke in mm is refused
+        return plant
     raise ConfigError(f"unknown plant {text_spec!r}: neither a preset nor a .toml file." + suggest(text_spec, PRESETS))
 
 

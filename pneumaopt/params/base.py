@@ -66,6 +66,51 @@ class PlantFile:
     source: str
 
 
+#: a plant whose supply could accelerate its moving mass by less than this [m/s²] is refused: the
+#: seeds' plants reach 17 (lin2021 with its 5.25 kg payload) to 115 m/s² (qi2019), so the rule has a
+#: margin of more than 30; below it the mass is surely in grams (3360 "kg" for 3.36 kg)
+MIN_ACCELERATION = 0.5
+#: plausible ranges of keys whose unit is easily mistaken, [low, high] in SI, with the unit the value
+#: looks like outside it: strokes up to 20 m (the longest rodless cylinders are ~10 m), piston areas
+#: up to 0.5 m² (bore 800 mm; standard bores end at 320 mm = 0.08 m²), atmospheres 3e4-2e5 Pa
+#: (sea level to 9 km and a margin), supplies from 2e4 Pa
+_PLAUSIBLE = {
+    "stroke": (None, 20.0, "mm", 1e-3, "m"),
+    "area_a": (None, 0.5, "mm²", 1e-6, "m²"),
+    "area_b": (None, 0.5, "mm²", 1e-6, "m²"),
+    "p_atm": (3e4, 2e5, "bar", 1e5, "Pa"),
+    "p_supply": (2e4, None, "bar", 1e5, "Pa"),
+}
+
+
+def check_magnitudes(params: PlantParameters, where: str, keys=None) -> None:
+    """Refuse values whose magnitude says they are in another unit (mm for m, g for kg, bar for Pa).
+
+    keys : the keys to check (default all): a plant file checks the keys it sets.
+    Raises :class:`ConfigError` naming the key, the value, the unit it looks like and the fix.
+    """
+    keys = set(params.keys() if keys is None else keys)
+    for key, (low, high, unit, factor, si) in _PLAUSIBLE.items():
+        if key not in keys or not hasattr(params, key):
+            continue
+        value = float(getattr(params, key))
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise ConfigError(f"{where}: '{key}' = {value:g} {si} is implausible for a pneumatic cylinder "
+                              f"({'below ' + format(low, 'g') if low is not None and value < low else 'above ' + format(high, 'g')} "
+                              f"{si}); it looks like {unit}: {value:g} {unit} = {value * factor:g} {si}. "
+                              f"Write {key} = {value * factor:g} (SI units).")
+    if keys & {"mass", "area_a", "area_b", "p_supply", "p_atm"} and all(
+            hasattr(params, k) for k in ("mass", "area_a", "area_b", "p_supply", "p_atm")):
+        force = (params.p_supply - params.p_atm) * max(params.area_a, params.area_b)  # type: ignore[attr-defined]
+        acc = force / params.mass  # type: ignore[attr-defined]
+        if acc < MIN_ACCELERATION:
+            grams = f" It looks like grams: {params.mass:g} g = {params.mass / 1000:g} kg; write mass = " \
+                    f"{params.mass / 1000:g}." if acc * 1000 >= MIN_ACCELERATION else " Check the mass and the areas."  # type: ignore[attr-defined]
+            raise ConfigError(f"{where}: 'mass' = {params.mass:g} kg is implausible: the supply could accelerate it by at "  # type: ignore[attr-defined]
+                              f"most {acc:.3g} m/s² (({params.p_supply:g} - {params.p_atm:g}) Pa x {max(params.area_a, params.area_b):g} m², "  # type: ignore[attr-defined]
+                              f"the plant's rule is >= {MIN_ACCELERATION:g} m/s²).{grams}")
+
+
 def parse_plant_toml(text: str, *, where: str, registry: Mapping[str, type[PlantParameters]]) -> PlantFile:
     """Parse plant-file text (see DESIGN §3.1); ``where`` names the file in error messages."""
     try:
