@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("pneumaopt.commands.import_log", "convert a bench export (another CSV layout) into a log"),
     "identify": ("identification.cli", "fit plant parameters from CSV logs"),
     "tune": ("tuning.cli", "run a constrained controller-tuning job"),
+    "export": ("pneumaopt.export.cli", "export a controller as a dependency-free C99 bundle (and FMU)"),
 }
 
 

@@ -32,6 +32,7 @@ import json
 import math
 import time
 from collections import Counter
+from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
@@ -244,6 +245,8 @@ class RunResult:
                      f"{fmt(t['step_us_p99'], 3)} us, max {fmt(t['step_us_max'], 3)} us over {t['steps']} calls")
         lines.append(f"  {'throughput':<22} {fmt(t['throughput'], 3)} simulated s per wall s")
         lines.append(f"  {'statuses':<22} " + ", ".join(f"{k} {v}" for k, v in self.status_counts().items()))
+        if hasattr(self.controller, "bundle_report"):
+            lines += self.controller.format_report(self)
         if not self.success:
             lines.append(f"  FAILED: {self.message}")
         return "\n".join(lines)
@@ -258,7 +261,17 @@ class RunResult:
                 "plant": self.plant, "model": self.params.MODEL, "scenario": self.scenario.name,
                 "duration": self.scenario.duration, "mass": self.mass, "model_mass": self.model_mass,
                 "sensors": self.sensors, "seed": self.seed, "status": self.status_counts(),
-                "success": self.success, "message": self.message}
+                "success": self.success, "message": self.message,
+                **({"bundle": self.controller.bundle_report(self)} if hasattr(self.controller, "bundle_report") else {})}
+
+
+def _is_bundle(spec) -> bool:
+    """True for an export folder (``pneumaopt export``: a folder holding ``bundle.json``)."""
+    try:
+        path = Path(spec)
+        return path.is_dir() and (path / "bundle.json").is_file()
+    except (OSError, ValueError):
+        return False
 
 
 def _plant_name(plant) -> str:
@@ -302,8 +315,13 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
         raise ConfigError(f"seed must be an integer, got {seed!r}.")
     sens = sensor_model(sensors, int(seed))
     sc.check(params)
-    config = resolve_controller(controller)
-    ctrl = config.build(params)                 # the nominal plant: the controller's model
+    if isinstance(controller, (str, Path)) and _is_bundle(controller):
+        from .export.loop import BundleController   # an export folder: the compiled C in the loop
+        ctrl = BundleController(controller, params)
+        config = ctrl.config
+    else:
+        config = resolve_controller(controller)
+        ctrl = config.build(params)             # the nominal plant: the controller's model
     simulated = sc.plant(params)                # the plant with the mass override
     sim = Simulator(simulated, sensors=sens, native=native)
     t0 = time.perf_counter()

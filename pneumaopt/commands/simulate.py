@@ -17,7 +17,8 @@ def add_arguments(s) -> None:
     s.add_argument("--plant", required=True, help="preset name (qi2019, lin2021) or plant TOML file")
     s.add_argument("--controller", required=True, metavar="CTRL",
                    help="controller name with default settings (smc3, dvmpc1, dvmpc2, smc-ds, pid-ds, pid-pwm, "
-                        "relay) or a config TOML ([controller] name = ... and a settings table)")
+                        "relay), a config TOML ([controller] name = ... and a settings table) or an export folder "
+                        "(pneumaopt export: the compiled C bundle runs in the loop)")
     s.add_argument("--scenario", default="multistep", metavar="NAME",
                    help="multistep (default), step30, randsteps, sine02 or sine1 (DESIGN §7)")
     s.add_argument("--duration", type=float, default=None, metavar="S",
