@@ -76,18 +76,9 @@ def exportable() -> tuple[str, ...]:
 
 # ---- files ------------------------------------------------------------------------------------------
 def write_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write ``text`` through :mod:`pneumaopt.atomic` (a temporary file beside it, renamed into place)."""
+    from .. import atomic
+    return atomic.write_text(path, text)
 
 
 def check_out_dir(out) -> Path:
