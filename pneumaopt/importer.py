@@ -28,7 +28,7 @@ writes them.  What it does, in order:
    measurements (``y``, ``v``, ``pa``, ``pb``, ``ps``) are interpolated linearly between the two
    source rows around each grid time, commands (``mode``, ``v1..v4``) and the reference ``y_ref``
    (a command too) are held from the last source row at or before it ("the row in force").  The
-   largest jitter, ``max |Δt − DT|`` over the steps that are not gaps, is reported.  A step longer
+   largest jitter, ``max |Δt − median Δt|`` over the source's steps that are not gaps, is reported.  A step longer
    than :data:`GAP_FACTOR` · DT is a *gap*: an error, unless ``split_gaps`` makes one log per
    contiguous piece (``LOG_1.csv``, ``LOG_2.csv``...; a piece too short to hold two grid samples is
    skipped and reported).
@@ -240,7 +240,8 @@ class ImportResult:
     unmapped     : source columns dropped
     period       : median time step of the source [s]
     resample     : the grid period [s] or None
-    max_jitter   : largest |Δt − DT| over the steps that are not gaps [s] (0 without resampling)
+    max_jitter   : largest |Δt − median Δt| over the source steps that are not gaps [s] (0 without
+                   resampling)
     gaps         : (line, t_before, t_after) of every step longer than GAP_FACTOR·DT
     skipped      : (first_line, last_line) of pieces too short to keep
     """
@@ -270,7 +271,7 @@ class ImportResult:
             lines.append(f"  dropped source columns: {', '.join(repr(u) for u in self.unmapped)}")
         if self.resample is not None:
             lines.append(f"  resampled to dt = {self.resample:g} s (source median step {self.period:.6g} s); "
-                         f"largest jitter {self.max_jitter:.3g} s ({100 * self.max_jitter / self.resample:.3g} % of dt)")
+                         f"largest jitter {self.max_jitter:.3g} s ({100 * self.max_jitter / self.period:.3g} % of the source step)")
         for line, a, b in self.gaps:
             lines.append(f"  gap of {b - a:.6g} s before line {line} (t = {a:.6g} s to {b:.6g} s)")
         for a, b in self.skipped:
@@ -576,7 +577,8 @@ def import_log(raw, settings: ImportSettings | None = None, *, plant=None) -> Im
         DT = settings.resample
         is_gap = dt > GAP_FACTOR * DT
         gaps = [(int(lines_arr[i + 1]), float(t[i]), float(t[i + 1])) for i in np.flatnonzero(is_gap)]
-        max_jitter = float(np.max(np.abs(dt[~is_gap] - DT))) if np.any(~is_gap) else 0.0
+        steps = dt[~is_gap]
+        max_jitter = float(np.max(np.abs(steps - np.median(steps)))) if steps.size else 0.0
         if gaps and not settings.split_gaps:
             line, a, b = gaps[0]
             raise LogError(where, f"gap in the time stamps: {b - a:.6g} s from t = {a:.6g} s to {b:.6g} s, longer than "

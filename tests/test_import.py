@@ -105,7 +105,7 @@ def test_unknown_unit_and_a_unit_of_the_wrong_kind(tmp_path, capsys, ref):
     raw = foreign(tmp_path / "raw.csv", si_columns(ref))
     code, _, err = run(["import", raw, "--out", tmp_path / "o.csv", "--unit", "pa=bar_G"], capsys)
     line = one_line(err)
-    assert code == 2 and "unknown pressure unit 'bar_G'" in line and "Did you mean 'bar_g'?" in line
+    assert code == 2 and f"pneumaopt import {raw}: unknown pressure unit 'bar_G'" in line and "Did you mean 'bar_g'?" in line
     assert "Pa|kPa|MPa|bar|psi" in line
     code, _, err = run(["import", raw, "--out", tmp_path / "o.csv", "--unit", "t=mm"], capsys)
     line = one_line(err)
@@ -200,6 +200,21 @@ def test_schema_file_and_flags_override_it(tmp_path, capsys, ref):
     assert "pb=P B bar [bar]" in b.meta["source-mapping"] and "P B" in b.meta["source-unmapped"]
 
 
+def test_encodings(tmp_path, capsys, ref):
+    cols = {"t": ref.t, "mode": ref.mode, "y": ref.y, "Temperatur [°C]": np.full(ref.n, 20.5)}
+    text = foreign(tmp_path / "u.csv", cols).read_text(encoding="utf-8")
+    (tmp_path / "w.csv").write_bytes(text.encode("cp1252"))
+    code, _, err = run(["import", tmp_path / "w.csv", "--out", tmp_path / "o.csv"], capsys)
+    line = one_line(err)
+    assert code == 2 and "not utf-8 text" in line and "--encoding cp1252" in line
+    code, _, err = run(["import", tmp_path / "w.csv", "--out", tmp_path / "o.csv", "--encoding", "cp1252"], capsys)
+    assert code == 0, err
+    assert read_log(tmp_path / "o.csv").meta["source-unmapped"] == "Temperatur [°C]"
+    (tmp_path / "b.csv").write_bytes("\ufeff".encode() + text.encode())  # a byte-order mark
+    code, _, err = run(["import", tmp_path / "b.csv", "--out", tmp_path / "o.csv"], capsys)
+    assert code == 0, err
+
+
 def test_bad_schema_keys(tmp_path, capsys, ref):
     raw = foreign(tmp_path / "raw.csv", si_columns(ref))
     schema = tmp_path / "s.toml"
@@ -245,7 +260,7 @@ def test_jitter_is_refused_without_resample_and_gridded_with_it(tmp_path, capsys
     for k, tk in enumerate(got.t):
         j = max(i for i in range(ref.n) if stamps[i] <= tk + 1e-12)
         assert got.mode[k] == ref.mode[j] and np.array_equal(got.valves[k], ref.valves[j])
-    jitter = np.max(np.abs(np.diff(stamps) - 1e-3))
+    jitter = np.max(np.abs(np.diff(stamps) - np.median(np.diff(stamps))))
     assert f"largest jitter {jitter:.3g} s" in text
     assert got.meta["resampled"].endswith(f"largest jitter {jitter:.3g} s")
 

@@ -60,10 +60,15 @@ def run(args) -> int:
     for text in args.unit:
         key, value = _pair(text, "--unit")
         units[key] = value
-    settings = base.merged(columns=columns, units=units, delimiter=args.delimiter, decimal=args.decimal,
-                           header_row=args.header_row, p_atm=args.p_atm, resample=args.resample,
-                           split_gaps=args.split_gaps, locked=args.locked, pressure_cutoff=args.pressure_cutoff,
-                           encoding=args.encoding)
+    try:
+        settings = base.merged(columns=columns, units=units, delimiter=args.delimiter, decimal=args.decimal,
+                               header_row=args.header_row, p_atm=args.p_atm, resample=args.resample,
+                               split_gaps=args.split_gaps, locked=args.locked,
+                               pressure_cutoff=args.pressure_cutoff, encoding=args.encoding)
+    except ConfigError as exc:  # name the export the flags were meant for
+        msg = str(exc)
+        raise ConfigError(f"pneumaopt import {args.raw}: {msg[len('import: '):] if msg.startswith('import: ') else msg}") \
+            from None
     plant = None
     if args.plant is not None:
         from ..params import load_plant
