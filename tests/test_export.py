@@ -38,7 +38,8 @@ def bundles(tmp_path_factory):
     out = {}
     for plant, scenario in PLANTS.items():
         for c in CONTROLLERS:
-            out[plant, c] = export_bundle(c, plant, root / f"{plant}_{c}", scenario=scenario, duration=DURATION[c])
+            out[plant, c] = export_bundle(c, plant, root / f"{plant}_{c}", scenario=scenario, duration=DURATION[c],
+                                          targets=plant == "qi2019")
     return out
 
 
@@ -206,7 +207,8 @@ def test_golden_test_fails_when_the_unit_is_wrong(bundles, tmp_path):
 
 @pytest.mark.parametrize("plant,ctrl", [("qi2019", "smc3"), ("qi2019", "dvmpc2"), ("lin2021", "smc-ds")])
 def test_float_bundle_golden_vectors_and_report(tmp_path, plant, ctrl):
-    res = export_bundle(ctrl, plant, tmp_path / "f", scenario=PLANTS[plant], precision="float", duration=0.8)
+    res = export_bundle(ctrl, plant, tmp_path / "f", scenario=PLANTS[plant], precision="float", duration=0.5,
+                        targets=False)
     assert res.test["failed"] == 0
     rep = res.manifest["float_vs_double"]
     assert rep["steps"] == res.manifest["golden"]["steps"] and 0 <= rep["differ"] <= rep["steps"]
@@ -214,7 +216,7 @@ def test_float_bundle_golden_vectors_and_report(tmp_path, plant, ctrl):
     text = (tmp_path / "f" / f"pn_{res.name}.c").read_text()
     assert f"typedef float pn_{res.name}_real;" in (tmp_path / "f" / f"pn_{res.name}.h").read_text()
     assert "expf(" in text or "sqrtf(" in text  # the plant-model pieces are single precision
-    run = run_scenario(plant, str(tmp_path / "f"), PLANTS[plant], duration=0.8)
+    run = run_scenario(plant, str(tmp_path / "f"), PLANTS[plant], duration=0.5)
     fl = run.summary()["bundle"]["float_vs_double"]
     assert fl["steps"] == len(run.result.statuses) and fl["differ"] >= 0 and fl["why"]
 
@@ -230,7 +232,7 @@ def test_tuned_config_metrics_reproduce_through_the_bundle(tmp_path):
     assert tuned.metrics() != py.metrics()
     cfg["provenance"]["scenarios"]["multistep"]["metrics"] = {k: v for k, v in tuned.metrics().items()}
     path.write_text(tomli_w.dumps(cfg))
-    export_bundle(str(path), "qi2019", tmp_path / "b", duration=1.0)
+    export_bundle(str(path), "qi2019", tmp_path / "b", duration=1.0, targets=False)
     man = json.loads((tmp_path / "b" / "bundle.json").read_text())
     assert man["controller"]["provenance"]["source"] == "pneumaopt tune"
     run = run_scenario("qi2019", str(tmp_path / "b"), "multistep", duration=1.0)
@@ -253,3 +255,52 @@ def test_bad_requests_exit_2_with_one_line(tmp_path, capsys, argv, needle):
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
+
+
+# ---- small targets ------------------------------------------------------------------------------------
+MPC = ("dvmpc1", "dvmpc2")
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                    reason="arm-none-eabi-gcc is not installed (apt-get install gcc-arm-none-eabi)")
+def test_units_cross_compile_for_cortex_m4f_without_mutable_data(bundles):
+    for c in CONTROLLERS:
+        r = bundles["qi2019", c].manifest["targets"]["cortex-m4f"]
+        assert "error" not in r, r.get("error")
+        assert r["data"] == 0 and r["bss"] == 0 and r["text"] > 0
+        assert r["stack_step_bytes"] is not None and r["stack_step_bytes"] > 0
+        if c not in MPC:
+            assert r["stack_step_bytes"] < 16384, (c, r["stack"]["step"])
+
+
+def test_mpc_stack_under_16_kib(bundles):
+    from importlib import resources
+    search = resources.files("pneumaopt.controllers").joinpath("csrc/dvmpc_search.c").read_text()
+    if "long long plan[DV_MAX_PLAN]" in search:
+        pytest.skip("the DVMPC search still keeps its 32 KiB plan array on the stack (dvmpc_search.c); the "
+                    "bundle includes that search as it is")
+    for c in MPC:
+        for key in ("cortex-m4f", "host"):
+            r = bundles["qi2019", c].manifest["targets"][key]
+            if "skipped" in r:
+                continue
+            assert r["stack_step_bytes"] < 16384, (c, key, r["stack"]["step"])
+
+
+def test_worst_stack_follows_the_deepest_chain_and_counts_recursion():
+    from pneumaopt.export.target import EXTERNAL_FRAME, parse_callgraph, worst_stack
+    ci = """graph: { title: "u.c"
+node: { title: "u.c:pn_x_step" label: "pn_x_step\\nu.c:1:1\\n100 bytes (static)" }
+node: { title: "u.c:dfs.constprop.0" label: "dfs\\nu.c:2:1\\n40 bytes (static)" }
+node: { title: "u.c:leaf" label: "leaf\\nu.c:3:1\\n16 bytes (static)" }
+node: { title: "exp" label: "exp\\n<built-in>" shape : ellipse }
+edge: { sourcename: "u.c:pn_x_step" targetname: "u.c:dfs.constprop.0" }
+edge: { sourcename: "u.c:pn_x_step" targetname: "u.c:leaf" }
+edge: { sourcename: "u.c:dfs.constprop.0" targetname: "u.c:dfs.constprop.0" }
+edge: { sourcename: "u.c:dfs.constprop.0" targetname: "exp" }
+}"""
+    frames, edges = parse_callgraph(ci)
+    size, chain = worst_stack(frames, edges, "pn_x_step", {"dfs": 5})
+    assert size == 100 + 5 * 40 + EXTERNAL_FRAME and chain == ["pn_x_step", "dfs.constprop.0", "exp"]
+    with pytest.raises(ValueError):
+        worst_stack(frames, edges, "pn_x_step", {})

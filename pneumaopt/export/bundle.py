@@ -543,6 +543,27 @@ def readme_text(em, nm: Names, manifest: dict) -> str:
                       f"`{nm.P}_selftest()` are this float unit's own commands on the golden run's measurements, "
                       f"computed on the exporting host: on the target they check that its compiler and FPU give "
                       f"the same decisions.\n")
+    tg = manifest.get("targets") or {}
+    rows = []
+    for key in ("cortex-m4f", "host"):
+        r = tg.get(key)
+        if not r:
+            continue
+        if "skipped" in r or "error" in r:
+            rows.append(f"| {key} | {r.get('skipped') or 'compile error: ' + r['error'][:120]} | | | |")
+            continue
+        st = r["stack"]
+        rows.append(f"| {key} ({r['compiler']}) | {r.get('text', '?')} | {r.get('data', '?')} + {r.get('bss', '?')} | "
+                    f"{st.get('step', {}).get('bytes')} | {st.get('selftest', {}).get('bytes')} |")
+    target_note = ""
+    if rows:
+        target_note = (f"\n## Size and stack\n\n`-O2`, `size` of the object (text includes the constants and the "
+                       f"selftest vectors) and the worst-case stack from `-fstack-usage -fcallgraph-info=su` "
+                       f"(deepest call chain; each runtime call allowed {tg.get('external_frame_allowance')} bytes):\n\n"
+                       f"| target | text [B] | data + bss [B] | stack of step [B] | stack of selftest [B] |\n"
+                       f"|---|---|---|---|---|\n" + "\n".join(rows) + "\n\nCortex-M4F flags: "
+                       f"`-mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16` (double arithmetic is "
+                       f"software there; a float bundle uses the FPU).\n")
     return f"""\
 # pn_{nm.c} — {em.controller} as dependency-free C ({nm.precision})
 
@@ -604,7 +625,7 @@ Valves: v1 supply→A, v2 A→exhaust, v3 supply→B, v4 B→exhaust; 1 = energi
 | `PN_ERR_INPUT` | -2 | a non-finite measurement; every valve closed, state unchanged |
 
 `diag` in the state: {em.diag_doc()}.
-{float_note}"""
+{target_note}{float_note}"""
 
 
 # ---- building ---------------------------------------------------------------------------------------
@@ -714,10 +735,12 @@ def _git_commit() -> str:
 
 
 def export_bundle(controller, plant, out, *, scenario: str | None = None, precision: str = "double",
-                  fmu: bool = False, duration: float | None = None, check: bool = True) -> ExportResult:
+                  fmu: bool = False, duration: float | None = None, check: bool = True,
+                  targets: bool = True) -> ExportResult:
     """Export ``controller`` (name, config TOML or :class:`ControllerConfig`) for ``plant`` into folder
     ``out`` (see the module doc).  ``duration`` shortens the golden run; ``check`` compiles and runs
-    the test program (a failure is a :class:`SolverError`)."""
+    the test program (a failure is a :class:`SolverError`); ``targets`` adds the size and
+    worst-case stack on a Cortex-M4F and on the host (:mod:`.target`)."""
     t_start = time.perf_counter()
     if precision not in PRECISIONS:
         raise ConfigError(f"unknown precision {precision!r}: expected 'double' or 'float'." + suggest(str(precision), PRECISIONS))
@@ -781,6 +804,9 @@ def export_bundle(controller, plant, out, *, scenario: str | None = None, precis
         if test["exit"] != 0 or test["failed"] != 0:
             raise SolverError(f"the exported bundle's test failed in {folder}: {test['output'].strip().splitlines()[-1:]}")
         manifest["state_bytes"] = _state_size(folder, nm.c)
+    if targets:
+        from .target import target_report
+        manifest["targets"] = target_report(folder, nm.c, em.recursion())
     put("README.md", readme_text(em, nm, manifest))
     if fmu:
         from .fmu import write_fmu

@@ -137,7 +137,8 @@ class Emitter:
         """The Python controller's counterpart of ``diag`` after a step (for float reports)."""
         return ()
 
-    def extra_info(self) -> dict:
+    def recursion(self) -> dict:
+        """Depth bounds of the unit's recursive functions (for the worst-case stack)."""
         return {}
 
 

@@ -164,6 +164,10 @@ class ModeMPCEmitter(Emitter):
     return st;
 """
 
+    def recursion(self):
+        # the depth-first search recurses once per move, plus the leaf call
+        return {"dv_dfs": self.problem()[0] + 1}
+
     def diag_doc(self):
         return "diag[0]: cost (30) of the chosen sequence; diag[1]: nodes predicted; diag[2]: 1 if (38) held"
 
