@@ -7,8 +7,14 @@ about the run and never guesses silently:
   :class:`~pneumaopt.sensors.SensorModel`) as two extra states.  Its cut-off is read from the log's
   metadata: ``# pressure_cutoff_hz: 95`` (0 = unfiltered), or ``# sensors: bench`` (the seed 001
   bench, 95 Hz), ``# sensors: ideal`` (none).  A log without either is taken as unfiltered.
-* **Locked piston.**  ``# locked: true`` (as ``pneumaopt replay --locked`` writes) marks a valve test
-  with the piston held; the piston states are then frozen in the fit.
+* **Locked piston.**  ``# locked: true`` (as ``pneumaopt replay --locked`` writes), or
+  ``identify --locked LOG``, marks a valve test with the piston held; the piston states are then
+  frozen in the fit.  A log that declares nothing and whose position never moves while the
+  measured pressure force exceeds what any plausible friction could hold is recognised as clamped
+  (:func:`clamp_evidence`), and the fit says so in a notice.  A log said to be locked whose piston
+  moves is bad input.
+* **Default cut-off.**  ``identify --pressure-cutoff HZ`` declares the cut-off of every log that
+  declares none of its own.
 * **Rest.**  Where the data show the piston at rest the fit does not hold it by force: its stick
   law (:func:`identification.shooting.smooth_rhs`) holds a resting model piston until the model's
   own net force breaks it away, in the direction the data show next.  The rests only decide those
@@ -46,6 +52,15 @@ REST_TOL_QUANTA = 1.0
 DIRECTION_SPEED = 0.015
 #: cut-off of the seed 001 bench's pressure low-pass [Hz] (``# sensors: bench``)
 BENCH_CUTOFF_HZ = 95.0
+#: a plausible friction is at most this many times the plant file's largest static or Coulomb
+#: friction (a bench's seals are not 50 % stiffer than the plant believed before the fit; a fit of a
+#: clamped log as a free piston ends at 3-4 times the truth) ...
+PLAUSIBLE_FRICTION_FACTOR = 1.5
+#: ... and at most this share of the largest pressure force the supply can make (plants without
+#: static friction, such as lin2021's viscous damping)
+PLAUSIBLE_FRICTION_SHARE = 0.2
+#: the pressure force must exceed the plausible friction for this long in all [s] (not one noisy sample)
+CLAMP_MIN_TIME_S = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +126,12 @@ def sg_velocity(y: np.ndarray, Ts: float) -> np.ndarray:
     return savgol_filter(y, 21, 3, deriv=1, delta=Ts)
 
 
-def _cutoff(meta: dict, where: str) -> float:
+def declares_cutoff(meta: dict) -> bool:
+    """The log's metadata declares its pressure sensors' filter."""
+    return "pressure_cutoff_hz" in meta or "sensors" in meta
+
+
+def _cutoff(meta: dict, where: str, default: float = 0.0) -> float:
     if "pressure_cutoff_hz" in meta:
         try:
             value = float(meta["pressure_cutoff_hz"])
@@ -122,7 +142,58 @@ def _cutoff(meta: dict, where: str) -> float:
         if not np.isfinite(value) or value < 0:
             raise DataError(f"{where}: metadata 'pressure_cutoff_hz' must be >= 0 Hz, got {value!r}.")
         return value
-    return BENCH_CUTOFF_HZ if meta.get("sensors", "").strip() == "bench" else 0.0
+    if "sensors" in meta:
+        return BENCH_CUTOFF_HZ if meta["sensors"].strip() == "bench" else 0.0
+    return float(default)
+
+
+def declared_locked(meta: dict, where: str) -> bool | None:
+    """``# locked: ...`` of the metadata: True, False, or None when the log does not say."""
+    if "locked" not in meta:
+        return None
+    text = meta["locked"].strip().lower()
+    if text in ("true", "yes", "1"):
+        return True
+    if text in ("false", "no", "0"):
+        return False
+    raise DataError(f"{where}: metadata 'locked' must be true or false, got {meta['locked']!r}. Write "
+                    f"'# locked: true' for a clamped piston, '# locked: false' for a free one.")
+
+
+def plausible_friction(params) -> float:
+    """The largest friction force [N] a plausible bench of this plant could hold a piston with
+    (see :data:`PLAUSIBLE_FRICTION_FACTOR`, :data:`PLAUSIBLE_FRICTION_SHARE`)."""
+    f = max((abs(float(getattr(params, k))) for k in ("fs_pos", "fs_neg", "fc_pos", "fc_neg")
+             if hasattr(params, k)), default=0.0)
+    full = (params.p_supply - params.p_atm) * max(params.area_a, params.area_b)
+    return max(PLAUSIBLE_FRICTION_FACTOR * f, PLAUSIBLE_FRICTION_SHARE * full)
+
+
+def clamp_evidence(log: Log, params, end_margin: float = 5e-3) -> dict | None:
+    """Evidence that ``log`` was recorded with the piston clamped, or None.
+
+    The position never moves (a span of at most 4 encoder steps, or 1 µm) while the measured
+    pressure force ``pa·A_a − pb·A_b + F_ext`` exceeds :func:`plausible_friction` for at least
+    :data:`CLAMP_MIN_TIME_S` — a force pushing the piston into an end stop it rests against does not
+    count (the stop holds it).  Returns ``{"force_n", "limit_n", "span_m", "time_s"}``."""
+    if log.y is None or log.pa is None or log.pb is None or log.n < 2:
+        return None
+    y = np.asarray(log.y, dtype=float)
+    span = float(np.ptp(y))
+    if span > max(4.0 * _quantum(y), 1e-6):
+        return None
+    F = np.asarray(log.pa) * params.area_a - np.asarray(log.pb) * params.area_b + params.f_ext
+    y_rest = float(np.median(y))
+    if y_rest <= end_margin:
+        F = np.maximum(F, 0.0)  # towards the chamber-A end stop: held by the stop
+    elif y_rest >= params.stroke - end_margin:
+        F = np.minimum(F, 0.0)
+    limit = plausible_friction(params)
+    over = np.abs(F) > limit
+    time_over = float(np.count_nonzero(over)) * log.period
+    if time_over < CLAMP_MIN_TIME_S:
+        return None
+    return {"force_n": float(np.abs(F).max()), "limit_n": float(limit), "span_m": span, "time_s": time_over}
 
 
 def _quantum(y: np.ndarray) -> float:
@@ -194,14 +265,25 @@ def direction_mask(y: np.ndarray, rest: np.ndarray, Ts: float, speed: float = DI
 
 
 def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, rest_detection: bool = True,
-                        name: str | None = None) -> Experiment:
-    """Prepare ``log`` for fitting (see the module doc for the rules)."""
+                        name: str | None = None, locked: bool | None = None,
+                        default_cutoff_hz: float = 0.0) -> Experiment:
+    """Prepare ``log`` for fitting (see the module doc for the rules).
+
+    locked            : True marks the log as clamped (``identify --locked``) whatever its metadata
+                        says not (a ``# locked: false`` log is then bad input); None: its metadata
+    default_cutoff_hz : the pressure filter's cut-off [Hz] when the log declares none
+                        (``identify --pressure-cutoff``)"""
     where = name or log.path or "<log>"
     if log.y is None:
         raise DataError(f"{where}: the log has no position column 'y'; the fit needs it. Add the measured "
                         f"position [m] from the chamber-A end.")
     meta = dict(log.meta)
-    locked = meta.get("locked", "").strip().lower() in ("true", "yes", "1")
+    said = declared_locked(meta, str(where))
+    if locked and said is False:
+        raise DataError(f"{where}: the log says 'locked: false' but it is given as --locked. Drop --locked "
+                        f"for this log or correct its '# locked' line.")
+    how = "--locked" if locked else "'locked: true'"
+    locked = bool(locked) or bool(said)
     y = np.asarray(log.y, dtype=float)
     q = _quantum(y)
     n = y.size
@@ -210,8 +292,8 @@ def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, re
         direction = np.zeros(n, dtype=np.int8)
         usable = np.ones(n, dtype=bool)
         if np.ptp(y) > max(4 * q, 1e-6):
-            raise DataError(f"{where}: the log says 'locked: true' but the position moves by "
-                            f"{np.ptp(y) * 1e3:.3g} mm. Remove the 'locked' line or check the log.")
+            raise DataError(f"{where}: the log is marked as a clamped piston ({how}) but its position moves by "
+                            f"{np.ptp(y) * 1e3:.3g} mm. Remove the 'locked' mark or check the log.")
     else:
         tol = REST_TOL_QUANTA * q + 1e-12
         rest = np.zeros(n, dtype=bool)
@@ -222,6 +304,6 @@ def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, re
     return Experiment(name=str(where), Ts=log.period, valves=np.asarray(log.valves, dtype=np.int8), y=y,
                       pa=None if log.pa is None else np.asarray(log.pa, dtype=float),
                       pb=None if log.pb is None else np.asarray(log.pb, dtype=float),
-                      cutoff_hz=_cutoff(meta, str(where)), locked=locked, rest=rest, direction=direction,
+                      cutoff_hz=_cutoff(meta, str(where), default_cutoff_hz), locked=locked, rest=rest, direction=direction,
                       usable=usable, quantum=q,
                       log=log)

@@ -17,12 +17,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from pneumaopt.errors import DataError, SolverError
+from pneumaopt.errors import ConfigError, DataError, SolverError, suggest
 from pneumaopt.logs import Log, check_plausible, read_log
 from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 
-from .experiments import Experiment, experiment_from_log
+from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
 from .problem import Z_SCALE, FitOptions, MultipleShooting
 from .starts import friction_starts, valve_starts
@@ -33,6 +33,8 @@ COV_BLOCK_S = 0.5
 MAX_REL_SE = 0.5
 #: correlation magnitude above which a pair counts as not separately identified
 MAX_CORR = 0.99
+#: share of a key's information from its prior above which the prior holds the key (provenance)
+PRIOR_HOLDS = 0.5
 #: fewest samples with a valve open (valve group) / with the piston moving (friction group)
 MIN_VALVE_SAMPLES = 100
 MIN_MOVING_SAMPLES = 200
@@ -52,6 +54,10 @@ class IdentificationResult:
     corr         : (nf, nf) correlation matrix in ``free`` order
     unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
     warnings     : sentences about the above
+    notices      : what was assumed about the logs (a log recognised as clamped: file, force, limit)
+    profiles     : per ``profile`` key its profile likelihood (:mod:`identification.profile`)
+    stderr_curv  : key -> the curvature-only standard error (inverse Gauss–Newton matrix, residuals in
+                   their nominal scales; what a prior is weighed against)
     validation   : per log ``{"name", "nrmse": {"y", "pa", "pb"}, ...}`` from the exact simulator
     cost         : final objective;  nit : IPOPT iterations;  wall_s : fit time [s]
     replays      : per log the simulated run (:class:`~pneumaopt.simulation.SimResult`)
@@ -78,6 +84,9 @@ class IdentificationResult:
     replays: list = dataclasses.field(default_factory=list, repr=False)
     experiments: list = dataclasses.field(default_factory=list, repr=False)
     provenance: dict = dataclasses.field(default_factory=dict)
+    notices: list = dataclasses.field(default_factory=list)
+    profiles: list = dataclasses.field(default_factory=list)
+    stderr_curv: dict = dataclasses.field(default_factory=dict)
 
     def to_toml(self) -> str:
         """The fitted plant file: parameters, ``[uncertainty]`` and ``[provenance]``."""
@@ -90,7 +99,8 @@ class IdentificationResult:
                 "stderr": self.stderr, "stderr_white": self.stderr_white,
                 "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
-                "unidentified": self.unidentified, "warnings": self.warnings, "validation": self.validation,
+                "unidentified": self.unidentified, "warnings": self.warnings, "notices": self.notices,
+                "profiles": self.profiles, "validation": self.validation,
                 "cost": self.cost, "nit": self.nit, "wall_s": self.wall_s, "timings": self.timings}
 
 
@@ -126,33 +136,74 @@ def validate(params, experiments: Sequence[Experiment]):
     return rows, runs
 
 
-def _load_logs(logs, stroke: float, need_pressures: bool, options: FitOptions, plant=None, notes=None):
-    exps = []
+def _same_file(a, b) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except (OSError, RuntimeError):
+        return str(a) == str(b)
+
+
+def _load_logs(logs, params, need_pressures: bool, options: FitOptions, locked=(), pressure_cutoff=None,
+               notes=None):
+    """The experiments of ``logs`` and the notices about what was assumed (clamped pistons found
+    in the data); also per log how it was read (``"locked"``: from where, ``"cutoff_hz"``).
+    ``notes`` collects the magnitude checks' remarks (:func:`pneumaopt.logs.check_plausible`)."""
+    stroke = params.stroke
+    if pressure_cutoff is not None and not (np.isfinite(pressure_cutoff) and pressure_cutoff >= 0):
+        raise DataError(f"--pressure-cutoff must be a number of Hz >= 0 (0: no filter), got {pressure_cutoff!r}.")
+    locked = [str(x) for x in (locked or ())]
+    matched = set()
+    exps, notices, how = [], [], []
     for item in logs:
         if isinstance(item, Experiment):
             exps.append(item)
+            how.append({"name": item.name, "locked": "given", "cutoff_hz": item.cutoff_hz})
             continue
         if isinstance(item, Log):
             log, name = item, item.path or f"log{len(exps) + 1}"
         else:
             log, name = read_log(item, stroke=stroke, require=("y",)), Path(item).name
         # magnitudes against the plant: a log in bar or mm is refused, not fitted to nonsense
-        found = check_plausible(log, plant=plant, where=log.path or name)
+        found = check_plausible(log, plant=params, where=log.path or name)
         if notes is not None:
             notes.extend(found)
+        mark = [x for x in locked if log.path is not None and (x == str(log.path) or _same_file(x, log.path))]
+        matched.update(mark)
         if need_pressures and not log.has_pressures:
             raise DataError(f"log '{log.path or name}' has no chamber pressures 'pa' and 'pb', but the free "
                             f"parameters include valve or volume parameters, which only pressures inform. "
                             f"Log pa and pb, or fit only --free friction (or mass) with this log.")
-        exps.append(experiment_from_log(log, stroke=stroke, end_margin=options.end_margin,
-                                        rest_detection=options.rest_detection, name=name))
+        said = declared_locked(dict(log.meta), str(log.path or name))
+        source = "--locked" if mark else ("metadata" if said is not None else "free")
+        force_lock = True if mark else None
+        if not mark and said is None:
+            ev = clamp_evidence(log, params, options.end_margin)
+            if ev is not None:
+                force_lock, source = True, "detected"
+                notices.append(f"log '{log.path or name}': the position never moves (span "
+                               f"{ev['span_m'] * 1e3:.3g} mm) while the measured pressure force reaches "
+                               f"{ev['force_n']:.0f} N (above {ev['limit_n']:.0f} N, more than any plausible "
+                               f"friction of this plant could hold, for {ev['time_s']:.2f} s); it is taken as "
+                               f"a clamped-piston valve test. Pass --locked {log.path or name} to say so, or "
+                               f"write '# locked: false' in the log if the piston was free.")
+        e = experiment_from_log(log, stroke=stroke, end_margin=options.end_margin,
+                                rest_detection=options.rest_detection, name=name, locked=force_lock,
+                                default_cutoff_hz=0.0 if pressure_cutoff is None else float(pressure_cutoff))
+        exps.append(e)
+        how.append({"name": e.name, "locked": source if e.locked else "free",
+                    "cutoff_hz": e.cutoff_hz,
+                    "cutoff_from": "metadata" if declares_cutoff(dict(log.meta)) else
+                    ("--pressure-cutoff" if pressure_cutoff is not None else "none declared")})
+    for x in locked:
+        if x not in matched:
+            raise DataError(f"--locked {x!r} is not one of the --log files; give the same path as its --log.")
     if not exps:
         raise DataError("identify needs at least one --log.")
     Ts = {round(e.Ts, 12) for e in exps}
     if len(Ts) > 1:
         raise DataError(f"the logs have different sampling periods ({', '.join(f'{t:g} s' for t in sorted(Ts))}); "
                         f"fit logs of one sampling period together.")
-    return exps
+    return exps, notices, how
 
 
 def _check_excitation(exps: list[Experiment], free, options: FitOptions):
@@ -175,11 +226,11 @@ def _check_excitation(exps: list[Experiment], free, options: FitOptions):
                             f"piston free and moving, or drop 'friction' from --free.")
 
 
-def _stage(params, keys, bounds, exps, options: FitOptions) -> dict | None:
+def _stage(params, keys, bounds, exps, options: FitOptions, prior=None) -> dict | None:
     """A preliminary fit of ``keys`` alone on ``exps`` (the other keys held at ``params``);
     None when the logs cannot be cut into intervals or the fit returns non-finite values."""
     try:
-        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options)
+        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior)
     except ValueError:
         return None
     th, Z, st, _ = prob.solve(np.array([getattr(params, k) for k in keys]), prob.initial_nodes())
@@ -199,13 +250,20 @@ def _file_id(e: Experiment) -> dict:
 
 
 def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
-             options: FitOptions | None = None, start: dict | None = None) -> IdentificationResult:
+             options: FitOptions | None = None, start: dict | None = None, locked: Sequence = (),
+             pressure_cutoff: float | None = None, prior: dict | None = None,
+             profile: Sequence[str] = ()) -> IdentificationResult:
     """Fit ``free`` (groups or keys, see :mod:`identification.groups`) of ``plant`` from ``logs``.
 
     plant   : preset name, plant TOML path (may carry ``[fit.start]``/``[fit.bounds]``), a
               :class:`~identification.groups.FitPlant` or a parameter set
     logs    : CSV paths, :class:`~pneumaopt.logs.Log` objects or prepared experiments
     start   : key -> starting value, overriding the equation-error estimates and ``[fit.start]``
+    locked  : paths of logs (among ``logs``) recorded with the piston clamped
+    pressure_cutoff : the pressure filter's cut-off [Hz] of every log that declares none
+    prior   : key -> (mean, sd) [SI], Gaussian priors on free keys (a MAP fit), over the plant
+              file's ``[fit.prior]``; a prior on a key that is not free is bad input
+    profile : free keys to compute profile-likelihood intervals of (:mod:`identification.profile`)
 
     Raises :class:`DataError` for bad input, :class:`SolverError` when the fit fails numerically.
     """
@@ -220,9 +278,24 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     base = fp.parameters
     model = base.MODEL
     free_keys = parse_free(free if isinstance(free, str) else ",".join(free), model)
+    priors = dict(fp.prior)
+    for k, v in (prior or {}).items():
+        priors[k] = (float(v[0]), float(v[1]))
+    profile = [str(k).strip() for k in ((profile.split(",") if isinstance(profile, str) else profile) or ())
+               if str(k).strip()]
+    for k in profile:
+        if k not in free_keys:
+            raise ConfigError(f"--profile: '{k}' is not a free key (--free gives {', '.join(free_keys)}); a profile "
+                              f"re-fits the others with it held, so it must be fitted." + suggest(k, free_keys))
+    for k, (m, sd) in priors.items():
+        if k not in free_keys:
+            raise ConfigError(f"[fit.prior] {k}: '{k}' is not free (--free gives {', '.join(free_keys)}); a prior "
+                              f"acts only on a fitted key. Add '{k}' to --free or remove its prior.")
+        if not (np.isfinite(m) and np.isfinite(sd) and sd > 0):
+            raise ConfigError(f"[fit.prior] {k}: the mean must be finite and the sd > 0, got mean {m!r}, sd {sd!r}.")
     need_p = any(k in PRESSURE_KEYS for k in free_keys)
     log_notes: list[str] = []
-    exps = _load_logs(logs, base.stroke, need_p, options, plant=base, notes=log_notes)
+    exps, notices, log_how = _load_logs(logs, base, need_p, options, locked, pressure_cutoff, notes=log_notes)
     _check_excitation(exps, free_keys, options)
     timings = {}
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
@@ -264,7 +337,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         t0 = time.perf_counter()
         for keys, sub in ((p_keys, [e for e in exps if e.locked] or exps),
                           (m_keys, [e for e in exps if not e.locked])):
-            row = _stage(base.replace(**est), keys, bounds, sub, options)
+            row = _stage(base.replace(**est), keys, bounds, sub, options, priors)
             if row is not None:
                 est.update(row["x"])
                 nodes.update(row.pop("nodes"))
@@ -274,7 +347,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # -- output error by multiple shooting
     t0 = time.perf_counter()
     try:
-        prob = MultipleShooting(start_params, free_keys, bounds, exps, options)
+        prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors)
     except ValueError as exc:
         raise DataError(f"the logs cannot be cut into shooting intervals: {exc}. Record longer runs away "
                         f"from the end stops.") from None
@@ -297,7 +370,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     fitted = base.replace(**{k: float(v) for k, v in zip(free_keys, theta)})
     # -- uncertainty
     t0 = time.perf_counter()
-    se, corr, se_white = _covariance(prob, w)
+    se, corr, se_white, cov_info = _covariance(prob, w)
     timings["covariance_s"] = time.perf_counter() - t0
     stderr = {k: float(s) for k, s in zip(free_keys, se)}
     stderr_white = {k: float(s) for k, s in zip(free_keys, se_white)}
@@ -311,6 +384,24 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                 else f"correlation > {MAX_CORR} with {', '.join(partners)}"
             warns.append(f"parameter '{k}' is not identified by these logs ({why}); keep it fixed or add "
                          f"experiments that excite it.")
+    # -- profile likelihoods of the chosen keys
+    profiles = []
+    if profile:
+        from .profile import profile_keys
+        t0 = time.perf_counter()
+        vc = {k: float(x) for k, x in zip(free_keys, cov_info["var_curv"])}
+        vr = {k: float(x) for k, x in zip(free_keys, cov_info["var_robust"])}
+        profiles = profile_keys(prob, w, profile, stderr, vc, vr, priors)
+        timings["profile_s"] = time.perf_counter() - t0
+        for row in profiles:
+            if row["note"]:
+                warns.append(f"profile of '{row['key']}': {row['note']}.")
+            for side in ("lower", "upper"):
+                if row[f"{side}_open"]:
+                    warns.append(f"profile of '{row['key']}': the 95 % interval has no {side} end within "
+                                 f"{len(row['grid'])} grid points (to {row['grid'][0 if side == 'lower' else -1]:.4g}"
+                                 f"); the data do not bound it on that side: keep it fixed, give it a prior "
+                                 f"([fit.prior]) or add an experiment that excites it (pneumaopt design).")
     # -- validation with the exact simulator
     t0 = time.perf_counter()
     val, runs = validate(fitted, exps)
@@ -328,13 +419,25 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                       "standard errors; validation with the exact simulator",
             "tool": f"pneumaopt identify {getattr(pneumaopt, '__version__', '')}".strip(),
             "plant": str(fp.source), "free": list(free_keys), "status": status, "iterations": nit,
-            "cost": cost, "logs": [_file_id(e) for e in exps],
+            "cost": cost, "logs": [dict(_file_id(e), read_as=h) for e, h in zip(exps, log_how)],
             "fit_options": {k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
                             for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
             "start": {k: float(est0[k]) for k in free_keys},
             "stages": stages,
             "nrmse": {row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
                                     if x is not None and np.isfinite(x)} for row in val}}
+    ratio = [vr / vc for vr, vc in zip(cov_info["var_robust"], cov_info["var_curv"])
+             if np.isfinite(vr) and np.isfinite(vc) and vc > 0 and vr > 0]
+    if ratio:  # how much less a sample told than white noise would (pneumaopt design uses it)
+        prov["stderr_inflation"] = float(np.median(ratio))
+    if profiles:
+        prov["profile_95"] = {r["key"]: {side: (r[side] if r[side] is not None else "unbounded")
+                                         for side in ("lower", "upper")} for r in profiles}
+    if priors:
+        share = {k: float(x) for k, x in zip(free_keys, cov_info["prior_share"])}
+        prov["prior"] = {k: {"mean": m, "sd": sd, "share": round(share[k], 6)} for k, (m, sd) in priors.items()}
+        prov["held_by_prior"] = [k for k in free_keys if k in priors and share[k] > PRIOR_HOLDS]
+        prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
     if info.get("delay_grid_samples") is not None:
         prov["delay_grid_samples"] = info["delay_grid_samples"]
     return IdentificationResult(success=success, status=status, message=msg, params=fitted, free=free_keys,
@@ -342,7 +445,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 start={k: float(est0[k]) for k in free_keys}, stderr=stderr, corr=corr,
                                 unidentified=unident, warnings=warns, validation=val, cost=cost, nit=nit,
                                 wall_s=wall, timings=timings, options=options, replays=runs, experiments=exps,
-                                provenance=prov, stderr_white=stderr_white)
+                                provenance=prov, stderr_white=stderr_white, notices=notices, profiles=profiles,
+                                stderr_curv={k: float(np.sqrt(x)) for k, x in zip(free_keys, cov_info["var_curv"])})
 
 
 def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:
@@ -449,10 +553,14 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
         except np.linalg.LinAlgError:
             return np.full((nf, nf), np.inf)
 
-    C_white = s2 * inv(S_white)
-    Si = inv(S_rob)
+    # priors (a MAP fit): the prior precision P joins the curvature, and the prior counts as one
+    # more observation of the key whose score has variance P (so a key the data leave free comes
+    # out with its prior's sd, a key the data determine with the sandwich of the data)
+    P = np.diag(prob.prior_prec)
+    C_white = inv(S_white / s2 + P) if np.any(P) else s2 * inv(S_white)
     B = np.einsum("bi,bj->ij", np.array(scores), np.array(scores)) if scores else np.zeros((nf, nf))
-    C = Si @ B @ Si
+    Si = inv(S_rob + P)
+    C = Si @ (B + P) @ Si
 
     def se_corr(Cs):
         Cs = 0.5 * (Cs + Cs.T)
@@ -466,4 +574,10 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
 
     se, corr = se_corr(C)
     se_white, _ = se_corr(C_white)
-    return se, corr, se_white
+    # the prior's share of each key's information: the posterior variance over the prior's (1 when
+    # the data add nothing, → 0 when they determine the key); and the curvature-only variances
+    # (the profile likelihood's scale, see identification.profile)
+    share = np.clip(np.diag(C) * prob.prior_prec, 0.0, 1.0)
+    info = {"prior_share": share, "var_curv": np.diag(Si) * prob.scale ** 2,
+            "var_robust": np.diag(C) * prob.scale ** 2}
+    return se, corr, se_white, info

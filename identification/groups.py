@@ -24,6 +24,11 @@ other commands do not accept it, so keep it in the file you pass to ``identify``
     c_fill = 2.0e-6
     [fit.bounds]                # [low, high] in SI units (else: the defaults of DEFAULT_BOUNDS)
     tau_open = [0.002, 0.008]
+    [fit.prior]                 # Gaussian priors (a MAP fit): a mean and an sd, or a relative sd
+    cv_neg = { mean = 18.0, sd = 5.0 }
+    vs_neg = { mean = 0.4, rel_sd = 0.25 }
+
+A prior must be on a free key (one ``--free`` names); see :func:`identification.identify`.
 """
 from __future__ import annotations
 
@@ -31,6 +36,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
 import tomli_w
 
 from pneumaopt.errors import ConfigError, suggest
@@ -104,14 +110,47 @@ def parse_free(free: str, model: str) -> tuple[str, ...]:
 
 class FitPlant:
     """A plant file as ``identify`` reads it: the parameter set, where it came from, and the
-    ``[fit]`` tables (``start``, ``bounds``)."""
+    ``[fit]`` tables (``start``, ``bounds``, ``prior``: key -> (mean, sd) [SI])."""
 
     def __init__(self, parameters: PlantParameters, source: str, start: Mapping[str, float],
-                 bounds: Mapping[str, tuple[float, float]]):
+                 bounds: Mapping[str, tuple[float, float]], prior: Mapping[str, tuple[float, float]] | None = None):
         self.parameters = parameters
         self.source = source
         self.start = dict(start)
         self.bounds = dict(bounds)
+        self.prior = dict(prior or {})
+
+
+def parse_prior(table: Any, keys, where: str) -> dict[str, tuple[float, float]]:
+    """``[fit.prior]``: key -> ``{ mean = m, sd = s }`` or ``{ mean = m, rel_sd = r }`` (sd = r·|m|);
+    returns key -> (mean, sd) [SI]."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: [fit.prior] must be a table of key = {{ mean = ..., sd = ... }}.")
+    out = {}
+    for k, v in table.items():
+        if k not in keys:
+            raise ConfigError(f"{where}: unknown key '{k}' in [fit.prior]." + suggest(k, keys))
+        form = f"write {k} = {{ mean = ..., sd = ... }} or {k} = {{ mean = ..., rel_sd = 0.1 }}"
+        if not isinstance(v, dict):
+            raise ConfigError(f"{where}: [fit.prior] {k} must be a table, got {v!r}; {form}.")
+        extra = set(v) - {"mean", "sd", "rel_sd"}
+        if extra:
+            bad = sorted(extra)[0]
+            raise ConfigError(f"{where}: [fit.prior] {k}: unknown field '{bad}'." + suggest(bad, ("mean", "sd", "rel_sd")))
+        nums = {f: x for f, x in v.items()}
+        for f, x in nums.items():
+            if not isinstance(x, (int, float)) or isinstance(x, bool) or not np.isfinite(x):
+                raise ConfigError(f"{where}: [fit.prior] {k}.{f} must be a finite number, got {x!r}.")
+        if "mean" not in v or ("sd" in v) == ("rel_sd" in v):
+            raise ConfigError(f"{where}: [fit.prior] {k} needs a 'mean' and exactly one of 'sd' and 'rel_sd', got "
+                              f"{sorted(v)}; {form}.")
+        mean = float(v["mean"])
+        sd = float(v["sd"]) if "sd" in v else float(v["rel_sd"]) * abs(mean)
+        if not sd > 0:
+            raise ConfigError(f"{where}: [fit.prior] {k}: the sd must be > 0, got {sd!r}"
+                              + (" (a relative sd of a zero mean)" if "rel_sd" in v and mean == 0 else "") + ".")
+        out[k] = (mean, sd)
+    return out
 
 
 def read_fit_plant(spec: str) -> FitPlant:
@@ -142,8 +181,8 @@ def read_fit_plant(spec: str) -> FitPlant:
     if not isinstance(fit, dict):
         raise ConfigError(f"{where}: 'fit' must be a table with sub-tables [fit.start] and [fit.bounds].")
     for k in fit:
-        if k not in ("start", "bounds"):
-            raise ConfigError(f"{where}: unknown table [fit.{k}]." + suggest(k, ("start", "bounds")))
+        if k not in ("start", "bounds", "prior"):
+            raise ConfigError(f"{where}: unknown table [fit.{k}]." + suggest(k, ("start", "bounds", "prior")))
     start, bounds = {}, {}
     for k, v in fit.get("start", {}).items():
         if k not in keys:
@@ -163,4 +202,5 @@ def read_fit_plant(spec: str) -> FitPlant:
     for k, v in start.items():
         if k in bounds and not bounds[k][0] <= v <= bounds[k][1]:
             raise ConfigError(f"{where}: [fit.start] {k} = {v!r} lies outside [fit.bounds] {list(bounds[k])}.")
-    return FitPlant(params, text_spec, start, bounds)
+    prior = parse_prior(fit.get("prior", {}), keys, where)
+    return FitPlant(params, text_spec, start, bounds, prior)

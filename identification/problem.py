@@ -99,9 +99,15 @@ class MultipleShooting:
     free     : keys of the free parameters
     bounds   : key -> (low, high) [SI]
     experiments : prepared logs
+    prior    : key -> (mean, sd) [SI]: Gaussian priors on free keys, adding ``½((θ − mean)/sd)²``
+               to the objective (a MAP estimate; the residuals are in their scales ``sigma_y``,
+               ``sigma_p``, so the data term is ``½Σr²`` for small residuals); keys not free are ignored
+    delay_ranges : key -> (low, high) [s] for a delay that is held but will be moved between solves
+               (a profile over it, :mod:`identification.profile`): the pulse data then hold its range
     """
 
-    def __init__(self, params, free, bounds, experiments: list[Experiment], options: FitOptions):
+    def __init__(self, params, free, bounds, experiments: list[Experiment], options: FitOptions,
+                 prior: dict | None = None, delay_ranges: dict | None = None):
         self.params = params
         self.model = params.MODEL
         self.free = tuple(free)
@@ -114,6 +120,11 @@ class MultipleShooting:
         self.bounds = np.array([bounds[k] for k in self.free], dtype=float).reshape(-1, 2)
         self.scale = np.array([max(abs(params.to_dict()[k]), 1e-3 if k.startswith("tau") else 1e-12)
                                for k in self.free])
+        # priors in the scaled parameters: mean and precision (0: no prior)
+        prior = prior or {}
+        self.prior_mean = np.array([prior[k][0] / s if k in prior else 0.0 for k, s in zip(self.free, self.scale)])
+        self.prior_prec = np.array([(s / prior[k][1]) ** 2 if k in prior else 0.0
+                                    for k, s in zip(self.free, self.scale)])
         Ts = {round(e.Ts, 12) for e in experiments}
         if len(Ts) != 1:
             raise ValueError("all logs of one fit must share the sampling period")
@@ -122,6 +133,9 @@ class MultipleShooting:
         N = options.interval
         lo = {"tau_open": self.bounds[self.free.index("tau_open")] if "tau_open" in self.free else (params.tau_open,) * 2,
               "tau_close": self.bounds[self.free.index("tau_close")] if "tau_close" in self.free else (params.tau_close,) * 2}
+        for k, r in (delay_ranges or {}).items():
+            if k in lo and k not in self.free:
+                lo[k] = (float(r[0]), float(r[1]))
         # -- intervals, nodes, pulse data
         D_all, need = [], 1
         for e in experiments:
@@ -199,6 +213,13 @@ class MultipleShooting:
         self.pool = ThreadPoolExecutor(max_workers=max(1, options.threads))
 
     # ---- variables ----------------------------------------------------------------------------
+    def set_held(self, key: str, value: float) -> None:
+        """Move a held (not free) parameter to ``value`` [SI] between solves (a profile)."""
+        if key in self.free:
+            raise ValueError(f"{key} is free in this problem")
+        self.p0[self.keys.index(key)] = float(value)
+        self._cache_v = self._cache_s = None
+
     def pvec(self, theta_s: np.ndarray) -> np.ndarray:
         p = self.p0.copy()
         p[self.free_idx] = theta_s * self.scale
@@ -319,13 +340,18 @@ class MultipleShooting:
         s = np.sqrt(1.0 + (r / c) ** 2)
         return c * c * (s - 1.0), 1.0 / s  # rho (scaled by 1/2), rho'(r)/r
 
+    def prior_value(self, w: np.ndarray) -> float:
+        """The priors' term of the objective, ``½Σ prec·(θ_s − mean_s)²``."""
+        d = w[: self.nf] - self.prior_mean
+        return float(0.5 * np.sum(self.prior_prec * d * d))
+
     def value(self, w: np.ndarray):
         key = w.tobytes()
         if self._cache_v is None or self._cache_v[0] != key:
             r, re, g = self.residuals(w)
             rho, _ = self.loss(r)
             rho_e, _ = self.loss(re)
-            f = float(rho.sum() + rho_e.sum())
+            f = float(rho.sum() + rho_e.sum()) + self.prior_value(w)
             if not np.isfinite(f) or not np.isfinite(g).all():
                 f, g = np.inf, np.nan_to_num(g, nan=1e10, posinf=1e10, neginf=-1e10)
             self._cache_v = (key, f, g.ravel())
@@ -363,7 +389,7 @@ class MultipleShooting:
         rW = (r * W).reshape(self.n_int, N * 3)
         grad = np.zeros(self.nw)
         gq = np.einsum("qr,qrc->qc", rW, Jf)
-        grad[:nf] += gq[:, 6:].sum(axis=0)
+        grad[:nf] += gq[:, 6:].sum(axis=0) + self.prior_prec * (w[:nf] - self.prior_mean)
         np.add.at(grad, nf + 6 * self.ia[:, None] + np.arange(6), gq[:, :6])
         # window-end nodes: outputs are selections of the node state
         Wl = W.reshape(self.n_int, N * 3)
@@ -372,7 +398,7 @@ class MultipleShooting:
         Htn = np.zeros((self.n_nodes, nf, 6))
         np.add.at(Hnode, self.ia, H[:, :6, :6])
         np.add.at(Htn, self.ia, H[:, 6:, :6])
-        Htt = H[:, 6:, 6:].sum(axis=0)
+        Htt = H[:, 6:, 6:].sum(axis=0) + np.diag(self.prior_prec)
         for i, nd in enumerate(self.ends):
             e_sel = [0, 4 if self.filt_end[i] else 2, 5 if self.filt_end[i] else 3]
             for s_i, c in enumerate(e_sel):
@@ -393,15 +419,16 @@ class MultipleShooting:
         g = ((Zn[self.ib] - Zout[:, :, -1]) / Z_SCALE).ravel()
         rho, _ = self.loss(r)
         rho_e, _ = self.loss(re)
-        f = float(rho.sum() + rho_e.sum())
+        f = float(rho.sum() + rho_e.sum()) + self.prior_value(w)
         out = dict(f=f, grad=grad, g=g, jg=jg_data, h=h_data, Jy=Jy, r=r, re=re, W=W, We=We, Ge=Ge, Gt=Gt)
         self._cache_s = (key, out)
         return out
 
     # ---- IPOPT --------------------------------------------------------------------------------
-    def solve(self, theta0: np.ndarray, Z0: np.ndarray, nodes_first: bool = True):
+    def solve(self, theta0: np.ndarray, Z0: np.ndarray, nodes_first: bool = True, ipopt: dict | None = None):
         """Run IPOPT from ``theta0`` [SI] and node states ``Z0``; returns (theta, Z, stats, w).
-        ``nodes_first`` False skips FitOptions.nodes_first (``Z0`` from an earlier fit)."""
+        ``nodes_first`` False skips FitOptions.nodes_first (``Z0`` from an earlier fit); ``ipopt``:
+        further IPOPT options (a warm start's smaller initial barrier)."""
         prob = self
         nw, ng = self.nw, 6 * self.n_int
         sp_jg, sp_h = self._jg[0], self._h[0]
@@ -472,7 +499,7 @@ class MultipleShooting:
                           "acceptable_constr_viol_tol": 1e-8, "acceptable_iter": 3,
                           "mu_strategy": "adaptive", "sb": "yes", "nlp_scaling_method": "none",
                           "bound_relax_factor": 0.0, "honor_original_bounds": "yes",
-                          "print_timing_statistics": "yes" if self.options.verbose else "no"}}
+                          "print_timing_statistics": "yes" if self.options.verbose else "no", **(ipopt or {})}}
         solver = ca.nlpsol("identify", "ipopt", {"x": x, "f": out[0], "g": out[1]}, opts)
         lb, ub = self.w_bounds()
         w0 = np.clip(self.pack(theta0, Z0), lb, ub)

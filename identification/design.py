@@ -1,0 +1,381 @@
+"""Experiment design: the next open-loop experiment that determines what the logs so far leave
+undetermined (``pneumaopt design``).
+
+Given a fitted plant (its values and its ``[uncertainty]``) and the keys to determine, propose a
+mode sequence ``t, mode`` at the plant's sampling period, from rest at ``y0`` with both chambers at
+atmospheric pressure, that maximises a D-optimal criterion over those keys while keeping the
+piston away from the end stops.
+
+* **Information.**  The fit's own forward model (:mod:`identification.shooting`: the compiled RK4
+  kernels with forward sensitivities, the pressure sensors' low-pass of the logs fitted so far) gives
+  the derivatives of the measured ``y``, ``pa``, ``pb`` with respect to the initial state and the
+  parameters along a candidate sequence.  Weighted by the fit's residual scales (``sigma_y``,
+  ``sigma_p`` of the fitted file's provenance) they give the information matrix of the new
+  experiment; the initial state is eliminated (its Schur complement), as the refit estimates it.
+  It is divided by the fitted file's ``stderr_inflation`` (the ratio of the reported block-sandwich
+  variances to the curvature-only ones in the fit that made the file: residuals are correlated, so
+  a sample carries less information than white noise would), and added to the information the
+  earlier logs hold, ``diag(1/SE²)`` from ``[uncertainty]`` (the file keeps no correlations).
+  Keys are in relative units (``θ/θ̂``), so the criterion ``log det`` does not depend on units.
+* **Search.**  Greedy, block by block: from the state the sequence has reached, every candidate
+  block — a pulse of mode 1 or 2 lasting one of :data:`PULSE_MS`, then the valves closed for one of
+  :data:`HOLD_MS` — is simulated with sensitivities, and the block with the largest gain of
+  ``log det`` per second that stays clear of the stops is appended.  The friction branch of each
+  20 ms chunk is the commanded direction (or that of the motion, or of the net force beyond the
+  static band).  Greedy search is myopic, but every block ends at rest or slowing down with the
+  valves closed, so the next block starts from a state like the one it was chosen from.
+* **Stops.**  A block is accepted only if the predicted position, widened by the linearised effect of
+  every fitted key off by its standard error (``Σ|∂y/∂θ_k|·SE_k``), stays at least
+  :data:`MARGIN_M` from both stops.  The finished sequence is then run on the EXACT simulator with
+  the fitted parameters and with the two worst corners of the ±SE box (signs from the sensitivities
+  at the closest approach to each stop), and those margins are reported.
+* **Prediction.**  The standard errors after the experiment are computed on the finished sequence
+  with the friction directions the exact simulator's position shows (what the refit will see).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pneumaopt.errors import ConfigError, DataError
+from pneumaopt.params import read_plant
+from pneumaopt.sensors import SensorModel
+from pneumaopt.simulation import Simulator
+from pneumaopt.valves import modes_to_valves
+
+from .experiments import direction_mask, rest_mask
+from .groups import parse_free
+from .problem import Z_SCALE, FitOptions, _Kernels
+from .shooting import SENS_KEYS, StepKey, pulse_data, surface_order
+
+#: smallest distance [m] the predicted piston keeps from either stop
+MARGIN_M = 0.02
+#: pulse lengths of the candidate blocks [ms] (multiples of the 20-sample chunk)
+PULSE_MS = (20, 40, 80, 140, 220)
+#: closed-valve holds after a pulse [ms]
+HOLD_MS = (100, 200, 300)
+#: the stop margins allow for each fitted key off by its standard error, but by at most this share of
+#: its value (an undetermined key's error can exceed its value many times, where the linearised
+#: effect means nothing)
+MAX_REL_SHIFT = 0.5
+#: samples per kernel call (the fit's shooting interval)
+CHUNK = 20
+#: a block must end with the piston at rest (predicted speed below this [m/s]): the refit's stick
+#: law then restarts it from a rest (reversals without a rest make the fit's valleys flat)
+REST_SPEED = 1e-3
+#: speed [m/s] beyond which a chunk's friction branch is the direction of motion
+DIR_SPEED = 0.015
+
+
+@dataclasses.dataclass
+class DesignResult:
+    """The outcome of :func:`design` (``success``, ``status``, ``message`` as every result).
+
+    keys         : the keys the design is for
+    modes        : (N,) the proposed modes at ``Ts``, from ``t = 0``
+    stderr_before: key -> standard error from the fitted file [SI]
+    stderr_after : key -> predicted standard error after refitting with the new log too [SI]
+    margins      : predicted closest distance [m] to the lower and upper stop: linearised
+                   (``predicted_*``) and on the exact simulator, nominal and worst ±SE corners (``exact_*``)
+    """
+
+    success: bool
+    status: str
+    message: str
+    keys: tuple
+    Ts: float
+    y0: float
+    modes: np.ndarray
+    stderr_before: dict
+    stderr_after: dict
+    criterion: dict
+    margins: dict
+    blocks: list
+    wall_s: float
+    plant: str
+
+    def to_dict(self) -> dict:
+        return {"success": self.success, "status": self.status, "message": self.message, "plant": self.plant,
+                "keys": list(self.keys), "Ts": self.Ts, "y0": self.y0, "duration_s": self.modes.size * self.Ts,
+                "stderr_before": self.stderr_before, "stderr_after": self.stderr_after,
+                "rel_stderr_before": {k: self.stderr_before[k] / abs(self.criterion["values"][k])
+                                      for k in self.keys},
+                "rel_stderr_after": {k: self.stderr_after[k] / abs(self.criterion["values"][k]) for k in self.keys},
+                "criterion": self.criterion, "margins": self.margins, "blocks": len(self.blocks),
+                "wall_s": self.wall_s}
+
+    def format(self) -> str:
+        lines = [self.message, f"{'key':<10} {'value':>11} {'SE before':>11} {'rel.':>8} {'SE after':>11} {'rel.':>8}"]
+        for k in self.keys:
+            v = self.criterion["values"][k]
+            b, a = self.stderr_before[k], self.stderr_after[k]
+            lines.append(f"{k:<10} {v:>11.5g} {b:>11.3g} {b / abs(v):>8.2%} {a:>11.3g} {a / abs(v):>8.2%}")
+        m = self.margins
+        lines.append(f"closest approach to the stops: predicted ±SE {m['predicted_lower_m'] * 1e3:.1f} / "
+                     f"{m['predicted_upper_m'] * 1e3:.1f} mm, exact simulator (nominal and ±SE corners) "
+                     f"{m['exact_lower_m'] * 1e3:.1f} / {m['exact_upper_m'] * 1e3:.1f} mm (at least "
+                     f"{MARGIN_M * 1e3:.0f} mm kept)")
+        return "\n".join(lines)
+
+
+class _Predictor:
+    """The fit model with sensitivities along a mode sequence, chunk by chunk."""
+
+    def __init__(self, params, keys_all, design_keys, cutoff_hz: float, options: FitOptions):
+        self.params = params
+        self.model = params.MODEL
+        self.Ts = 1e-3
+        self.opt = options
+        self.sens = SENS_KEYS[self.model]
+        self.cols_all = np.array([self.sens.index(k) for k in keys_all])
+        self.keys_all = tuple(keys_all)
+        self.cols_d = np.array([keys_all.index(k) for k in design_keys])
+        self.p = params.to_vector()
+        self.theta = np.array([getattr(params, k) for k in keys_all])
+        self.wc = 2 * np.pi * cutoff_hz
+        self.filt = cutoff_hz > 0
+        self.to = (params.tau_open,) * 2
+        self.tc = (params.tau_close,) * 2
+        key = StepKey(self.model, self.Ts, options.substeps, 1, float(options.v_eps), surface_order(params))
+        self.kern = _Kernels(key, CHUNK, 1).sets[0][1]
+        self.fs_pos, self.fs_neg = self._band()
+
+    def _band(self):
+        p = self.params
+        return (float(getattr(p, "fs_pos", 0.0)), float(getattr(p, "fs_neg", 0.0)))
+
+    def pulse(self, modes_tail: np.ndarray):
+        D, K = pulse_data(modes_to_valves(modes_tail), self.opt.substeps, self.to, self.tc, self.Ts, 1)
+        return D
+
+    def direction(self, z, mode: int, prev: int) -> int:
+        v = z[1]
+        if mode == 1 and v > -DIR_SPEED:
+            return 1
+        if mode == 2 and v < DIR_SPEED:
+            return -1
+        if v > DIR_SPEED:
+            return 1
+        if v < -DIR_SPEED:
+            return -1
+        p = self.params
+        f = z[2] * p.area_a - z[3] * p.area_b + p.f_ext
+        if f > self.fs_pos:
+            return 1
+        if f < -self.fs_neg:
+            return -1
+        return prev
+
+    def run(self, z, T, modes_tail, n_tail, d_prev, directions=None, keep=False):
+        """Integrate the samples after ``n_tail`` of ``modes_tail`` from state ``z`` (at the first of
+        them) with its sensitivity ``T`` (6 × (6 + m)) w.r.t. [z0, θ_all].  Returns per sample the
+        state (n, 6) and the output Jacobian (n, 3, 6 + m) [scaled: y/σ_y, p/σ_p; θ relative; z0 by
+        Z_SCALE]; then the end state, its T and the last direction — or, with ``keep``, those per
+        sample (n, 6), (n, 6, 6 + m) and per chunk."""
+        D = self.pulse(modes_tail)[:, n_tail:]
+        modes = modes_tail[n_tail:]
+        n = modes.size
+        m = self.cols_all.size
+        X = np.zeros((n, 6))
+        J = np.zeros((n, 3, 6 + m))
+        Tk = np.zeros((n, 6, 6 + m)) if keep else None
+        dk = []
+        sa, sb = (4, 5) if self.filt else (2, 3)
+        wy, wp = 1.0 / self.opt.sigma_y, 1.0 / self.opt.sigma_p
+        colscale = np.concatenate([Z_SCALE, self.theta])
+        d = d_prev
+        for c in range(0, n, CHUNK):
+            k = min(CHUNK, n - c)
+            Dq = np.full((D.shape[0], CHUNK), 1e7)
+            Dq[0::5] = 0.0
+            Dq[:, :k] = D[:, c:c + k]
+            motion = np.zeros((2, CHUNK))
+            if directions is None:
+                d = self.direction(z, int(modes[c]), d)
+                motion[1] = d
+            else:
+                motion[1, :k] = directions[c:c + k]
+                motion[1, k:] = directions[c + k - 1]
+            dk.append(d)
+            Zc, Sc = self.kern(z, self.p, Dq, motion, self.wc)
+            Sc = Sc.reshape(6, 6 + len(self.sens), CHUNK, order="F")
+            Sz = np.transpose(Sc[:, :6, :k], (2, 0, 1))  # (k, 6, 6)
+            Sp = np.transpose(Sc[:, 6 + self.cols_all, :k], (2, 0, 1))  # (k, 6, m)
+            full = np.einsum("kij,jc->kic", Sz, T)
+            full[:, :, 6:] += Sp
+            X[c:c + k] = Zc[:, :k].T
+            if keep:
+                Tk[c:c + k] = full
+            F = full * colscale
+            J[c:c + k, 0] = F[:, 0] * wy
+            J[c:c + k, 1] = F[:, sa] * wp
+            J[c:c + k, 2] = F[:, sb] * wp
+            z = Zc[:, k - 1].copy()
+            T = full[k - 1]
+        if keep:
+            return X, J, X, Tk, dk
+        return X, J, z, T, d
+
+
+def _schur(M, nd):
+    """Information of the keys with the initial state (first 6) eliminated."""
+    A, B, C = M[:6, :6], M[:6, 6:], M[6:, 6:]
+    lam, V = np.linalg.eigh(0.5 * (A + A.T))
+    keep = lam > 1e-12 * max(lam.max(), 1e-300)
+    Ai = (V[:, keep] / lam[keep]) @ V[:, keep].T
+    return C - B.T @ Ai @ B
+
+
+def _logdet(S):
+    sign, val = np.linalg.slogdet(0.5 * (S + S.T))
+    return val if sign > 0 else -np.inf
+
+
+def design(plant, free, duration: float, *, y0: float | None = None, options: FitOptions | None = None
+           ) -> DesignResult:
+    """Propose a mode sequence of ``duration`` seconds that determines the keys ``free`` (groups or
+    keys, which the fitted ``plant`` file must hold standard errors of) — see the module doc."""
+    t_all = time.perf_counter()
+    pf = read_plant(plant)
+    params = pf.parameters
+    keys = parse_free(free if isinstance(free, str) else ",".join(free), params.MODEL)
+    unc = {k: float(v) for k, v in pf.uncertainty.items()}
+    missing = [k for k in keys if k not in unc]
+    if missing:
+        fitted = ", ".join(sorted(unc)) or "none: it is not a fitted plant file"
+        raise ConfigError(f"design: {', '.join(missing)} {'is' if len(missing) == 1 else 'are'} not free in "
+                          f"'{plant}' (its [uncertainty] names the fitted keys: {fitted}); design for keys the "
+                          f"fit freed, or fit them first (pneumaopt identify --free ...).")
+    if not (np.isfinite(duration) and duration > 0):
+        raise DataError(f"design: --duration must be a positive number of seconds, got {duration!r}.")
+    L = params.stroke
+    y0 = 0.5 * L if y0 is None else float(y0)
+    if not (MARGIN_M <= y0 <= L - MARGIN_M):
+        raise DataError(f"design: --y0 {y0!r} m must lie at least {MARGIN_M * 1e3:.0f} mm from both stops "
+                        f"(within [{MARGIN_M}, {L - MARGIN_M:.4g}] m for a stroke of {L} m).")
+    for k in keys:
+        if not (unc[k] > 0 and np.isfinite(unc[k])) or getattr(params, k) == 0:
+            raise DataError(f"design: '{k}' has value {getattr(params, k)!r} and standard error {unc[k]!r} in "
+                            f"'{plant}'; the design needs a non-zero value and a finite positive error.")
+    prov = pf.provenance or {}
+    fo = prov.get("fit_options", {}) if isinstance(prov.get("fit_options", {}), dict) else {}
+    options = options or FitOptions(**{k: fo[k] for k in ("sigma_y", "sigma_p", "substeps", "v_eps")
+                                       if isinstance(fo.get(k), (int, float))})
+    inflation = float(prov.get("stderr_inflation", 1.0)) if isinstance(prov.get("stderr_inflation", 1.0),
+                                                                         (int, float)) else 1.0
+    cut = [r.get("read_as", {}).get("cutoff_hz") for r in prov.get("logs", []) if isinstance(r, dict)]
+    cut = [c for c in cut if isinstance(c, (int, float))]
+    cutoff = float(max(cut)) if cut else 0.0
+    # every fitted key with a sensitivity widens the stop margins; the design keys are the criterion's
+    keys_all = [k for k in SENS_KEYS[params.MODEL] if k in unc and np.isfinite(unc[k])]
+    pred = _Predictor(params, keys_all, keys, cutoff, options)
+    se_all = np.array([unc[k] for k in keys_all])
+    nd = len(keys)
+    vals = np.array([getattr(params, k) for k in keys])
+    I0 = np.diag((vals / np.array([unc[k] for k in keys])) ** 2)  # relative units
+    sel = np.concatenate([np.arange(6), 6 + pred.cols_d])
+    Ts = pred.Ts
+    n_total = int(round(duration / Ts))
+    z = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
+    T = np.zeros((6, 6 + len(keys_all)))
+    T[:, :6] = np.eye(6)
+    M = np.zeros((6 + nd, 6 + nd))
+    M[:6, :6] = np.eye(6) * 1e-6
+    modes = np.zeros(0, dtype=np.int64)
+    d_prev = 1
+    cur = _logdet(I0)
+    blocks = []
+    lo_m, hi_m = np.inf, np.inf
+    se_cap = np.minimum(se_all, MAX_REL_SHIFT * np.abs(pred.theta))  # see MAX_REL_SHIFT
+    hold_max = max(HOLD_MS)
+    while modes.size < n_total:
+        tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
+        left = n_total - modes.size
+        best = None
+        for m in (1, 2):
+            for a in PULSE_MS:
+                # one run per pulse, with the longest hold; the shorter holds are its prefixes
+                blk = np.r_[np.full(a, m), np.full(hold_max, 3)].astype(np.int64)[:left]
+                X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
+                spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
+                low = np.minimum.accumulate(X[:, 0] - spread)
+                high = np.minimum.accumulate(L - (X[:, 0] + spread))
+                Jd = J[:, :, sel]
+                cum = np.cumsum(np.einsum("nri,nrj->nij", Jd, Jd), axis=0)
+                for b in HOLD_MS:
+                    n = min(a + b, blk.size)
+                    if n < min(a, blk.size) or low[n - 1] < MARGIN_M or high[n - 1] < MARGIN_M \
+                            or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
+                        continue
+                    M1 = M + cum[n - 1]
+                    gain = (_logdet(I0 + _schur(M1, nd) / inflation) - cur) / (n * Ts)
+                    if best is None or gain > best[0]:
+                        best = (gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
+                                float(low[n - 1]), float(high[n - 1]))
+                if blk.size < a:
+                    break
+        if best is None:  # nothing keeps clear of the stops: close the valves for a chunk
+            blk = np.full(min(CHUNK, left), 3, dtype=np.int64)
+            X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
+            Jd = J[:, :, sel].reshape(-1, sel.size)
+            spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
+            best = (0.0, blk, zs[-1], Ts_[-1], ds[-1], M + Jd.T @ Jd, (3, blk.size, 0),
+                    float(np.min(X[:, 0] - spread)), float(np.min(L - X[:, 0] - spread)))
+        _, blk, z, T, d_prev, M, spec, low, high = best
+        cur = _logdet(I0 + _schur(M, nd) / inflation)
+        modes = np.r_[modes, blk]
+        blocks.append({"mode": int(spec[0]), "pulse_ms": int(spec[1]), "hold_ms": int(spec[2])})
+        lo_m, hi_m = min(lo_m, low), min(hi_m, high)
+    # -- the finished sequence on the exact simulator, nominal and at the worst ±SE corners
+    sim_sens = SensorModel(pressure_cutoff=cutoff)
+    runs = [Simulator(params, Ts=Ts, sensors=sim_sens).run(modes, y0=y0)]
+    y_ex = runs[0].y
+    rest = rest_mask(y_ex, 1e-9)
+    dirs = direction_mask(y_ex, rest, Ts)
+    z0 = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
+    T0 = np.zeros((6, 6 + len(keys_all)))
+    T0[:, :6] = np.eye(6)
+    X, J, _, _, _ = pred.run(z0, T0, np.r_[np.full(CHUNK, 3), modes], CHUNK, 1, directions=dirs)
+    dy = J[:, 0, 6:] / (pred.theta / options.sigma_y)  # dy/dθ [m per SI]
+    for j in (int(np.argmin(y_ex)), int(np.argmax(y_ex))):
+        for s in (-1, 1):
+            shift = {k: float(getattr(params, k) + s * np.sign(dy[j, i]) * se_cap[i])
+                     for i, k in enumerate(keys_all)}
+            shift = {k: max(v, 1e-12) if getattr(params, k) > 0 else v for k, v in shift.items()}
+            runs.append(Simulator(params.replace(**shift), Ts=Ts, sensors=sim_sens).run(modes, y0=y0))
+    ex_lo = min(float(np.min(r.x[:, 0])) for r in runs)
+    ex_hi = min(float(L - np.max(r.x[:, 0])) for r in runs)
+    Jd = J[:, :, sel].reshape(-1, sel.size)
+    S_new = _schur(Jd.T @ Jd + np.eye(6 + nd) * np.r_[np.full(6, 1e-6), np.zeros(nd)], nd) / inflation
+    C_after = np.linalg.inv(I0 + S_new)
+    after = {k: float(np.sqrt(C_after[i, i]) * abs(vals[i])) for i, k in enumerate(keys)}
+    before = {k: unc[k] for k in keys}
+    ok = ex_lo >= MARGIN_M and ex_hi >= MARGIN_M and all(r.success for r in runs)
+    status = "ok" if ok else "margin"
+    msg = (f"designed {modes.size * Ts:g} s of open-loop modes ({len(blocks)} blocks) for "
+           f"{', '.join(keys)} from rest at y0 = {y0:g} m (D-optimal)")
+    if not ok:
+        msg += (f"; on the exact simulator the piston comes within {min(ex_lo, ex_hi) * 1e3:.1f} mm of a stop "
+                f"(less than {MARGIN_M * 1e3:.0f} mm): shorten --duration or start nearer mid-stroke")
+    return DesignResult(success=ok, status=status, message=msg, keys=keys, Ts=Ts, y0=y0, modes=modes,
+                        stderr_before=before, stderr_after=after,
+                        criterion={"name": "D-optimal", "log_det_before": float(_logdet(I0)),
+                                   "log_det_after": float(_logdet(I0 + S_new)), "stderr_inflation": inflation,
+                                   "values": {k: float(v) for k, v in zip(keys, vals)}, "cutoff_hz": cutoff},
+                        margins={"predicted_lower_m": lo_m, "predicted_upper_m": hi_m, "exact_lower_m": ex_lo,
+                                 "exact_upper_m": ex_hi}, blocks=blocks, wall_s=time.perf_counter() - t_all,
+                        plant=str(plant))
+
+
+def write_design(result: DesignResult, out) -> Path:
+    """The command file ``t, mode`` with the design's header."""
+    from pneumaopt.logs import write_log
+    meta = {"source": "pneumaopt design", "plant": result.plant, "design_keys": " ".join(result.keys),
+            "criterion": "D-optimal", "y0_m": repr(result.y0), "start": "rest, both chambers at P0",
+            "stderr_before": " ".join(f"{k}={v:.6g}" for k, v in result.stderr_before.items()),
+            "stderr_after_predicted": " ".join(f"{k}={v:.6g}" for k, v in result.stderr_after.items())}
+    t = np.arange(result.modes.size) * result.Ts
+    return write_log(Path(out), {"t": t, "mode": result.modes}, meta=meta)
