@@ -61,6 +61,15 @@ HOLD_MS = (100, 200, 300)
 #: its value (an undetermined key's error can exceed its value many times, where the linearised
 #: effect means nothing)
 MAX_REL_SHIFT = 0.5
+#: the sign of a key's shift that makes the piston travel further (more flow, less friction)
+TRAVEL_SIGN = {"c_fill": 1.0, "c_dis": 1.0, "c_choked": 1.0, "cs_rho": 1.0, "fs_pos": -1.0, "fs_neg": -1.0,
+               "fc_pos": -1.0, "fc_neg": -1.0, "cv_pos": -1.0, "cv_neg": -1.0, "vs_pos": -1.0, "vs_neg": -1.0,
+               "damping": -1.0, "mass": -1.0}
+#: designs redone with a wider internal margin when the final exact-simulator check finds a corner
+#: closer than MARGIN_M
+RETRIES = 2
+#: candidate blocks checked on the exact simulator per step (best gains first)
+MAX_CHECKS = 8
 #: samples per kernel call (the fit's shooting interval)
 CHUNK = 20
 #: a block must end with the piston at rest (predicted speed below this [m/s]): the refit's stick
@@ -257,9 +266,9 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
         raise DataError(f"design: --y0 {y0!r} m must lie at least {MARGIN_M * 1e3:.0f} mm from both stops "
                         f"(within [{MARGIN_M}, {L - MARGIN_M:.4g}] m for a stroke of {L} m).")
     for k in keys:
-        if not (unc[k] > 0 and np.isfinite(unc[k])) or getattr(params, k) == 0:
+        if not unc[k] > 0 or getattr(params, k) == 0:
             raise DataError(f"design: '{k}' has value {getattr(params, k)!r} and standard error {unc[k]!r} in "
-                            f"'{plant}'; the design needs a non-zero value and a finite positive error.")
+                            f"'{plant}'; the design needs a non-zero value and a positive error (inf: unknown).")
     prov = pf.provenance or {}
     fo = prov.get("fit_options", {}) if isinstance(prov.get("fit_options", {}), dict) else {}
     options = options or FitOptions(**{k: fo[k] for k in ("sigma_y", "sigma_p", "substeps", "v_eps")
@@ -270,84 +279,114 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     cut = [c for c in cut if isinstance(c, (int, float))]
     cutoff = float(max(cut)) if cut else 0.0
     # every fitted key with a sensitivity widens the stop margins; the design keys are the criterion's
-    keys_all = [k for k in SENS_KEYS[params.MODEL] if k in unc and np.isfinite(unc[k])]
+    keys_all = [k for k in SENS_KEYS[params.MODEL] if k in unc and (np.isfinite(unc[k]) or k in keys)]
     pred = _Predictor(params, keys_all, keys, cutoff, options)
     se_all = np.array([unc[k] for k in keys_all])
     nd = len(keys)
     vals = np.array([getattr(params, k) for k in keys])
-    I0 = np.diag((vals / np.array([unc[k] for k in keys])) ** 2)  # relative units
+    # the earlier logs' information, relative units (an infinite error: none; a tiny floor keeps
+    # log det finite before the new experiment adds any)
+    I0 = np.diag(np.maximum((vals / np.array([unc[k] for k in keys])) ** 2, 1e-8))
     sel = np.concatenate([np.arange(6), 6 + pred.cols_d])
     Ts = pred.Ts
     n_total = int(round(duration / Ts))
-    z = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
-    T = np.zeros((6, 6 + len(keys_all)))
-    T[:, :6] = np.eye(6)
-    M = np.zeros((6 + nd, 6 + nd))
-    M[:6, :6] = np.eye(6) * 1e-6
-    modes = np.zeros(0, dtype=np.int64)
-    d_prev = 1
-    cur = _logdet(I0)
-    blocks = []
-    lo_m, hi_m = np.inf, np.inf
-    se_cap = np.minimum(se_all, MAX_REL_SHIFT * np.abs(pred.theta))  # see MAX_REL_SHIFT
-    hold_max = max(HOLD_MS)
-    while modes.size < n_total:
-        tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
-        left = n_total - modes.size
-        best = None
-        for m in (1, 2):
-            for a in PULSE_MS:
-                # one run per pulse, with the longest hold; the shorter holds are its prefixes
-                blk = np.r_[np.full(a, m), np.full(hold_max, 3)].astype(np.int64)[:left]
-                X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
-                spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
-                low = np.minimum.accumulate(X[:, 0] - spread)
-                high = np.minimum.accumulate(L - (X[:, 0] + spread))
-                Jd = J[:, :, sel]
-                cum = np.cumsum(np.einsum("nri,nrj->nij", Jd, Jd), axis=0)
-                for b in HOLD_MS:
-                    n = min(a + b, blk.size)
-                    if n < min(a, blk.size) or low[n - 1] < MARGIN_M or high[n - 1] < MARGIN_M \
-                            or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
-                        continue
-                    M1 = M + cum[n - 1]
-                    gain = (_logdet(I0 + _schur(M1, nd) / inflation) - cur) / (n * Ts)
-                    if best is None or gain > best[0]:
-                        best = (gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
-                                float(low[n - 1]), float(high[n - 1]))
-                if blk.size < a:
+    margin = MARGIN_M
+    for attempt in range(RETRIES + 1):
+        z = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
+        T = np.zeros((6, 6 + len(keys_all)))
+        T[:, :6] = np.eye(6)
+        M = np.zeros((6 + nd, 6 + nd))
+        M[:6, :6] = np.eye(6) * 1e-6
+        modes = np.zeros(0, dtype=np.int64)
+        d_prev = 1
+        cur = _logdet(I0)
+        blocks = []
+        lo_m, hi_m = np.inf, np.inf
+        se_cap = np.minimum(se_all, MAX_REL_SHIFT * np.abs(pred.theta))  # see MAX_REL_SHIFT
+        # the exact simulator follows every accepted block at the nominal parameters and at the two
+        # corners of the ±SE box that make the piston travel further and less far (TRAVEL_SIGN); each
+        # block ends with the valves closed longer than any delay, so each run goes on from its own state
+        sgn = np.array([TRAVEL_SIGN.get(k, 0.0) for k in keys_all])
+        corner_params = [params] + [params.replace(**{k: float(max(getattr(params, k) + c * sg * d, 0.0))
+                                                      for k, sg, d in zip(keys_all, sgn, se_cap) if sg})
+                                    for c in (1.0, -1.0)]
+        sims = [Simulator(cp, Ts=pred.Ts) for cp in corner_params]
+        corner_x = [np.array([y0, 0.0, params.p_atm, params.p_atm]) for _ in sims]
+        hold_max = max(HOLD_MS)
+        while modes.size < n_total:
+            tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
+            left = n_total - modes.size
+            ranked = []
+            for m in (1, 2):
+                for a in PULSE_MS:
+                    # one run per pulse, with the longest hold; the shorter holds are its prefixes
+                    blk = np.r_[np.full(a, m), np.full(hold_max, 3)].astype(np.int64)[:left]
+                    X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
+                    spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
+                    low = np.minimum.accumulate(X[:, 0] - spread)
+                    high = np.minimum.accumulate(L - (X[:, 0] + spread))
+                    Jd = J[:, :, sel]
+                    cum = np.cumsum(np.einsum("nri,nrj->nij", Jd, Jd), axis=0)
+                    for b in HOLD_MS:
+                        n = min(a + b, blk.size)
+                        if n < min(a, blk.size) or low[n - 1] < margin or high[n - 1] < margin \
+                                or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
+                            continue
+                        M1 = M + cum[n - 1]
+                        gain = (_logdet(I0 + _schur(M1, nd) / inflation) - cur) / (n * Ts)
+                        ranked.append((gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
+                                       float(low[n - 1]), float(high[n - 1])))
+                    if blk.size < a:
+                        break
+            best = None
+            ranked.sort(key=lambda r: -r[0])
+            for cand in ranked[:MAX_CHECKS]:
+                ends = []
+                for sim, x in zip(sims, corner_x):
+                    r = sim.run(cand[1], x0=x)
+                    yy = r.x[:, 0]
+                    if not r.success or yy.min() < margin or yy.max() > L - margin:
+                        break
+                    ends.append(r.x_end.copy())
+                else:
+                    best, corner_x = cand, ends
                     break
-        if best is None:  # nothing keeps clear of the stops: close the valves for a chunk
-            blk = np.full(min(CHUNK, left), 3, dtype=np.int64)
-            X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
-            Jd = J[:, :, sel].reshape(-1, sel.size)
-            spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
-            best = (0.0, blk, zs[-1], Ts_[-1], ds[-1], M + Jd.T @ Jd, (3, blk.size, 0),
-                    float(np.min(X[:, 0] - spread)), float(np.min(L - X[:, 0] - spread)))
-        _, blk, z, T, d_prev, M, spec, low, high = best
-        cur = _logdet(I0 + _schur(M, nd) / inflation)
-        modes = np.r_[modes, blk]
-        blocks.append({"mode": int(spec[0]), "pulse_ms": int(spec[1]), "hold_ms": int(spec[2])})
-        lo_m, hi_m = min(lo_m, low), min(hi_m, high)
-    # -- the finished sequence on the exact simulator, nominal and at the worst ±SE corners
-    sim_sens = SensorModel(pressure_cutoff=cutoff)
-    runs = [Simulator(params, Ts=Ts, sensors=sim_sens).run(modes, y0=y0)]
-    y_ex = runs[0].y
-    rest = rest_mask(y_ex, 1e-9)
-    dirs = direction_mask(y_ex, rest, Ts)
-    z0 = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
-    T0 = np.zeros((6, 6 + len(keys_all)))
-    T0[:, :6] = np.eye(6)
-    X, J, _, _, _ = pred.run(z0, T0, np.r_[np.full(CHUNK, 3), modes], CHUNK, 1, directions=dirs)
-    dy = J[:, 0, 6:] / (pred.theta / options.sigma_y)  # dy/dθ [m per SI]
-    for j in (int(np.argmin(y_ex)), int(np.argmax(y_ex))):
-        for s in (-1, 1):
-            shift = {k: float(getattr(params, k) + s * np.sign(dy[j, i]) * se_cap[i])
-                     for i, k in enumerate(keys_all)}
-            shift = {k: max(v, 1e-12) if getattr(params, k) > 0 else v for k, v in shift.items()}
-            runs.append(Simulator(params.replace(**shift), Ts=Ts, sensors=sim_sens).run(modes, y0=y0))
-    ex_lo = min(float(np.min(r.x[:, 0])) for r in runs)
-    ex_hi = min(float(L - np.max(r.x[:, 0])) for r in runs)
+            if best is None:  # nothing keeps clear of the stops: close the valves for a chunk
+                blk = np.full(min(CHUNK, left), 3, dtype=np.int64)
+                X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
+                Jd = J[:, :, sel].reshape(-1, sel.size)
+                spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
+                best = (0.0, blk, zs[-1], Ts_[-1], ds[-1], M + Jd.T @ Jd, (3, blk.size, 0),
+                        float(np.min(X[:, 0] - spread)), float(np.min(L - X[:, 0] - spread)))
+                corner_x = [sim.run(blk, x0=x).x_end.copy() for sim, x in zip(sims, corner_x)]
+            _, blk, z, T, d_prev, M, spec, low, high = best
+            cur = _logdet(I0 + _schur(M, nd) / inflation)
+            modes = np.r_[modes, blk]
+            blocks.append({"mode": int(spec[0]), "pulse_ms": int(spec[1]), "hold_ms": int(spec[2])})
+            lo_m, hi_m = min(lo_m, low), min(hi_m, high)
+        # -- the finished sequence on the exact simulator, nominal and at the worst ±SE corners
+        sim_sens = SensorModel(pressure_cutoff=cutoff)
+        runs = [Simulator(cp, Ts=Ts, sensors=sim_sens).run(modes, y0=y0) for cp in corner_params]
+        y_ex = runs[0].y
+        rest = rest_mask(y_ex, 1e-9)
+        dirs = direction_mask(y_ex, rest, Ts)
+        z0 = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
+        T0 = np.zeros((6, 6 + len(keys_all)))
+        T0[:, :6] = np.eye(6)
+        X, J, _, _, _ = pred.run(z0, T0, np.r_[np.full(CHUNK, 3), modes], CHUNK, 1, directions=dirs)
+        dy = J[:, 0, 6:] / (pred.theta / options.sigma_y)  # dy/dθ [m per SI]
+        for j in (int(np.argmin(y_ex)), int(np.argmax(y_ex))):
+            for s in (-1, 1):
+                shift = {k: float(getattr(params, k) + s * np.sign(dy[j, i]) * se_cap[i])
+                         for i, k in enumerate(keys_all)}
+                shift = {k: max(v, 1e-12) if getattr(params, k) > 0 else v for k, v in shift.items()}
+                runs.append(Simulator(params.replace(**shift), Ts=Ts, sensors=sim_sens).run(modes, y0=y0))
+        ex_lo = min(float(np.min(r.x[:, 0])) for r in runs)
+        ex_hi = min(float(L - np.max(r.x[:, 0])) for r in runs)
+        short = MARGIN_M - min(ex_lo, ex_hi)
+        if short <= 0 or attempt == RETRIES:
+            break
+        margin += short + 5e-3  # the linearised and corner checks missed a worse corner: again, wider
     Jd = J[:, :, sel].reshape(-1, sel.size)
     S_new = _schur(Jd.T @ Jd + np.eye(6 + nd) * np.r_[np.full(6, 1e-6), np.zeros(nd)], nd) / inflation
     C_after = np.linalg.inv(I0 + S_new)
@@ -366,7 +405,8 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                                    "log_det_after": float(_logdet(I0 + S_new)), "stderr_inflation": inflation,
                                    "values": {k: float(v) for k, v in zip(keys, vals)}, "cutoff_hz": cutoff},
                         margins={"predicted_lower_m": lo_m, "predicted_upper_m": hi_m, "exact_lower_m": ex_lo,
-                                 "exact_upper_m": ex_hi}, blocks=blocks, wall_s=time.perf_counter() - t_all,
+                                 "exact_upper_m": ex_hi, "internal_m": margin, "attempts": attempt + 1},
+                        blocks=blocks, wall_s=time.perf_counter() - t_all,
                         plant=str(plant))
 
 

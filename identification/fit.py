@@ -560,7 +560,8 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
     C_white = inv(S_white / s2 + P) if np.any(P) else s2 * inv(S_white)
     B = np.einsum("bi,bj->ij", np.array(scores), np.array(scores)) if scores else np.zeros((nf, nf))
     Si = inv(S_rob + P)
-    C = Si @ (B + P) @ Si
+    with np.errstate(invalid="ignore"):  # a singular matrix: inf errors, not a warning
+        C = Si @ (B + P) @ Si
 
     def se_corr(Cs):
         Cs = 0.5 * (Cs + Cs.T)

@@ -29,10 +29,11 @@ from .problem import MultipleShooting
 
 #: the threshold of λ: χ²₁ at 95 %
 CHI2_95 = 3.841458820694124
-#: grid step in reported standard errors
-STEP_SE = 0.5
+#: grid step in reported standard errors (the ends are interpolated in √λ, exact where the profile
+#: is quadratic, so a coarse grid loses little)
+STEP_SE = 1.0
 #: steps per side at most (8 standard errors)
-MAX_STEPS = 16
+MAX_STEPS = 8
 #: IPOPT options of the warm-started re-fits (a start next to the solution needs no large barrier)
 WARM = {"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9}
 #: a side ends once λ exceeds the threshold by this factor

@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gap": ("pneumaopt.commands.gap", "how far DVMPC2's search is from the MINLP optimum (Bonmin)"),
     "import": ("pneumaopt.commands.import_log", "convert a bench export (another CSV layout) into a log"),
     "identify": ("identification.cli", "fit plant parameters from CSV logs"),
+    "design": ("identification.design_cli", "propose the next experiment: modes that determine what the fit left open"),
     "tune": ("tuning.cli", "run a constrained controller-tuning job"),
     "export": ("pneumaopt.export.cli", "export a controller as a dependency-free C99 bundle (and FMU)"),
 }

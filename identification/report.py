@@ -1,0 +1,227 @@
+"""The figures and tables of ``identify --report DIR``.
+
+* ``fit_<log>.png`` — per log, measured against the exact-simulator replay of its commands with the
+  fitted parameters: position (not for a clamped log: it has none to show), pressures, and below
+  them the residuals (measured − replay) of each signal.
+* ``edges_<log>.png`` — per log with pressures, a zoom on up to four valve-opening edges (−5…+40 ms
+  around the command) with the command, the fitted opening delay and the fitted closing delay
+  marked, measured and replayed pressures: where a delay off by a millisecond shows.
+* ``friction.png`` — when friction keys are fitted: the fitted friction force against velocity per
+  direction of motion, with its band of ±2 standard errors (linear propagation of the reported
+  covariance of the free keys through the friction law), above a histogram of the speeds the free
+  logs contain (Savitzky–Golay velocity of the measured position): the curve is determined where
+  the logs have speeds, and only there.
+* ``profile_<key>.png`` — per ``--profile`` key the profile statistic, its χ² threshold, the
+  quadratic curve of the reported standard error and the interval.
+* ``validation.csv`` — NRMSE per log and signal.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from pneumaopt import atomic
+
+from .fit import IdentificationResult
+
+FRICTION_KEYS = ("fs_pos", "fs_neg", "fc_pos", "fc_neg", "cv_pos", "cv_neg", "vs_pos", "vs_neg", "damping")
+
+
+def _figure(size):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _fmt(v):
+    return "–" if v is None or not math.isfinite(v) else f"{100 * v:.2f} %"
+
+
+def fit_figure(e, run, row):
+    """Measured vs replay and the residuals of one log."""
+    names = (["y"] if not e.locked else []) + (["pa", "pb"] if e.has_pressures else [])
+    fig = _figure((9, 2.0 * 2 * len(names) + 0.8))
+    axes = fig.subplots(2 * len(names), 1, sharex=True)
+    t = e.log.t - e.log.t[0]
+    unit = {"y": (1e3, "mm"), "pa": (1e-5, "bar abs"), "pb": (1e-5, "bar abs")}
+    for i, name in enumerate(names):
+        f, u = unit[name]
+        meas, sim = getattr(e, name), getattr(run, name)
+        ax = axes[i]
+        ax.plot(t, meas * f, lw=1.0, label="measured")
+        ax.plot(t, sim * f, lw=1.0, label="fitted model (exact simulator)")
+        ax.set_ylabel(f"{name} [{u}]")
+        r_ax = axes[len(names) + i]
+        res = (meas - sim) * (1e3 if name == "y" else 1e-3)
+        r_ax.plot(t, res, lw=0.6, color="C3")
+        r_ax.axhline(0.0, color="k", lw=0.5)
+        r_ax.set_ylabel(f"{name} resid. [{'mm' if name == 'y' else 'kPa'}]")
+        r_ax.set_title(f"residual {name}: RMS {np.sqrt(np.mean(res ** 2)):.3g} {'mm' if name == 'y' else 'kPa'}",
+                       fontsize=8, loc="left")
+    n = row["nrmse"]
+    axes[0].set_title(f"{e.name}{' (clamped piston)' if e.locked else ''}: replay of the logged commands — NRMSE "
+                      + ", ".join(f"{s} {_fmt(n[s])}" for s in names), fontsize=9)
+    axes[0].legend(fontsize=8, loc="best")
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
+def edge_times(e, max_edges: int = 4, after_s: float = 0.04) -> list[tuple[int, int]]:
+    """Up to ``max_edges`` (sample, valve) opening edges of ``e``'s commands that are followed by
+    ``after_s`` without another edge of the same valve, spread over the log."""
+    c = np.asarray(e.valves, dtype=np.int8)
+    n_after = int(round(after_s / e.Ts))
+    found = []
+    for i in range(4):
+        on = np.flatnonzero(np.diff(c[:, i]) > 0) + 1
+        for k in on:
+            if k > 5 and k + n_after < c.shape[0] and not np.any(np.diff(c[k:k + n_after, i])):
+                found.append((int(k), i))
+    found.sort()
+    if len(found) <= max_edges:
+        return found
+    pick = np.linspace(0, len(found) - 1, max_edges).round().astype(int)
+    return [found[j] for j in pick]
+
+
+def edges_figure(e, run, tau_open: float, tau_close: float):
+    """Zoom on valve-opening edges: measured and replayed pressure of the valve's chamber."""
+    edges = edge_times(e)
+    if not edges or not e.has_pressures:
+        return None
+    fig = _figure((9, 5.5))
+    axes = np.atleast_1d(fig.subplots(2, 2)).ravel()
+    for ax, (k, i) in zip(axes, edges):
+        name = "pa" if i < 2 else "pb"
+        lo, hi = max(k - 5, 0), min(k + 40, e.n)
+        t = (np.arange(lo, hi) - k) * e.Ts * 1e3
+        ax.plot(t, getattr(e, name)[lo:hi] / 1e3, ".-", ms=3, lw=0.8, label="measured")
+        ax.plot(t, getattr(run, name)[lo:hi] / 1e3, lw=1.0, label="fitted model")
+        ax.axvline(0.0, color="k", lw=0.8, ls=":", label="command")
+        ax.axvline(tau_open * 1e3, color="C2", lw=0.8, ls="--", label=f"τ_open {tau_open * 1e3:.2f} ms")
+        ax.axvline(tau_close * 1e3, color="C4", lw=0.8, ls="--", label=f"τ_close {tau_close * 1e3:.2f} ms")
+        ax.set_title(f"v{i + 1} opens at t = {k * e.Ts:.3f} s ({name})", fontsize=8)
+        ax.set_xlabel("time from the command [ms]")
+        ax.set_ylabel(f"{name} [kPa abs]")
+    for ax in axes[len(edges):]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{e.name}: valve edges — the delays show as the lag of the pressure's turn after the command",
+                 fontsize=9)
+    return fig
+
+
+def friction_band(result: IdentificationResult, v: np.ndarray, direction: int):
+    """The fitted friction force [N] of one branch at speeds ``v`` and its standard error from the
+    reported covariance of the free keys (linear propagation, central differences)."""
+    import casadi as ca
+    from pneumaopt.models import get_model
+    model = get_model(result.params.MODEL)
+    keys = result.params.keys()
+    P = {k: ca.SX.sym(k) for k in keys}
+    vs = ca.SX.sym("v")
+    f = ca.Function("f", [vs, ca.vertcat(*[P[k] for k in keys])], [model.friction_moving(vs, direction, P)])
+    p = result.params.to_vector()
+    F = np.array([float(f(x, p)) for x in v])
+    free = list(result.free)
+    se = np.array([result.stderr[k] for k in free])
+    cov = np.asarray(result.corr) * np.outer(se, se)
+    G = np.zeros((v.size, len(free)))
+    for j, k in enumerate(free):
+        if k not in FRICTION_KEYS or not np.isfinite(se[j]) or se[j] == 0:
+            continue
+        h = 1e-6 * max(abs(getattr(result.params, k)), 1e-6)
+        q = p.copy()
+        i = keys.index(k)
+        q[i] += h
+        up = np.array([float(f(x, q)) for x in v])
+        q[i] -= 2 * h
+        dn = np.array([float(f(x, q)) for x in v])
+        G[:, j] = (up - dn) / (2 * h)
+    ok = np.isfinite(cov).all(axis=1) & np.isfinite(cov).all(axis=0)
+    G, cov = G[:, ok], cov[np.ix_(ok, ok)]
+    var = np.einsum("ni,ij,nj->n", G, cov, G)
+    return F, np.sqrt(np.maximum(var, 0.0))
+
+
+def friction_figure(result: IdentificationResult):
+    """Friction–velocity curve per direction with its ±2 SE band over a histogram of the speeds."""
+    if not any(k in FRICTION_KEYS for k in result.free):
+        return None
+    speeds = np.concatenate([e.velocity()[e.usable & ~e.rest] for e in result.experiments if not e.locked]
+                            or [np.zeros(0)])
+    vmax = max(0.2, float(np.percentile(np.abs(speeds), 99.5)) * 1.15 if speeds.size else 1.0)
+    fig = _figure((9, 6.5))
+    ax, hx = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1.3])
+    for d, color in ((1, "C0"), (-1, "C1")):
+        v = np.linspace(1e-4, vmax, 160) * d
+        F, s = friction_band(result, v, d)
+        ax.plot(v, F, color=color, lw=1.4, label=f"fitted friction, {'+' if d > 0 else '−'}y branch")
+        ax.fill_between(v, F - 2 * s, F + 2 * s, color=color, alpha=0.25, lw=0, label="±2 standard errors")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.axvline(0.0, color="k", lw=0.5)
+    ax.set_ylabel("friction force [N]")
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title("fitted friction against velocity (the band from the reported covariance; it is determined "
+                 "only where the logs have speeds)", fontsize=9)
+    if speeds.size:
+        hx.hist(speeds, bins=80, range=(-vmax, vmax), color="0.4")
+    hx.set_ylabel("samples")
+    hx.set_xlabel("velocity [m/s] (Savitzky–Golay from the measured position, moving samples of the free logs)")
+    return fig
+
+
+def profile_figure(row: dict):
+    fig = _figure((7, 4.5))
+    ax = fig.subplots()
+    g, s = np.array(row["grid"]), np.array(row["stat"])
+    ax.plot(g, s, "o-", ms=3, label="profile (others re-fitted)")
+    if row["stderr"] and math.isfinite(row["stderr"]) and row["stderr"] > 0:
+        x = np.linspace(g.min(), g.max(), 200)
+        ax.plot(x, ((x - row["value"]) / row["stderr"]) ** 2, "--", lw=0.8, label="quadratic from the reported SE")
+    ax.axhline(row["threshold"], color="C3", lw=0.8, label="χ²₁ 95 % (3.84)")
+    for side in ("lower", "upper"):
+        if row[side] is not None:
+            ax.axvline(row[side], color="C2", lw=0.8)
+    lo = "unbounded" if row["lower"] is None else f"{row['lower']:.5g}"
+    hi = "unbounded" if row["upper"] is None else f"{row['upper']:.5g}"
+    ax.set_title(f"profile likelihood of {row['key']}: 95 % interval [{lo}, {hi}]", fontsize=9)
+    ax.set_xlabel(row["key"] + " [SI]")
+    ax.set_ylabel("λ = 2Δf · var_curv / var_robust")
+    ax.set_ylim(0, max(2 * row["threshold"], float(np.nanmax(s)) if s.size else 1.0) * 1.05)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def write_report(result: IdentificationResult, folder: Path) -> list[str]:
+    """All figures and ``validation.csv`` in ``folder`` (see the module doc); the paths written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def save(fig, name):
+        if fig is not None:
+            out = folder / name
+            atomic.save_figure(fig, out, dpi=110)
+            written.append(str(out))
+
+    p = result.params
+    for e, run, row in zip(result.experiments, result.replays, result.validation):
+        stem = Path(e.name).stem
+        save(fit_figure(e, run, row), f"fit_{stem}.png")
+        save(edges_figure(e, run, p.tau_open, p.tau_close), f"edges_{stem}.png")
+    save(friction_figure(result), "friction.png")
+    for row in result.profiles:
+        save(profile_figure(row), f"profile_{row['key']}.png")
+    lines = ["log,samples,locked,nrmse_y,nrmse_pa,nrmse_pb"]
+    for row in result.validation:
+        n = row["nrmse"]
+        cells = ["" if n[s] is None or not math.isfinite(n[s]) else repr(n[s]) for s in ("y", "pa", "pb")]
+        lines.append(f"{row['name']},{row['samples']},{str(row['locked']).lower()}," + ",".join(cells))
+    atomic.write_text(folder / "validation.csv", "\n".join(lines) + "\n")
+    written.append(str(folder / "validation.csv"))
+    return written

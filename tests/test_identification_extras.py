@@ -1,0 +1,226 @@
+"""identify's metadata flags and clamp recognition, priors (MAP), profile likelihoods, the report's
+figures, and the design of the next experiment (design -> run on a plant the fit model did not
+make -> refit)."""
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from identification import identify
+from identification.experiments import clamp_evidence
+from identification.make_data import make_openloop_log, make_valve_log, truth
+from pneumaopt.cli import main
+from pneumaopt.logs import Log, write_log
+from pneumaopt.params import load_plant, read_plant
+from pneumaopt.sensors import SensorModel
+from pneumaopt.simulation import Simulator
+
+VALVE = ("c_fill", "c_dis", "c_choked", "tau_open", "tau_close")
+NEG = ("fs_neg", "fc_neg", "cv_neg", "vs_neg")
+
+
+def _bad(capsys, argv):
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+@lru_cache(maxsize=None)
+def _valve_cols(duration=1.2, seed=31):
+    return make_valve_log(truth(), duration, seed)
+
+
+def _bare_valve_log(tmp_path, name="bare.csv"):
+    """A clamped valve test with no metadata at all (as a user's bench export)."""
+    cols, _ = _valve_cols()
+    return write_log(tmp_path / name, cols)
+
+
+# ---- metadata on the command line and clamped pistons found in the data ------------------------------
+def test_clamped_log_found_without_metadata_with_a_cutoff_profile_and_report(tmp_path, capsys):
+    # A 1.2 s clamped valve test (exact simulator, bench sensors: 95 Hz low-pass) with no metadata:
+    # recognised as clamped from the data (the position never moves while the pressure force
+    # reaches ~160 N, above the 1.5 x 81 N a plausible friction of the preset holds), its cut-off
+    # from --pressure-cutoff.  The valve keys then come out right (a free-piston or unfiltered
+    # reading of the same log does not give them: the issue's fs 205 N and delays 1-2 ms off).
+    log = _bare_valve_log(tmp_path)
+    out, rep = tmp_path / "fit.toml", tmp_path / "rep"
+    code = main(["identify", "--plant", "qi2019", "--log", str(log), "--free", "valve", "--pressure-cutoff", "95",
+                 "--profile", "c_fill", "--out", str(out), "--report", str(rep), "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    doc = json.loads(cap.out)
+    assert len(doc["notices"]) == 1 and "bare.csv" in doc["notices"][0] and " N " in doc["notices"][0]
+    assert "clamped" in doc["notices"][0] and "notice:" in cap.err and "bare.csv" in cap.err
+    how = read_plant(out).provenance["logs"][0]["read_as"]
+    assert how["locked"] == "detected" and how["cutoff_hz"] == 95.0 and how["cutoff_from"] == "--pressure-cutoff"
+    T = truth()
+    for k in ("c_fill", "c_dis", "c_choked"):
+        assert abs(doc["x"][k] / getattr(T, k) - 1) < 0.05, k
+    for k in ("tau_open", "tau_close"):
+        assert abs(doc["x"][k] - getattr(T, k)) < 0.3e-3, k
+    # the profile: c_fill is well determined, so the profile is quadratic and its 95 % interval is
+    # the reported error's +-1.96 SE (the sandwich scaling; the unscaled likelihood ratio would be
+    # sqrt(var_robust/var_curv) ~ 4x narrower here)
+    (prof,) = doc["profiles"]
+    assert prof["key"] == "c_fill" and not prof["lower_open"] and not prof["upper_open"]
+    se = doc["stderr"]["c_fill"]
+    assert prof["lower"] < doc["x"]["c_fill"] < prof["upper"]
+    assert abs((prof["upper"] - prof["lower"]) / (2 * 1.959964 * se) - 1) < 0.1
+    assert prof["scale_factor"] < 0.5  # the robust errors differ from the curvature ones
+    names = {p.split("/")[-1] for p in doc["written"]["report"]}
+    assert {"fit_bare.png", "edges_bare.png", "profile_c_fill.png", "validation.csv"} <= names
+    assert "friction.png" not in names  # no friction key was fitted
+
+
+def test_locked_flag_and_contradicting_metadata(tmp_path, capsys):
+    from identification.fit import _load_logs
+    from identification.problem import FitOptions
+    P = load_plant("qi2019")
+    bare = _bare_valve_log(tmp_path)
+    exps, notices, how = _load_logs([str(bare)], P, True, FitOptions(), locked=[str(bare)])
+    assert exps[0].locked and not notices and how[0]["locked"] == "--locked"
+    assert exps[0].cutoff_hz == 0.0 and how[0]["cutoff_from"] == "none declared"
+    # a free piston's log: never taken as clamped, and --locked on it is bad input
+    cols, meta = make_openloop_log(truth(), 1.0, 7)
+    meta.pop("locked", None)
+    free = write_log(tmp_path / "free.csv", cols, meta={"pressure_cutoff_hz": "95"})
+    assert clamp_evidence(Log.from_columns(cols), P) is None
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(free), "--locked", str(free),
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "free.csv" in err and "moves by" in err and len(err.splitlines()) == 1
+    # '# locked: true' on a log whose piston moves
+    moving = write_log(tmp_path / "moving.csv", cols, meta={"locked": "true"})
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(moving), "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "moving.csv" in err and "locked: true" in err and len(err.splitlines()) == 1
+    # --locked naming a file that is not a --log; '# locked: false' given as --locked
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(bare), "--locked", "other.csv",
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "other.csv" in err and "not one of the --log" in err
+    said_free = write_log(tmp_path / "said_free.csv", _valve_cols()[0], meta={"locked": "false"})
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(said_free), "--locked", str(said_free),
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "locked: false" in err
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(bare), "--pressure-cutoff", "-5",
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "--pressure-cutoff" in err
+    # a piston resting against the chamber-A stop with the pressure pushing it there is not clamped
+    n = 300
+    at_stop = Log.from_columns({"t": np.arange(n) * 1e-3, "mode": np.full(n, 2), "y": np.zeros(n),
+                                "pa": np.full(n, 1e5), "pb": np.full(n, 6e5)})
+    assert clamp_evidence(at_stop, P) is None
+    pushed_off = Log.from_columns({"t": np.arange(n) * 1e-3, "mode": np.full(n, 1), "y": np.zeros(n),
+                                   "pa": np.full(n, 6e5), "pb": np.full(n, 1e5)})
+    ev = clamp_evidence(pushed_off, P)
+    assert ev is not None and ev["force_n"] == pytest.approx(5e5 * P.area_a) and ev["limit_n"] == pytest.approx(121.5)
+
+
+# ---- priors -------------------------------------------------------------------------------------------
+def test_priors_make_a_map_fit_and_provenance_names_the_held_keys(tmp_path):
+    # For a quadratic objective a Gaussian prior on one key moves its estimate to the precision-
+    # weighted mean of the data's estimate (curvature variance var_c) and the prior's mean: a prior
+    # of sd = sqrt(var_c) centred 2 sd above the estimate lands 1 sd above it.  A prior far tighter
+    # than the data holds its key (tau_close at a wrong 1.0 ms against the data's 1.3 ms).
+    cols, meta = _valve_cols()
+    log = Log.from_columns(cols, meta=meta, path="valve.csv")
+    free = identify("qi2019", [log], "valve")
+    sc = free.stderr_curv["c_fill"]
+    mu = free.x["c_fill"] + 2 * sc
+    one = identify("qi2019", [log], "valve", prior={"c_fill": (mu, sc)})
+    assert one.success and one.provenance["held_by_prior"] == []
+    assert abs(one.x["c_fill"] - (free.x["c_fill"] + sc)) < 0.15 * sc, (one.x["c_fill"], free.x["c_fill"], sc)
+    res = identify("qi2019", [log], "valve", prior={"c_fill": (mu, 1e-3), "tau_close": (1.0e-3, 1e-7)})
+    assert res.success, res.message
+    assert abs(res.x["c_fill"] / free.x["c_fill"] - 1) < 0.01  # a vague prior: the data decide
+    assert abs(res.x["tau_close"] - 1.0e-3) < 2e-7
+    assert res.stderr["tau_close"] == pytest.approx(1e-7, rel=0.05)  # the prior's sd: the data add nothing
+    prov = res.provenance
+    assert prov["held_by_prior"] == ["tau_close"] and set(prov["prior"]) == {"c_fill", "tau_close"}
+    out = tmp_path / "map.toml"
+    out.write_text(res.to_toml())
+    assert read_plant(out).provenance["held_by_prior"] == ["tau_close"]
+
+
+def test_prior_bad_input(tmp_path, capsys):
+    log = _bare_valve_log(tmp_path)
+    plant = tmp_path / "p.toml"
+    plant.write_text('model = "qi2019"\n[fit.prior]\nfs_pos = { mean = 60.0, sd = 5.0 }\n')
+    code, err = _bad(capsys, ["identify", "--plant", str(plant), "--log", str(log), "--free", "valve",
+                              "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "fs_pos" in err and "not free" in err and len(err.splitlines()) == 1
+    for body, what in (("c_fill = { mean = 2e-6 }", "exactly one of"), ("c_fill = { mean = 2e-6, sd = -1.0 }", "> 0"),
+                       ("c_fil = { mean = 2e-6, sd = 1e-7 }", "Did you mean 'c_fill'"),
+                       ("c_fill = { mean = 2e-6, sdd = 1e-7 }", "unknown field 'sdd'")):
+        plant.write_text(f'model = "qi2019"\n[fit.prior]\n{body}\n')
+        code, err = _bad(capsys, ["identify", "--plant", str(plant), "--log", str(log), "--free", "valve",
+                                  "--out", str(tmp_path / "x.toml")])
+        assert code == 2 and what in err and len(err.splitlines()) == 1, err
+    plant.write_text('model = "qi2019"\n[fit.prior]\nc_fill = { mean = 2e-6, rel_sd = 0.1 }\n')
+    from identification.groups import read_fit_plant
+    assert read_fit_plant(str(plant)).prior == {"c_fill": (2e-6, pytest.approx(2e-7))}
+    code, err = _bad(capsys, ["identify", "--plant", "qi2019", "--log", str(log), "--free", "valve",
+                              "--profile", "fs_pos", "--out", str(tmp_path / "x.toml")])
+    assert code == 2 and "--profile" in err and "fs_pos" in err
+
+
+# ---- experiment design ----------------------------------------------------------------------------------
+def _earlier_modes(n, seed=5):
+    """+y pulses, each followed by a -y pulse too short to break the piston away: the logs never
+    show the piston moving in -y, so the -y friction is undetermined."""
+    rng = np.random.default_rng(seed)
+    modes = []
+    while len(modes) < n:
+        modes += [1] * int(rng.integers(15, 40)) + [3] * int(rng.integers(150, 300))
+        modes += [2] * int(rng.integers(8, 14)) + [3] * int(rng.integers(150, 300))
+    return np.array(modes[:n], dtype=np.int64)
+
+
+def test_design_determines_the_undetermined_keys(tmp_path, capsys):
+    # The loop: a plant known but for the -y friction (the truth's other keys, the preset's -y
+    # friction); a 2 s log that never moves the piston in -y (exact simulator, bench sensors);
+    # identify --free fs_neg,fc_neg,cv_neg,vs_neg leaves them undetermined; pneumaopt design
+    # proposes 2 s of modes; those run on the separately written check plant
+    # (identification.altplant, its own integrator and sensor chain); the refit on both logs must
+    # bring fs, fc within 10 % and cv, vs within 30 % of the truth.
+    from identification import altplant as A
+    T = truth()
+    pre = load_plant("qi2019")
+    plant = tmp_path / "plant.toml"
+    plant.write_text(T.replace(**{k: getattr(pre, k) for k in NEG}).to_toml())
+    modes = _earlier_modes(2000)
+    r = Simulator(T, sensors=SensorModel.bench(5)).run(modes, y0=0.3)
+    assert r.x[:, 1].min() > -1e-3  # never moves in -y
+    cols = r.log_columns(include_true_velocity=False)
+    cols["mode"] = modes
+    early = write_log(tmp_path / "early.csv", cols, meta={"pressure_cutoff_hz": "95"})
+    fitted = tmp_path / "fitted.toml"
+    first = identify(str(plant), [early], ",".join(NEG))
+    fitted.write_text(first.to_toml())
+    assert set(first.unidentified) == set(NEG)
+    # a design for keys that are not free in the fitted file is bad input
+    code, err = _bad(capsys, ["design", "--plant", str(fitted), "--free", "friction", "--duration", "2",
+                              "--out", str(tmp_path / "d.csv")])
+    assert code == 2 and "fs_pos" in err and "not free" in err and len(err.splitlines()) == 1
+    code = main(["design", "--plant", str(fitted), "--free", ",".join(NEG), "--duration", "2", "--out",
+                 str(tmp_path / "design.csv"), "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    doc = json.loads(cap.out)
+    from pneumaopt.logs import read_log
+    cmds = read_log(tmp_path / "design.csv", require=())
+    assert cmds.n == 2000 and set(np.unique(cmds.mode)) <= {1, 2, 3} and np.allclose(np.diff(cmds.t), 1e-3)
+    for k in NEG:  # predicted: from undetermined to determined
+        assert doc["stderr_before"][k] is None or doc["stderr_before"][k] > 10 * doc["stderr_after"][k]
+    m = doc["margins"]
+    assert min(m["predicted_lower_m"], m["predicted_upper_m"], m["exact_lower_m"], m["exact_upper_m"]) >= 0.02
+    run = A.AltPlant(T).run(cmds.mode, y0=doc["y0"])
+    assert 0.02 <= run.y.min() and run.y.max() <= T.stroke - 0.02  # the check plant stays clear too
+    second = Log.from_columns(run.sample(A.SensorChain("analog1", 95.0, seed=3)), meta={"pressure_cutoff_hz": "95"},
+                              path="designed.csv")
+    refit = identify(str(plant), [early, second], ",".join(NEG))
+    assert refit.success, refit.message
+    for k, tol in (("fs_neg", 0.10), ("fc_neg", 0.10), ("cv_neg", 0.30), ("vs_neg", 0.30)):
+        assert abs(refit.x[k] / getattr(T, k) - 1) < tol, (k, refit.x[k], getattr(T, k))
