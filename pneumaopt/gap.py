@@ -1,6 +1,7 @@
 """How far are the real-time searches from the optimum?  The gap report behind ``pneumaopt gap``.
 
-States are sampled from a closed-loop DVMPC2 run of a scenario (evenly over the steps at which the
+States are sampled from a closed-loop DVMPC2 run of a scenario (three or, with ``modes = 7`` in the
+settings, seven modes; the MINLPs then solve the seven-mode problem) (evenly over the steps at which the
 search runs, the zero-order hold excluded); at each, the horizon problem DVMPC2 solved is handed to
 
 * DVMPC2's sorted depth-first search (compiled; the real-time controller),
@@ -153,6 +154,7 @@ def gap_report(plant="qi2019", scenario="multistep", *, samples=8, time_limit=20
                "mb_relaxed": MinlpSearch(params.MODEL, relaxed=True, time_limit=time_limit)}
     rows = []
     for pr in problems:
+        pr = dataclasses.replace(pr, hint=None, budget=0)  # the exact search, not the controller's safety net
         row = {"x0": [float(v) for v in pr.x0]}
         for m, s in solvers.items():
             row[m] = _entry(s, pr, p)

@@ -21,36 +21,76 @@ import numpy as np
 
 from .errors import DataError
 
-#: mode -> valve commands (v1, v2, v3, v4); seed 001 eq. 1 (1 extend +y, 2 retract, 3 all closed)
+#: mode -> valve commands (v1, v2, v3, v4).  Modes 1..3 are seed 001's eq. 1 (1 extend +y, 2 retract,
+#: 3 all closed); 4..7 are the single-valve modes of the seven-mode set (Hodgson et al.'s SC7/MBC7):
+#: 4 = v1 alone (fill A), 5 = v4 alone (vent B), 6 = v2 alone (vent A), 7 = v3 alone (fill B).  The two
+#: patterns that fill or vent both chambers are not modes.  This is the one valve table of the package.
 MODE_VALVES: dict[int, tuple[int, int, int, int]] = {
     1: (1, 0, 0, 1),
     2: (0, 1, 1, 0),
     3: (0, 0, 0, 0),
+    4: (1, 0, 0, 0),
+    5: (0, 0, 0, 1),
+    6: (0, 1, 0, 0),
+    7: (0, 0, 1, 0),
 }
+#: the mode sets by size: ``modes = 3`` (seed 001) or ``modes = 7`` (the three plus the single-valve modes)
+MODE_SETS: dict[int, tuple[int, ...]] = {3: (1, 2, 3), 7: (1, 2, 3, 4, 5, 6, 7)}
+#: valve openings of the modes as a float table indexed by mode (row 0, unused, is all closed)
+VALVE_TABLE = np.zeros((8, 4))
+for _m, _v in MODE_VALVES.items():
+    VALVE_TABLE[_m] = _v
+VALVE_TABLE.setflags(write=False)
 _SNAP = 1e-9  # relative snapping of grid positions to integers (float rounding of t/h)
 
-# mode lookup tables: valve code v1*8 + v2*4 + v3*2 + v4 -> mode (0: not a mode)
-_VALVE_TABLE = np.zeros((4, 4), dtype=np.int8)
-for _m, _v in MODE_VALVES.items():
-    _VALVE_TABLE[_m] = _v
+# valve code v1*8 + v2*4 + v3*2 + v4 -> mode (0: not a mode)
 _CODE_TO_MODE = np.zeros(16, dtype=np.int64)
 for _m, _v in MODE_VALVES.items():
     _CODE_TO_MODE[_v[0] * 8 + _v[1] * 4 + _v[2] * 2 + _v[3]] = _m
+_VALVE_TABLE = VALVE_TABLE.astype(np.int8)
 
 
-def modes_to_valves(modes) -> np.ndarray:
+def mode_set(n, where: str = "setting 'modes'") -> tuple[int, ...]:
+    """The modes of the set of size ``n`` (3 or 7); raises :class:`ConfigError` otherwise."""
+    from .errors import ConfigError
+    if isinstance(n, bool) or n not in MODE_SETS:
+        raise ConfigError(f"{where} must be 3 (extend, retract, all closed) or 7 (those plus v1, v4, v2, v3 "
+                          f"alone), got {n!r}.")
+    return MODE_SETS[int(n)]
+
+
+def mode_switches(a: int, b: int) -> int:
+    """Valve toggles between modes ``a`` and ``b`` (seed 001 eq. 32 for the three modes: 0, 2 or 4)."""
+    return int(np.abs(_VALVE_TABLE[a] - _VALVE_TABLE[b]).sum())
+
+
+def mode_and(a: int, b: int) -> int:
+    """The mode whose valves are open where both ``a`` and ``b`` open them.  Within the seven-mode set
+    this is always a mode: every pattern is a subset of {v1, v4} or of {v2, v3}, and so is any
+    intersection of two of them."""
+    v = _VALVE_TABLE[a] & _VALVE_TABLE[b]
+    return int(_CODE_TO_MODE[v[0] * 8 + v[1] * 4 + v[2] * 2 + v[3]])
+
+
+def modes_to_valves(modes, n_modes: int = 3) -> np.ndarray:
     """Valve commands of modes.
 
-    modes : int array_like, any shape — modes in {1, 2, 3} (integer-valued floats are accepted)
+    modes   : int array_like, any shape — modes of the set (integer-valued floats are accepted)
+    n_modes : the mode set, 3 (default: a log's ``mode`` column) or 7 (see :data:`MODE_VALVES`)
 
     Returns an int8 array of shape ``modes.shape + (4,)`` holding (v1, v2, v3, v4) in {0, 1}.
-    Raises :class:`DataError` for a value that is not one of the three modes.
+    Raises :class:`DataError` for a value that is not one of the set's modes.
     """
     arr = np.asarray(modes)
+    allowed = MODE_SETS[7] if n_modes == 7 else MODE_SETS[3]
     if arr.dtype.kind not in "iuf":
-        raise DataError(f"modes must be numbers in {{1, 2, 3}}, got an array of dtype {arr.dtype}. "
+        raise DataError(f"modes must be numbers in {set(allowed)}, got an array of dtype {arr.dtype}. "
                         f"Pass integers: 1 = v1+v4 open, 2 = v2+v3 open, 3 = all closed.")
-    bad = ~np.isin(arr, (1, 2, 3))
+    bad = ~np.isin(arr, allowed)
+    if bad.any() and n_modes == 7:
+        idx = np.unravel_index(int(np.flatnonzero(bad)[0]), arr.shape) if arr.ndim else ()
+        raise DataError(f"mode must be one of 1..7 (1 = v1+v4, 2 = v2+v3, 3 = all closed, 4 = v1, 5 = v4, "
+                        f"6 = v2, 7 = v3 alone), got {arr[idx].item()!r} at index {tuple(int(i) for i in idx)}.")
     if bad.any():
         idx = np.unravel_index(int(np.flatnonzero(bad)[0]), arr.shape) if arr.ndim else ()
         raise DataError(f"mode must be 1, 2 or 3 (1 = v1+v4 open, 2 = v2+v3 open, 3 = all closed), "
@@ -59,14 +99,16 @@ def modes_to_valves(modes) -> np.ndarray:
     return _VALVE_TABLE[arr.astype(np.int64)]
 
 
-def valves_to_modes(valves) -> np.ndarray | int | None:
-    """Modes of valve commands, or ``None`` when some pattern is not a mode.
+def valves_to_modes(valves, n_modes: int = 3) -> np.ndarray | int | None:
+    """Modes of valve commands, or ``None`` when some pattern is not a mode of the set.
 
-    valves : array_like of shape (..., 4) — commands (v1, v2, v3, v4) in {0, 1}
+    valves  : array_like of shape (..., 4) — commands (v1, v2, v3, v4) in {0, 1}
+    n_modes : 3 (default: what a log's ``mode`` column may hold) or 7
 
     Returns an int64 array of shape ``valves.shape[:-1]`` (a plain ``int`` for one pattern of shape
-    (4,)) with values in {1, 2, 3}; ``None`` if any pattern is not one of :data:`MODE_VALVES` (for
-    example a PWM or differential-switching log where v1 and v3 are open together).
+    (4,)) with values in the set; ``None`` if any pattern is not one of the set's modes (for example
+    a PWM or differential-switching log where v1 and v3 are open together, or, with ``n_modes = 3``,
+    a seven-mode run: such runs are written as v1..v4).
     Raises :class:`DataError` for a wrong shape or a command outside {0, 1}.
     """
     arr = np.asarray(valves)
@@ -83,7 +125,7 @@ def valves_to_modes(valves) -> np.ndarray | int | None:
     a = arr.astype(np.int64)
     codes = a[..., 0] * 8 + a[..., 1] * 4 + a[..., 2] * 2 + a[..., 3]
     modes = _CODE_TO_MODE[codes]
-    if np.any(modes == 0):
+    if np.any(modes == 0) or (n_modes != 7 and np.any(modes > 3)):
         return None
     if modes.ndim == 0:
         return int(modes)
@@ -109,13 +151,13 @@ _MODE_ROWS = {m: np.array([v], dtype=np.int8) for m, v in MODE_VALVES.items()}
 def command_rows(command, n_cells: int) -> np.ndarray:
     """A controller's command for one control period as its (m, 4) int8 rows, m dividing ``n_cells``.
 
-    command : a mode (1, 2, 3) or four valve booleans (one row for the whole period), or an array of
+    command : a mode (1..7, :data:`MODE_VALVES`) or four valve booleans (one row for the whole period), or an array of
               shape (m, 4) whose rows split the period into m equal parts.
     """
     if isinstance(command, (int, np.integer)):
         rows = _MODE_ROWS.get(int(command))
         if rows is None:
-            raise DataError(f"mode {command!r} is not one of 1, 2, 3.")
+            raise DataError(f"mode {command!r} is not one of the modes 1..7 (see pneumaopt.valves.MODE_VALVES).")
         return rows
     arr = np.asarray(command)
     if arr.shape == (4,):

@@ -11,7 +11,8 @@ import pytest
 
 from pneumaopt.controllers.base import Measurement, controller_class
 from pneumaopt.controllers.dvmpc2 import DVMPC2, DVMPC2Settings
-from pneumaopt.controllers.predictor import (_VALVES, CompiledSearch, ReferenceSearch, SearchProblem,
+from pneumaopt.valves import VALVE_TABLE as _VALVES
+from pneumaopt.controllers.predictor import (CompiledSearch, ReferenceSearch, SearchProblem,
                                              build_pred_step, evaluate_plan, searcher)
 from pneumaopt.errors import ConfigError
 from pneumaopt.metrics import sps_from_modes

@@ -17,6 +17,7 @@ def add_arguments(g) -> None:
     g.add_argument("--scenario", default="multistep", help="scenario of the closed-loop run (default multistep)")
     g.add_argument("--samples", type=int, default=8, help="states to sample (default 8)")
     g.add_argument("--time-limit", type=float, default=20.0, help="wall-time cap of one Bonmin/IPOPT solve [s]")
+    g.add_argument("--modes", type=int, default=3, help="mode set of DVMPC2 and the MINLPs: 3 or 7 (default 3)")
     g.add_argument("--out", default=None, metavar="DIR", help="write gap.json and the gap distribution gap.png")
     g.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
@@ -28,7 +29,9 @@ def run(args) -> int:
     if args.samples < 1 or not (args.time_limit > 0):
         raise DataError(f"pneumaopt gap: --samples must be >= 1 and --time-limit > 0, got {args.samples} and "
                         f"{args.time_limit}")
-    rep = gap_report(args.plant, args.scenario, samples=args.samples, time_limit=args.time_limit)
+    from ..controllers.dvmpc2 import DVMPC2Settings
+    settings = DVMPC2Settings.from_dict({"modes": args.modes}, where="pneumaopt gap --modes")
+    rep = gap_report(args.plant, args.scenario, samples=args.samples, time_limit=args.time_limit, settings=settings)
     if args.out:
         rep.write(out_path(Path(args.out) / "gap.json").parent)
     if args.json:

@@ -1,7 +1,8 @@
 """``dvmpc2`` — discrete-valued MPC with move blocking and sorted depth-first search (seed 001 §3.3).
 
 ``n_moves`` blocks of ``n_delta`` samples (``Np = n_moves·n_delta``), cost (30) with PITAE and PSPS
-terms, Lyapunov constraint (38) with a flagged fallback, predictions by Algorithm 1 from the same
+terms, Lyapunov constraint (38) with a flagged fallback, over the three modes or (``modes = 7``) the
+seven-mode set — seed 001's stated extension, solved exactly in real time (``docs/dvmpc7.md``), predictions by Algorithm 1 from the same
 CasADi plant model as the simulator (see :mod:`pneumaopt.controllers.predictor` for the details and
 the decisions where the paper is ambiguous).  Defaults: the paper's NOMAD-tuned values (§4).
 """
@@ -11,6 +12,7 @@ import dataclasses
 
 from ..errors import ConfigError
 from .base import Measurement, Settings, setting
+from ..valves import mode_set
 from .predictor import MAX_MOVES, MAX_PLAN, ModeMPC
 
 
@@ -27,8 +29,15 @@ class DVMPC2Settings(Settings):
     v_threshold: float = setting(93.3, "mm^2", "seed 001 §4 (V_threshold), eq. 38", "Lyapunov threshold", low=0)
     d: float = setting(1.94e-5, "s^2", "seed 001 §4 (d), eq. 38", "weight of the velocity error in V", low=0)
     period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+    modes: int = setting(3, "1", "seed 001 eq. 1 (3); its conclusion's extension, Hodgson et al. (7)",
+                         "mode set: 3 (extend, retract, closed) or 7 (also v1, v4, v2, v3 alone)", low=3, high=7,
+                         integer=True)
+    node_budget: int = setting(0, "1", "choice (safety net)", "stop the search after this many predicted blocks "
+                               "and flag the step 'budget' (0: never; the search is then exact)", low=0,
+                               integer=True)
 
     def _check(self):
+        mode_set(self.modes, where="DVMPC2 setting 'modes'")
         if self.n_moves * self.n_delta > MAX_PLAN - 64:
             raise ConfigError(f"DVMPC2 horizon n_moves*n_delta = {self.n_moves * self.n_delta} samples exceeds the "
                               f"search's limit of {MAX_PLAN - 64}; lower n_delta or n_moves.")

@@ -11,11 +11,13 @@ Formulation
   DVMPC2's space), or — with ``free_switching = 1`` — slots of the zero-order hold
   ``max(τ_open, τ_close)`` (4 samples on qi2019), so that the mode may change at every hold slot.
 * The mode of slot ``s`` is one-hot: binaries ``w[s, a]``, ``Σ_a w[s, a] = 1``.
-* Dynamics by outer convexification over the three valve patterns the delayed commands can give
-  (mode 1's, mode 2's, all closed): ``x_{i+1} = Σ_a c_a(i)·F_a(x_i)`` with
-  ``c_a(i) = w_a(i − d_open)·w_a(i − d_close)`` for a = 1, 2 (products of binaries; the history of
-  applied modes enters as constants) and ``c_3 = 1 − c_1 − c_2``; ``F_a`` is the Euler step with that
-  pattern's openings (single shooting from the measured state).
+* Dynamics by outer convexification over the valve patterns the delayed commands can give (the
+  intersection of the two delayed modes' patterns, itself a mode of the set):
+  ``x_{i+1} = Σ_q c_q(i)·F_q(x_i)`` with ``c_q(i) = Σ_{a∧b = q} w_a(i − d_open)·w_b(i − d_close)`` for
+  every pattern q but all closed (products of binaries; the history of applied modes enters as
+  constants) and ``c_3 = 1 − Σ c_q``; ``F_q`` is the Euler step with that pattern's openings (single
+  shooting from the measured state).  Under the three modes this is ``c_a = w_a·w_a`` for a = 1, 2;
+  ``modes = 7`` gives the seven-mode problem of DVMPC2 with ``modes = 7``.
 * ``|e|`` of the PITAE term through slacks ``s_i ≥ ±e_i``; the PSPS switch count through slacks
   ``t[s, q] ≥ ±(v_q(s) − v_q(s−1))`` on the valve states ``v_q(s) = Σ_a w[s, a]·V_a[q]`` (eq. 32
   counts exactly the valve toggles), from the mode applied before.
@@ -56,8 +58,8 @@ from ..errors import ConfigError
 from .dvmpc2 import DVMPC2Settings
 from ..models import get_model
 from .base import Measurement, setting
-from .predictor import (_VALVES, ModeMPC, SearchProblem, SearchResult, build_pred_step, evaluate_plan,
-                        searcher)
+from ..valves import MODE_SETS, VALVE_TABLE, mode_and
+from .predictor import ModeMPC, SearchProblem, SearchResult, build_pred_step, evaluate_plan, searcher
 
 #: Bonmin/IPOPT options that keep the solvers quiet
 _QUIET = {"print_time": False, "bonmin.bb_log_level": 0, "bonmin.nlp_log_level": 0, "bonmin.lp_log_level": 0,
@@ -91,17 +93,19 @@ class MinlpResult(SearchResult):
 
 
 @lru_cache(maxsize=None)
-def _problem(model_name: str, n_slots: int, slot: int, d_open: int, d_close: int, n_hist: int):
-    """The horizon NLP with the problem data as parameters (built once per shape)."""
+def _problem(model_name: str, n_slots: int, slot: int, d_open: int, d_close: int, n_hist: int, n_modes: int = 3):
+    """The horizon NLP with the problem data as parameters (built once per shape and mode set)."""
     model = get_model(model_name)
-    steps = [build_pred_step(model, _VALVES[a], f"pred_step{a}") for a in (1, 2, 3)]
+    modes = MODE_SETS[n_modes]
+    steps = {a: build_pred_step(model, VALVE_TABLE[a], f"pred_step{a}") for a in modes}
     np_ = n_slots * slot
     n_p = model.p.numel()
-    W = ca.MX.sym("w", 3, n_slots)            # one-hot mode per slot
+    nm = n_modes
+    W = ca.MX.sym("w", nm, n_slots)           # one-hot mode per slot
     S = ca.MX.sym("s", np_)                   # |e| slacks
     T = ca.MX.sym("t", 4, n_slots)            # valve toggle slacks
     x0 = ca.MX.sym("x0", 4)
-    H = ca.MX.sym("hist", 3, n_hist)          # one-hot history of applied modes
+    H = ca.MX.sym("hist", nm, n_hist)         # one-hot history of applied modes
     yref = ca.MX.sym("yref", np_)
     q = ca.MX.sym("q", 7)                     # lambda1, lambda2, ts, d, v_bound, yref_end, vref_end
     p = ca.MX.sym("p", n_p)
@@ -112,14 +116,21 @@ def _problem(model_name: str, n_slots: int, slot: int, d_open: int, d_close: int
 
     x = x0
     e_list = []
+    # the delayed openings are the intersection of the two delayed modes' patterns, itself a mode:
+    # its weight is the sum of the products of the one-hot pairs that give it (all closed takes the rest)
+    pairs = {q: [(a, b) for a in modes for b in modes if mode_and(a, b) == q] for q in modes if q != 3}
     for i in range(np_):
         a_o, a_c = onehot(i - d_open), onehot(i - d_close)
-        c1, c2 = a_o[0] * a_c[0], a_o[1] * a_c[1]
-        x = c1 * steps[0](x, p, ts) + c2 * steps[1](x, p, ts) + (1 - c1 - c2) * steps[2](x, p, ts)
+        xn, rest = 0, 1
+        for q, pq in pairs.items():
+            cq = sum(a_o[a - 1] * a_c[b - 1] for a, b in pq)
+            xn = xn + cq * steps[q](x, p, ts)
+            rest = rest - cq
+        x = xn + rest * steps[3](x, p, ts)
         e_list.append((yref[i] - x[0]) * 1e3)
     e = ca.vertcat(*e_list)
     j = ca.DM(np.arange(1, np_ + 1))
-    valves = ca.DM(_VALVES[1:4].T)            # 4 × 3: valve states of modes 1..3
+    valves = ca.DM(VALVE_TABLE[1:nm + 1].T)   # 4 × n_modes: valve states of the modes
     prev = ca.mtimes(valves, H[:, n_hist - 1])
     toggles = []
     for s in range(n_slots):
@@ -137,15 +148,15 @@ def _problem(model_name: str, n_slots: int, slot: int, d_open: int, d_close: int
     n_g = g.numel()
     lbg = np.concatenate([np.ones(n_slots), np.zeros(2 * np_ + 8 * n_slots), [-np.inf]])
     ubg = np.concatenate([np.ones(n_slots), np.full(2 * np_ + 8 * n_slots, np.inf), [0.0]])
-    discrete = [True] * (3 * n_slots) + [False] * (np_ + 4 * n_slots)
-    return {"nlp": {"x": xv, "p": pv, "f": f, "g": g}, "n_w": 3 * n_slots, "n_x": xv.numel(), "n_g": n_g,
+    discrete = [True] * (nm * n_slots) + [False] * (np_ + 4 * n_slots)
+    return {"nlp": {"x": xv, "p": pv, "f": f, "g": g}, "n_w": nm * n_slots, "n_x": xv.numel(), "n_g": n_g,
             "lbg": lbg, "ubg": ubg, "discrete": discrete}
 
 
 @lru_cache(maxsize=None)
 def _solver(model_name, n_slots, slot, d_open, d_close, n_hist, relaxed: bool, with_lyapunov: bool,
-            time_limit: float):
-    pb = _problem(model_name, n_slots, slot, d_open, d_close, n_hist)
+            time_limit: float, n_modes: int = 3):
+    pb = _problem(model_name, n_slots, slot, d_open, d_close, n_hist, n_modes)
     nlp = dict(pb["nlp"])
     if not with_lyapunov:
         nlp["g"] = nlp["g"][:-1]
@@ -180,10 +191,10 @@ def _silenced():
 
 
 def sum_up_rounding(w: np.ndarray) -> np.ndarray:
-    """Sum-up rounding of relaxed one-hot slots ``w`` (n_slots × 3, rows summing to 1): slot by slot
+    """Sum-up rounding of relaxed one-hot slots ``w`` (n_slots × n_modes, rows summing to 1): slot by slot
     the mode whose accumulated relaxed share most exceeds its accumulated rounded share (ties: the
-    lower mode).  Returns the modes 1..3."""
-    acc = np.zeros(3)
+    lower mode).  Returns the modes 1..n_modes."""
+    acc = np.zeros(w.shape[1])
     modes = np.empty(w.shape[0], dtype=int)
     for s in range(w.shape[0]):
         acc += w[s]
@@ -217,21 +228,22 @@ class MinlpSearch:
 
     def solve(self, pr: SearchProblem, p) -> MinlpResult:
         n_slots, slot = self._shape(pr)
+        nm = pr.n_modes
         t0 = time.perf_counter()
-        hist = np.zeros((3, len(pr.hist)))
+        hist = np.zeros((nm, len(pr.hist)))
         hist[np.asarray(pr.hist, dtype=int) - 1, np.arange(len(pr.hist))] = 1.0
         v_bound = max(pr.v_now, pr.v_threshold)
         v_bound -= 1e-9 * (1.0 + v_bound)  # (38) is strict: V_end equal to the bound is infeasible
         q = [pr.lambda1, pr.lambda2, pr.ts, pr.d, v_bound, pr.yref_end, pr.vref_end]
         pv = np.concatenate([pr.x0, hist.ravel(order="F"), pr.yref[:n_slots * slot], q, p])
-        pb = _problem(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist))
-        w0 = np.full((n_slots, 3), 1.0 / 3.0)
+        pb = _problem(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist), nm)
+        w0 = np.full((n_slots, nm), 1.0 / nm)
         if self.warm_start:  # DVMPC2's choice, spread over the slots (see the module doc)
             seq = np.repeat(searcher(self.model_name).solve(pr, p).seq, pr.n_delta)[::slot]
-            w0 = np.eye(3)[seq - 1]
-        x0 = np.concatenate([w0.ravel(), np.zeros(pb["n_x"] - 3 * n_slots)])
-        lbx = np.concatenate([np.zeros(3 * n_slots), np.full(pb["n_x"] - 3 * n_slots, -np.inf)])
-        ubx = np.concatenate([np.ones(3 * n_slots), np.full(pb["n_x"] - 3 * n_slots, np.inf)])
+            w0 = np.eye(nm)[seq - 1]
+        x0 = np.concatenate([w0.ravel(), np.zeros(pb["n_x"] - nm * n_slots)])
+        lbx = np.concatenate([np.zeros(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, -np.inf)])
+        ubx = np.concatenate([np.ones(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, np.inf)])
         statuses, modes, objective, last_w = [], None, float("nan"), None
         fallback = False
         for with_lyapunov in ((True, False) if pr.lyapunov else (False,)):
@@ -239,14 +251,14 @@ class MinlpSearch:
             try:
                 with _silenced():  # building the solver prints IPOPT's banner, solving Bonmin's log
                     solver = _solver(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist),
-                                     self.relaxed, with_lyapunov, self.time_limit)
+                                     self.relaxed, with_lyapunov, self.time_limit, nm)
                     sol = solver(x0=x0, p=pv, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
                 stats = solver.stats()
             except RuntimeError as exc:  # a solver error is a status, never an exception in the loop
                 statuses.append(f"error: {exc}".splitlines()[0][:120])
                 continue
             statuses.append(str(stats.get("return_status", "unknown")))
-            last_w = np.array(sol["x"][:3 * n_slots]).reshape(n_slots, 3)
+            last_w = np.array(sol["x"][:nm * n_slots]).reshape(n_slots, nm)
             if stats.get("success", False):
                 modes = sum_up_rounding(last_w) if self.relaxed else np.argmax(last_w, axis=1) + 1
                 objective = float(sol["f"])

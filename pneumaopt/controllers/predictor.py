@@ -14,18 +14,29 @@ modes before ``t_k`` taken from the commands already sent.
 
 Search
 ------
-Sequences of ``n_moves`` modes, each held for ``n_delta`` samples (``Np = n_moves·n_delta``); cost
+Sequences of ``n_moves`` modes of the mode set (``modes = 3``: seed 001's eq. 1; ``modes = 7``: those
+plus the four single-valve modes, :data:`pneumaopt.valves.MODE_VALVES`), each held for ``n_delta`` samples (``Np = n_moves·n_delta``); cost
 (30) in mm: ``Σ e² + λ1·Σ j·Ts·|e| + λ2·N_psps`` with ``e = y_d(t_{k+j}) − ŷ(t_{k+j})``,
 ``j = 1..Np``; ``N_psps`` (31)–(32) counts the switches between consecutive modes of the sequence
 *including* the switch from the mode applied over the previous sample (the printed index range of
-(31) is off by one; counting the first switch makes PSPS measure what SPS measures).  Constraint (38):
+(31) is off by one; counting the first switch makes PSPS measure what SPS measures); a switch counts
+the valves whose command changes (eq. 32's 0/2/4 for the three modes, 1 for e.g. mode 1 -> v1 alone).  Constraint (38):
 ``V(t_{k+Np}) < V(t_k)`` or ``V(t_{k+Np}) < V_threshold`` with ``V = e² + d·ė²`` [mm²].  When no
 sequence satisfies it the best unconstrained sequence is returned, flagged as a fallback.
 
-The sorted depth-first search predicts the three children of a node, explores them cheapest first
-(on equal cost the previous mode first — no switch for nothing — then the lower mode) and prunes a child whose partial cost is not below the best feasible cost found so far.  This is
-exact — every term is non-negative and accumulates along the horizon — and before any feasible leaf
-is found nothing is pruned, so the fallback is exact too.
+The search is depth first and exact (its answer is the one of enumerating every sequence; the
+proofs are in ``docs/dvmpc7.md``): it starts from an incumbent (the previous step's plan, when given
+as ``hint``), predicts the children of a node together and stops predicting a child once its
+partial cost reaches the best feasible cost (every term is non-negative and accumulates along the
+horizon), adds to a child's key the cost of the first ``lookahead`` samples after its block — they
+depend on no later mode, because of the valve delays and the integrator chain from the valves to the
+position (:func:`position_lag`) — and explores children cheapest key first (on equal keys the
+previous mode first — no switch for nothing — then the lower mode).  Before any feasible leaf is
+found nothing is pruned, so the fallback is exact too.  ``budget`` (predicted nodes; 0 = none) is a
+safety net: a search stopped by it returns its best feasible answer so far, flagged ``stopped``; if it
+had none, a second search over all sequences, pruned on their own best cost (and with its own
+budget), gives the fallback — the exact unconstrained optimum when that search completes; only the
+proof that no sequence satisfies (38) was cut short.
 
 Two implementations with identical arithmetic order: the fast path, C compiled once per plant model
 (the generated prediction step plus ``csrc/dvmpc_search.c``), and the reference path in Python over
@@ -41,12 +52,12 @@ from importlib import resources
 import casadi as ca
 import numpy as np
 
+from ..errors import SolverError
 from ..models import PlantModel, get_model
 from ..native import _build, generate_source, native_enabled
+from ..valves import MODE_SETS, VALVE_TABLE, mode_and, mode_switches
 from .base import BackwardDifference, ControllerBase
 
-#: valve openings of the modes (index 0 unused)
-_VALVES = np.array([[0, 0, 0, 0], [1, 0, 0, 1], [0, 1, 1, 0], [0, 0, 0, 0]], dtype=float)
 MAX_MOVES = 10
 MAX_PLAN = 4096
 
@@ -79,6 +90,8 @@ class SearchProblem:
     v_threshold : [mm²];  lyapunov : enforce (38);  prune : sorted DFS (False: enumerate all)
     x0 : [y, v̂, pa, pb];  hist : modes applied at t_{k−H}..t_{k−1} (H ≥ both delays)
     yref : y_d at t_{k+1}..t_{k+Np} [m];  v_now : V(t_k) [mm²];  yref_end, vref_end : y_d, ẏ_d at t_{k+Np}
+    n_modes : the mode set, 3 or 7;  hint : a sequence evaluated first as the incumbent (or None)
+    budget : stop after this many predicted nodes (0: never) and flag the answer
     """
 
     n_moves: int
@@ -98,6 +111,9 @@ class SearchProblem:
     v_now: float
     yref_end: float
     vref_end: float
+    n_modes: int = 3
+    hint: tuple | None = None
+    budget: int = 0
 
     @property
     def last_mode(self) -> int:
@@ -107,19 +123,43 @@ class SearchProblem:
 @dataclasses.dataclass(frozen=True)
 class SearchResult:
     """seq : chosen modes per block;  cost : its cost (30);  feasible : (38) holds;
-    nodes : predicted blocks;  fallback : no sequence satisfied (38)."""
+    nodes : predicted blocks (started);  fallback : no sequence satisfied (38);
+    stopped : the node budget ended the search (the answer is the best found, not proven optimal)."""
 
     seq: tuple
     cost: float
     feasible: bool
     nodes: int
     fallback: bool
+    stopped: bool = False
 
 
-def _switches(a: int, b: int) -> int:
-    if a == b:
-        return 0
-    return 4 if {a, b} == {1, 2} else 2
+_switches = mode_switches
+
+
+def position_lag(model: PlantModel) -> int:
+    """The number of prediction steps ``r`` between a valve opening and the first predicted position
+    that depends on it: ``y(x_{i+1})`` depends on ``u_{i−r}`` and on no later opening.  Found from the
+    structural sparsity of the prediction step (for the Euler step of a pneumatic model, valves ->
+    pressures -> velocity -> position: r = 2).  The search's lookahead bound rests on it."""
+    step = build_pred_step(model)
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 4)
+    xn = step(x, u, model.p, ca.SX.sym("ts"))
+    jx = np.array(ca.DM(ca.jacobian(xn, x).sparsity(), 1)).astype(bool)
+    ju = np.array(ca.DM(ca.jacobian(xn, u).sparsity(), 1)).astype(bool)
+    dep = ju.copy()  # dep[s, q]: component s of x_{i+1} depends on u_{i-r} (r = 0 now)
+    for r in range(4):
+        if dep[0].any():
+            return r
+        dep = (jx.astype(int) @ dep.astype(int)) > 0
+    return 4 if dep[0].any() else 8  # no dependence within 4 steps: no valve ever moves it (bound stays exact)
+
+
+def lookahead_samples(lag: int, d_open: int, d_close: int) -> int:
+    """Samples after a block whose predicted positions depend on no later mode: ``e_i`` depends on the
+    openings up to ``u_{i−r}``, and ``u_t`` on the modes commanded at ``t − d_open`` and ``t − d_close``,
+    so on nothing after ``i − r − min(d_open, d_close)``."""
+    return lag + min(d_open, d_close)
 
 
 @lru_cache(maxsize=None)
@@ -138,7 +178,7 @@ def evaluate_plan(model_name: str, pr: SearchProblem, plan, p) -> tuple[float, b
     plan = np.asarray(plan, dtype=int)
     full = np.concatenate([np.asarray(pr.hist, dtype=int), plan])
     idx = len(pr.hist) + np.arange(np_)
-    U = _VALVES[full[idx - pr.d_open]] * _VALVES[full[idx - pr.d_close]]
+    U = VALVE_TABLE[full[idx - pr.d_open]] * VALVE_TABLE[full[idx - pr.d_close]]
     X = np.array(_horizon_fn(model_name, np_)(pr.x0, U.T, p, pr.ts))
     e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
     modes = np.concatenate([[pr.last_mode], plan])
@@ -151,13 +191,15 @@ def evaluate_plan(model_name: str, pr: SearchProblem, plan, p) -> tuple[float, b
 
 
 class ReferenceSearch:
-    """The search in Python over CasADi functions (one CasADi call per predicted block)."""
+    """The search in Python over CasADi functions (one CasADi call per predicted block), with the
+    decisions and the order of floating-point accumulation of the C search."""
 
     compiled = False
 
     def __init__(self, model_name: str):
         self.model = get_model(model_name)
         self.step = build_pred_step(self.model)
+        self.lag = position_lag(self.model)
         self._blocks = {}
 
     def _block_fn(self, n):
@@ -168,28 +210,48 @@ class ReferenceSearch:
         return self._blocks[n]
 
     def solve(self, pr: SearchProblem, p: np.ndarray) -> SearchResult:
-        nh = len(pr.hist)
-        np_ = pr.n_moves * pr.n_delta
-        plan = np.zeros(nh + np_, dtype=int)
-        plan[:nh] = pr.hist
-        block = self._block_fn(pr.n_delta)
+        hist = [int(h) for h in pr.hist]
+        nh, nd, nm = len(hist), pr.n_delta, pr.n_moves
+        np_ = nm * nd
+        modes = MODE_SETS[pr.n_modes]
+        look = lookahead_samples(self.lag, pr.d_open, pr.d_close)
         psps = pr.lambda2 / (4.0 * np_ * pr.ts)
-        weights = pr.lambda1 * (np.arange(1, np_ + 1) * pr.ts)
-        st = {"nodes": 0, "best": None, "any": None}
-        cur = [0] * pr.n_moves
+        weights = [pr.lambda1 * (float(i + 1) * pr.ts) for i in range(np_)]
+        yref = [float(v) for v in pr.yref[:np_]]
+        st = {"nodes": 0, "best": None, "any": None, "stopped": False, "phase": 0, "phase_nodes": 0,
+              "any_feasible": False}
+        cur = [0] * nm
 
-        def run_block(m, mode, x0):
-            i0 = m * pr.n_delta
-            plan[nh + i0: nh + i0 + pr.n_delta] = mode
-            idx = np.arange(i0, i0 + pr.n_delta)
-            U = _VALVES[plan[nh + idx - pr.d_open]] * _VALVES[plan[nh + idx - pr.d_close]]
-            X = np.array(block(x0, U.T, p, pr.ts))
-            e = (pr.yref[idx] - X[0]) * 1e3
-            # the same order of accumulation as the C code
+        def mode_at(i, m, mode):
+            if i < 0:
+                return hist[nh + i]
+            b = i // nd
+            return cur[b] if b < m else mode
+
+        def predict(m, mode, x0, start, count):
+            U = np.array([VALVE_TABLE[mode_and(mode_at(i - pr.d_open, m, mode), mode_at(i - pr.d_close, m, mode))]
+                          for i in range(start, start + count)])
+            return np.array(self._block_fn(count)(x0, U.T, p, pr.ts))
+
+        def block(m, mode, x0, c, bound):
+            """the key after block m (from key c), the end state, and whether it stays below bound"""
+            X = predict(m, mode, x0, m * nd, nd)
+            for j in range(nd):
+                e = (yref[m * nd + j] - float(X[0, j])) * 1e3
+                c += e * e + weights[m * nd + j] * abs(e)
+            return c, X[:, -1], bound is None or c < bound
+
+        def lookahead(m, mode, x1):
+            start = (m + 1) * nd
+            count = min(look, np_ - start)
+            if count <= 0:
+                return 0.0
+            X = predict(m, mode, x1, start, count)
             acc = 0.0
-            for j in range(pr.n_delta):
-                acc += e[j] * e[j] + weights[i0 + j] * abs(e[j])
-            return acc, X[:, -1]
+            for j in range(count):
+                e = (yref[start + j] - float(X[0, j])) * 1e3
+                acc += e * e + weights[start + j] * abs(e)
+            return acc * (1.0 - 1e-12)
 
         def leaf(x, cost):
             feasible = True
@@ -200,31 +262,68 @@ class ReferenceSearch:
                 feasible = v_end < pr.v_now or v_end < pr.v_threshold
             if st["any"] is None or cost < st["any"][0]:
                 st["any"] = (cost, tuple(cur))
+                st["any_feasible"] = feasible
             if feasible and (st["best"] is None or cost < st["best"][0]):
                 st["best"] = (cost, tuple(cur))
 
+        def bound_now():
+            """the pruning bound of the running phase (all leaves / feasible leaves), or None"""
+            if not pr.prune:
+                return None
+            inc = st["any"] if st["phase"] == 0 else st["best"]
+            return None if inc is None else inc[0]
+
         def dfs(m, prev, x, partial):
-            if m == pr.n_moves:
-                leaf(x, partial)
+            if st["stopped"]:
                 return
+            if budget > 0 and st["phase_nodes"] + len(modes) > budget:
+                st["stopped"] = True
+                return
+            st["nodes"] += len(modes)
+            st["phase_nodes"] += len(modes)
+            bound = bound_now()
+            is_leaf = m == nm - 1
             kids = {}
-            for k in (1, 2, 3):
-                c, xk = run_block(m, k, x)
-                kids[k] = (partial + c + psps * _switches(prev, k), xk)
-                st["nodes"] += 1
-            # cheapest first; ties: keep the previous mode (no switch), then the lower mode
-            order = sorted((1, 2, 3), key=lambda k: (kids[k][0], k != prev, k))
-            for k in order:
-                if pr.prune and st["best"] is not None and kids[k][0] >= st["best"][0]:
+            for k in modes:
+                c, xk, alive = block(m, k, x, partial + psps * _switches(prev, k), bound)
+                if alive:
+                    kids[k] = (c, c if (is_leaf or not pr.prune) else c + lookahead(m, k, xk), xk)
+            # cheapest key first; ties: keep the previous mode (no switch), then the lower mode
+            for k in sorted(kids, key=lambda k: (kids[k][1], k != prev, k)):
+                if st["stopped"]:
+                    break
+                c, key, xk = kids[k]
+                bound = bound_now()
+                if bound is not None and key >= bound:
                     break
                 cur[m] = k
-                plan[nh + m * pr.n_delta: nh + (m + 1) * pr.n_delta] = k
-                dfs(m + 1, k, kids[k][1], kids[k][0])
+                if is_leaf:
+                    leaf(xk, c)
+                else:
+                    dfs(m + 1, k, xk, c)
 
-        dfs(0, pr.last_mode, np.asarray(pr.x0, dtype=float), 0.0)
+        x0 = np.asarray(pr.x0, dtype=float)
+        if pr.hint is not None:
+            c, x, prev = 0.0, x0, pr.last_mode
+            for m, k in enumerate(pr.hint):
+                c += psps * _switches(prev, int(k))
+                st["nodes"] += 1
+                c, x, _ = block(m, int(k), x, c, None)
+                cur[m] = prev = int(k)
+            leaf(x, c)
+        budget = max(pr.budget, nm * len(modes)) if pr.budget > 0 else 0  # at least one dive per phase
+        # phase 1: the cheapest feasible sequence; phase 0 only when the budget cut phase 1 short
+        # before any feasible leaf: the cheapest of all (see csrc/dvmpc_search.c)
+        st.update(phase=1, phase_nodes=0)
+        dfs(0, pr.last_mode, x0, 0.0)
+        stopped = st["stopped"]
+        if st["stopped"] and st["best"] is None:
+            st.update(phase=0, phase_nodes=0, stopped=False)
+            dfs(0, pr.last_mode, x0, 0.0)
+            stopped = stopped or st["stopped"]
         if st["best"] is not None:
-            return SearchResult(st["best"][1], float(st["best"][0]), True, st["nodes"], False)
-        return SearchResult(st["any"][1], float(st["any"][0]), False, st["nodes"], True)
+            return SearchResult(st["best"][1], float(st["best"][0]), True, st["nodes"], False, stopped)
+        return SearchResult(st["any"][1], float(st["any"][0]), False, st["nodes"], True, stopped)
 
 
 class CompiledSearch:
@@ -232,18 +331,19 @@ class CompiledSearch:
 
     compiled = True
 
-    def __init__(self, lib: ctypes.CDLL):
+    def __init__(self, lib: ctypes.CDLL, model_name: str):
         self._fn = lib.dv_solve
         self._fn.restype = ctypes.c_int
         self._fn.argtypes = [ctypes.c_void_p] * 8
-        self._ints = np.zeros(8, dtype=np.int64)
+        self.lag = position_lag(get_model(model_name))
+        self._ints = np.zeros(12, dtype=np.int64)
         self._reals = np.zeros(8)
         self._p = np.zeros(64)
         self._x0 = np.zeros(4)
         self._hist = np.zeros(MAX_PLAN, dtype=np.int64)
         self._yref = np.zeros(MAX_PLAN)
         self._seq = np.zeros(MAX_MOVES, dtype=np.int64)
-        self._out = np.zeros(4)
+        self._out = np.zeros(5)
         bufs = (self._ints, self._reals, self._p, self._x0, self._hist, self._yref, self._seq, self._out)
         self._ptrs = [ctypes.c_void_p(b.ctypes.data) for b in bufs]
         self._lib = lib
@@ -251,11 +351,15 @@ class CompiledSearch:
     def solve(self, pr: SearchProblem, p: np.ndarray) -> SearchResult:
         nh, np_ = len(pr.hist), pr.n_moves * pr.n_delta
         if not (1 <= pr.n_moves <= MAX_MOVES and nh + np_ <= MAX_PLAN and len(p) <= self._p.size):
-            raise ValueError(f"the search handles n_moves <= {MAX_MOVES} and history + horizon <= {MAX_PLAN} "
-                             f"samples; got n_moves {pr.n_moves}, horizon {np_}, history {nh}")
+            raise SolverError(f"the search handles n_moves <= {MAX_MOVES} and history + horizon <= {MAX_PLAN} "
+                              f"samples; got n_moves {pr.n_moves}, horizon {np_}, history {nh}")
         ints, reals = self._ints, self._reals
         ints[0], ints[1], ints[2], ints[3] = pr.n_moves, pr.n_delta, pr.d_open, pr.d_close
         ints[4], ints[5], ints[6], ints[7] = nh, pr.lyapunov, pr.prune, pr.last_mode
+        ints[8], ints[9], ints[10] = pr.n_modes, lookahead_samples(self.lag, pr.d_open, pr.d_close), pr.budget
+        ints[11] = pr.hint is not None
+        if pr.hint is not None:
+            self._seq[:pr.n_moves] = pr.hint
         reals[0], reals[1], reals[2], reals[3] = pr.ts, pr.lambda1, pr.lambda2, pr.d
         reals[4], reals[5], reals[6], reals[7] = pr.v_threshold, pr.v_now, pr.yref_end, pr.vref_end
         self._p[:len(p)] = p
@@ -263,20 +367,22 @@ class CompiledSearch:
         self._hist[:nh] = pr.hist
         self._yref[:np_] = pr.yref[:np_]
         if self._fn(*self._ptrs) != 0:
-            raise ValueError("dv_solve rejected the problem: each valve delay must be covered by the history")
+            raise SolverError("dv_solve rejected the problem: each valve delay must be covered by the history, "
+                              "modes must be of the set (3 or 7)")
         out = self._out
         return SearchResult(tuple(self._seq[:pr.n_moves].tolist()), float(out[0]), bool(out[1]),
-                            int(out[2]), bool(out[3]))
+                            int(out[2]), bool(out[3]), bool(out[4]))
 
 
 def search_functions(model_name: str) -> list:
     """The CasADi functions ``csrc/dvmpc_search.c`` calls, in the order they are generated before it.
 
-    Under the three modes the delayed openings are always one of the modes' own patterns (a valve
-    is open only where the two delayed commands agree), so one specialised step per pattern.  The C
-    export (:mod:`pneumaopt.export`) inlines the same functions and the same search text."""
+    The delayed openings at a step are the intersection of two modes' patterns, which within the
+    seven-mode set is always a mode: one specialised step per mode 1..7 (CasADi drops the closed
+    valves' flows).  The three-mode search calls only the first three.  The C export
+    (:mod:`pneumaopt.export`) inlines the same functions and the same search text."""
     model = get_model(model_name)
-    return [build_pred_step(model, _VALVES[m], f"pred_step{m}") for m in (1, 2, 3)]
+    return [build_pred_step(model, VALVE_TABLE[m], f"pred_step{m}") for m in MODE_SETS[7]]
 
 
 def search_source(functions) -> str:
@@ -299,7 +405,7 @@ def searcher(model_name: str, native: bool | None = None):
     if use:
         path = _build(_c_source(model_name), f"{model_name}_dvmpc")
         if path is not None:
-            return CompiledSearch(ctypes.CDLL(str(path)))
+            return CompiledSearch(ctypes.CDLL(str(path)), model_name)
     return ReferenceSearch(model_name)
 
 
@@ -330,6 +436,10 @@ class ModeMPC(ControllerBase):
     def __init__(self, params, settings=None, *, native=None):
         super().__init__(params, settings)
         period = self.period
+        self.n_modes = int(getattr(self.settings, "modes", 3))
+        self._budget = int(getattr(self.settings, "node_budget", 0))
+        # seven-mode commands leave the controller as valve booleans v1..v4 (DESIGN: 1/2/3 keep their meaning)
+        self._rows = {m: np.array(VALVE_TABLE[m], dtype=np.int8) for m in MODE_SETS[7]}
         self._p = params.to_vector()
         self._ts = period
         self.d_open, self.d_close = delay_samples(params.tau_open, period), delay_samples(params.tau_close, period)
@@ -376,10 +486,10 @@ class ModeMPC(ControllerBase):
             self._ref_span = (lo, hi)
         return self._ref_cache[k + 1 - lo: k + 1 - lo + n]
 
-    def _push(self, mode: int) -> int:
+    def _push(self, mode: int):
         self._hist[:-1] = self._hist[1:]
         self._hist[-1] = mode
-        return mode
+        return self._rows[mode] if self.n_modes == 7 else mode
 
     def _mpc_step(self, m, n_moves, n_delta, lambda1, lambda2, d, v_threshold, lyapunov) -> int:
         v_hat = self._vel(m.y)
@@ -393,14 +503,17 @@ class ModeMPC(ControllerBase):
         yref = self._preview(m.t, m.y_ref, np_)
         e_now, ed_now = (m.y_ref - m.y) * 1e3, (vref_now - v_hat) * 1e3
         vref_end = (yref[-1] - yref[-2]) / self._ts if np_ >= 2 else 0.0
+        last = self.last_result
+        hint = last.seq if (last is not None and len(last.seq) == n_moves) else None  # the previous plan
         pr = SearchProblem(n_moves, n_delta, self.d_open, self.d_close, self._ts, lambda1, lambda2, d, v_threshold,
                            lyapunov, True, np.array([m.y, v_hat, m.pa, m.pb]), self._hist.copy(), yref,
-                           e_now * e_now + d * ed_now * ed_now, float(yref[-1]), vref_end)
+                           e_now * e_now + d * ed_now * ed_now, float(yref[-1]), vref_end, self.n_modes, hint,
+                           self._budget)
         res = self._search.solve(pr, self._p)
         self.last_problem = pr
         self.last_result = res
         mode = int(res.seq[0])
-        self.status = "fallback" if res.fallback else "ok"
+        self.status = ("budget" if res.stopped else "fallback" if res.fallback else "ok")
         if mode != self._mode:
             self._hold = self.hold_samples - 1
         self._mode = mode
