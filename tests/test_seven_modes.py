@@ -120,10 +120,11 @@ def test_seven_mode_search_equals_enumeration_of_all_2401_sequences(fast):
         _check_exact(res, _brute_force(pr, 7))
         if fallback is not None:
             assert res.fallback == fallback
-        nodes.append(res.nodes / sum(7 ** (m + 1) for m in range(pr.n_moves)))
+        if not res.fallback:
+            nodes.append(res.nodes / sum(7 ** (m + 1) for m in range(pr.n_moves)))
         fallbacks += res.fallback
     assert 0 < fallbacks < len(cases)  # both branches of (38)
-    assert np.median(nodes) < 0.5  # far fewer predicted blocks than enumeration
+    assert np.median(nodes) < 0.5  # fewer predicted blocks than enumeration where (38) can hold
 
 
 def test_reference_path_equals_fast_path_and_enumeration(fast):

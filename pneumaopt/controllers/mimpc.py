@@ -118,14 +118,14 @@ def _problem(model_name: str, n_slots: int, slot: int, d_open: int, d_close: int
     e_list = []
     # the delayed openings are the intersection of the two delayed modes' patterns, itself a mode:
     # its weight is the sum of the products of the one-hot pairs that give it (all closed takes the rest)
-    pairs = {q: [(a, b) for a in modes for b in modes if mode_and(a, b) == q] for q in modes if q != 3}
+    pairs = {pat: [(a, b) for a in modes for b in modes if mode_and(a, b) == pat] for pat in modes if pat != 3}
     for i in range(np_):
         a_o, a_c = onehot(i - d_open), onehot(i - d_close)
         xn, rest = 0, 1
-        for q, pq in pairs.items():
-            cq = sum(a_o[a - 1] * a_c[b - 1] for a, b in pq)
-            xn = xn + cq * steps[q](x, p, ts)
-            rest = rest - cq
+        for pat, ab in pairs.items():
+            weight = sum(a_o[a - 1] * a_c[b - 1] for a, b in ab)
+            xn = xn + weight * steps[pat](x, p, ts)
+            rest = rest - weight
         x = xn + rest * steps[3](x, p, ts)
         e_list.append((yref[i] - x[0]) * 1e3)
     e = ca.vertcat(*e_list)
