@@ -142,7 +142,14 @@ class Emitter:
         return {}
 
 
-MODE_PATTERNS = "static const uint8_t K_MODE_VALVES[4][4] = {{0, 0, 0, 0}, {1, 0, 0, 1}, {0, 1, 1, 0}, {0, 0, 0, 0}};"
+def _mode_patterns() -> str:
+    from ..valves import MODE_VALVES
+    rows = ["{0, 0, 0, 0}"] + ["{%d, %d, %d, %d}" % MODE_VALVES[m] for m in range(1, 8)]
+    return f"static const uint8_t K_MODE_VALVES[8][4] = {{{', '.join(rows)}}};"
+
+
+#: valves of the modes 1..7 (pneumaopt.valves.MODE_VALVES; row 0 unused)
+MODE_PATTERNS = _mode_patterns()
 
 
 def mode_preview_source(period: float, n: int, reference, t0: float):

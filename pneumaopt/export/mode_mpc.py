@@ -14,13 +14,15 @@ arithmetic — through shims that convert the state at each step.
 """
 from __future__ import annotations
 
-from ..controllers.predictor import delay_samples, search_functions, search_source, zoh_samples
+from ..controllers.predictor import (MAX_MOVES, delay_samples, lookahead_samples, position_lag, search_functions, search_source,
+                                     zoh_samples)
+from ..models import get_model
 from .cgen import inline_casadi
 from .emitter import MODE_PATTERNS, Const, Emitter, mode_preview_source, plant_table, setting_const
 
 
 class ModeMPCEmitter(Emitter):
-    statuses = ("ok", "hold", "fallback")
+    statuses = ("ok", "hold", "fallback", "budget")
     mode_output = True
     generates_own = True
     preview_doc = ("y_ref at the next PN_{N}_PREVIEW sample times t + Ts, ..., t + Np*Ts [m] "
@@ -62,6 +64,11 @@ class ModeMPCEmitter(Emitter):
                Const("K_L2", l2, "mm^2*s", "lambda2 (weight of PSPS)", "double"),
                Const("K_D", d, "s^2", "d (weight of the velocity error in V)", "double"),
                Const("K_VTH", vth, "mm^2", "V_threshold (38)", "double"),
+               Const("K_NMODES", int(getattr(s, "modes", 3)), "1", "mode set: 3 or 7", "int"),
+               Const("K_LOOK", lookahead_samples(position_lag(get_model(p.MODEL)), delay_samples(p.tau_open, T),
+                                                 delay_samples(p.tau_close, T)), "samples",
+                     "lookahead of the search's bound (predictor.lookahead_samples)", "int"),
+               Const("K_BUDGET", int(getattr(s, "node_budget", 0)), "1", "node budget per phase (0: exact)", "int"),
                plant_table(p, "K_P", "double"), MODE_PATTERNS]
         if self.precision == "float":
             out.append(plant_table(p, "K_PF", "real"))
@@ -110,20 +117,23 @@ class ModeMPCEmitter(Emitter):
                 "    double yref_prev;   /* reference at the previous call [m] */\n"
                 "    long long hist[$NHIST]; /* modes applied at the last PN_${N}_NHIST samples, oldest first */\n"
                 "    int32_t hold;       /* samples the present mode is still held */\n"
-                "    int32_t mode;       /* mode applied now (1 extend, 2 retract, 3 all closed) */\n"
+                "    int32_t mode;       /* mode applied now (1 extend, 2 retract, 3 all closed, 4..7 one valve) */\n"
+                f"    long long seq_prev[{MAX_MOVES}]; /* the last search's plan: the next search's incumbent */\n"
+                "    int32_t has_prev;   /* seq_prev holds a plan */\n"
                 "    double yref[$NP];   /* the held reference when no preview is given [m] */\n")
 
     def init_c(self):
         return ("    int32_t j;\n    s->y_prev = m0->y;\n    s->yref_prev = m0->y_ref;\n"
-                "    for (j = 0; j < K_HOLD; ++j) s->hist[j] = 3;\n    s->hold = 0;\n    s->mode = 3;\n")
+                "    for (j = 0; j < K_HOLD; ++j) s->hist[j] = 3;\n    s->hold = 0;\n    s->mode = 3;\n"
+                "    s->has_prev = 0;\n")
 
     def step_c(self):
         vref_end = ("(yref[K_NP - 1] - yref[K_NP - 2]) / K_TS" if self.preview >= 2 else "0.0")
         return f"""\
     double y = m->y, v_hat, vref_now, e_now, ed_now, vref_end;
     const double *yref;
-    long long ints[8], seq[DV_MAX_MOVES];
-    double reals[8], x0[4], res[4];
+    long long ints[12], seq[DV_MAX_MOVES];
+    double reals[8], x0[4], res[5];
     int32_t j, mode, st;
     v_hat = (y - s->y_prev) / K_TS;
     s->y_prev = y;
@@ -145,6 +155,8 @@ class ModeMPCEmitter(Emitter):
         vref_end = {vref_end};
         ints[0] = K_NMOVES; ints[1] = K_NDELTA; ints[2] = K_DOPEN; ints[3] = K_DCLOSE;
         ints[4] = K_HOLD; ints[5] = K_LYAP; ints[6] = 1; ints[7] = s->hist[K_HOLD - 1];
+        ints[8] = K_NMODES; ints[9] = K_LOOK; ints[10] = K_BUDGET; ints[11] = s->has_prev;
+        for (j = 0; j < K_NMOVES; ++j) seq[j] = s->seq_prev[j];
         reals[0] = K_TS; reals[1] = K_L1; reals[2] = K_L2; reals[3] = K_D; reals[4] = K_VTH;
         reals[5] = e_now * e_now + K_D * ed_now * ed_now;
         reals[6] = yref[K_NP - 1];
@@ -152,7 +164,9 @@ class ModeMPCEmitter(Emitter):
         x0[0] = y; x0[1] = v_hat; x0[2] = m->pa; x0[3] = m->pb;
         if (dv_solve(ints, reals, K_P, x0, s->hist, yref, seq, res) != 0) return PN_ERR_ARG;
         mode = (int32_t)seq[0];
-        st = res[3] != 0.0 ? PN_FALLBACK : PN_OK;
+        for (j = 0; j < K_NMOVES; ++j) s->seq_prev[j] = seq[j];
+        s->has_prev = 1;
+        st = res[4] != 0.0 ? PN_BUDGET : res[3] != 0.0 ? PN_FALLBACK : PN_OK;
         s->diag[0] = res[0]; s->diag[1] = res[2]; s->diag[2] = res[1];
         if (mode != s->mode) s->hold = K_HOLD - 1;
         s->mode = mode;

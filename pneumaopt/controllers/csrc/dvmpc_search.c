@@ -208,15 +208,12 @@ static int dv_before(const double *key, const long long *ks, long long prev, int
 
 static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial) {
     double xs[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], bound = 0.0;
-    long long ks[DV_MAX_MODES];
+    const long long ks[DV_MAX_MODES] = {1, 2, 3, 4, 5, 6, 7};
     int alive[DV_MAX_MODES], order[DV_MAX_MODES], n = (int)c->n_modes, a, b, live = 0, has;
     int leaf = (m == c->n_moves - 1);
     if (c->stopped) return;
     if (c->budget > 0 && c->phase_nodes + n > c->budget) { c->stopped = 1; return; }
-    for (a = 0; a < n; ++a) {
-        ks[a] = a + 1;
-        cs[a] = partial + c->psps * dv_switches(prev, ks[a]);
-    }
+    for (a = 0; a < n; ++a) cs[a] = partial + c->psps * dv_switches(prev, ks[a]);
     c->nodes += n;
     c->phase_nodes += n;
     has = dv_bound(c, &bound);
