@@ -304,3 +304,29 @@ edge: { sourcename: "u.c:dfs.constprop.0" targetname: "exp" }
     assert size == 100 + 5 * 40 + EXTERNAL_FRAME and chain == ["pn_x_step", "dfs.constprop.0", "exp"]
     with pytest.raises(ValueError):
         worst_stack(frames, edges, "pn_x_step", {})
+
+
+# ---- FMU ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("plant,ctrl", [("qi2019", "dvmpc2"), ("lin2021", "smc-ds")])
+def test_fmu_validates_and_runs_closed_loop_with_the_same_commands(bundles, plant, ctrl):
+    fmpy = pytest.importorskip("fmpy", reason="FMPy is not installed (pip install fmpy: the test extra)")
+    from fmpy.validation import validate_fmu
+    from pneumaopt.controllers.base import load_controller
+    from pneumaopt.export.bundle import emitter_class, run_scenario_with
+    from pneumaopt.export.fmu import FMUController, fmu_for_bundle
+    from pneumaopt.params import load_plant
+    res = bundles[plant, ctrl]
+    fmu = fmu_for_bundle(res.folder)
+    assert validate_fmu(str(fmu)) == []
+    md = fmpy.read_model_description(str(fmu))
+    assert md.fmiVersion == "2.0" and md.coSimulation is not None
+    params, cfg = load_plant(plant), load_controller(ctrl)
+    man = res.manifest
+    ctrl_fmu = FMUController(fmu, man["period"], man["n_sub"], emitter_class(ctrl)(params, cfg.settings))
+    try:
+        got, _ = run_scenario_with(ctrl_fmu, params, PLANTS[plant], 0.5)
+    finally:
+        ctrl_fmu.close()
+    py = run_scenario(plant, ctrl, PLANTS[plant], duration=0.5)
+    np.testing.assert_array_equal(got.commands, py.result.commands)
+    assert got.statuses == py.result.statuses

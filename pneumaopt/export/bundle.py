@@ -564,6 +564,14 @@ def readme_text(em, nm: Names, manifest: dict) -> str:
                        f"|---|---|---|---|---|\n" + "\n".join(rows) + "\n\nCortex-M4F flags: "
                        f"`-mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16` (double arithmetic is "
                        f"software there; a float bundle uses the FPU).\n")
+    fmu_note = ""
+    if manifest.get("fmu"):
+        fmu_note = (f"\n## FMU\n\n`{nm.P}.fmu`: FMI 2.0 co-simulation (sources and a linux64 binary) around the same "
+                    f"unit. Inputs (Real) `y`, `pa`, `pb`, `ps`, `y_ref`" + (f", `y_ref_preview_1..{em.preview}` with the "
+                    f"Boolean `use_preview`" if em.preview else "") + "; outputs (Integer) `v1..v4`, `status`, "
+                    f"`n_sub`. A `fmi2DoStep(t, h)` that starts a period steps the controller with the inputs as "
+                    f"the measurement at `t`; the outputs are the commands over `[t, t + h)`. Step it with "
+                    f"`h` = {em.period / em.n_sub:g} s (period / n_sub) to apply the schedule exactly.\n")
     return f"""\
 # pn_{nm.c} — {em.controller} as dependency-free C ({nm.precision})
 
@@ -625,7 +633,7 @@ Valves: v1 supply→A, v2 A→exhaust, v3 supply→B, v4 B→exhaust; 1 = energi
 | `PN_ERR_INPUT` | -2 | a non-finite measurement; every valve closed, state unchanged |
 
 `diag` in the state: {em.diag_doc()}.
-{target_note}{float_note}"""
+{target_note}{float_note}{fmu_note}"""
 
 
 # ---- building ---------------------------------------------------------------------------------------
@@ -807,10 +815,11 @@ def export_bundle(controller, plant, out, *, scenario: str | None = None, precis
     if targets:
         from .target import target_report
         manifest["targets"] = target_report(folder, nm.c, em.recursion())
-    put("README.md", readme_text(em, nm, manifest))
     if fmu:
         from .fmu import write_fmu
         files.append(write_fmu(folder, nm, em, manifest))
+        manifest["fmu"] = files[-1].name
+    put("README.md", readme_text(em, nm, manifest))
     put("bundle.json", json.dumps(manifest, indent=2, sort_keys=True, default=_jsonable) + "\n")
     return ExportResult(folder, nm.c, files, manifest, test, time.perf_counter() - t_start)
 
