@@ -218,3 +218,70 @@ def test_modes_other_than_3_or_7_are_rejected(name, tmp_path, capsys):
     assert run(["simulate", "--plant", "qi2019", "--controller", str(cfg), "--duration", "0.01"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "modes" in err and "5" in err
+
+
+# ---- smc7 and mbc7 ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("plant", ["qi2019", "lin2021"])
+def test_smc7_with_equal_thresholds_is_smc3_step_for_step(plant):
+    from pneumaopt.controllers.smc3 import SMC3
+    from pneumaopt.controllers.smc7 import SMC7, SMC7Settings
+    params = load_plant(plant)
+    sc = get_scenario("multistep" if plant == "qi2019" else "randsteps")
+    ref = lambda t: sc.reference(t, params)  # noqa: E731
+    eps = 5.2e-4
+    sim = Simulator(params)
+    a = sim.run_closed_loop(SMC3(params), ref, 1.5, y0=sc.initial_position(params))
+    b = sim.run_closed_loop(SMC7(params, SMC7Settings(epsilon=eps, epsilon2=eps, epsilon3=eps)), ref, 1.5,
+                            y0=sc.initial_position(params))
+    assert np.array_equal(a.valves, b.valves) and np.array_equal(a.y, b.y)
+    # with its default thresholds it does use the single-valve modes (so the test above can fail)
+    c = sim.run_closed_loop(SMC7(params), ref, 1.5, y0=sc.initial_position(params))
+    assert set(np.unique(valves_to_modes(c.valves, n_modes=7))) & {4, 5, 6, 7}
+
+
+def test_smc7_threshold_table_and_order_setting():
+    from pneumaopt.controllers.smc7 import SMC7, SMC7Settings
+    c = SMC7(QI, SMC7Settings(epsilon=1e-3, epsilon2=2e-3, epsilon3=3e-3))
+    table = {0.5e-3: 3, 1.5e-3: 5, 2.5e-3: 4, 3.5e-3: 1, -1.5e-3: 6, -2.5e-3: 7, -3.5e-3: 2}
+    assert {s: c.mode(s) for s in table} == table  # weak = vent the opposing chamber, then fill
+    f = SMC7(QI, SMC7Settings(epsilon=1e-3, epsilon2=2e-3, epsilon3=3e-3, fill_first=1))
+    assert (f.mode(1.5e-3), f.mode(2.5e-3), f.mode(-1.5e-3), f.mode(-2.5e-3)) == (4, 5, 7, 6)
+    with pytest.raises(ConfigError, match="nested"):
+        SMC7Settings(epsilon=1e-3, epsilon2=0.5e-3)
+
+
+def test_mbc7_follows_the_reaching_law_by_averaging_two_adjacent_modes():
+    from pneumaopt.controllers.base import Measurement
+    from pneumaopt.controllers.mbc7 import MBC7, MBC7Settings
+    c = MBC7(QI, MBC7Settings(min_pulse=0.0, n_sub=100))
+    y, pa, pb = 0.3, 3.0e5, 3.0e5
+    c.reset(Measurement(0.0, y, pa, pb, 6e5, 0.3))
+    out = np.asarray(c.step(Measurement(0.01, y, pa, pb, 6e5, 0.3 + 2e-3)))
+    # the model's rates of s per mode, independently: xdot of the plant model at the measured state
+    model = get_model("qi2019")
+    s = c.settings
+    v, ad, vd = 0.0, (2e-3 / 0.01) / 0.01, 2e-3 / 0.01
+    jd = ad / 0.01
+    sdot = {}
+    for mode in MODE_SETS[7]:
+        xd = np.array(model.xdot([y, v, pa, pb], VALVE_TABLE[mode], P)).ravel()
+        jerk = (QI.area_a * xd[2] - QI.area_b * xd[3]) / QI.mass
+        sdot[mode] = (jd - jerk) / s.omega ** 2 + 2 * s.xi * (ad - c.acceleration(y, v, pa, pb)) / s.omega + vd
+    assert np.allclose([sdot[m] for m in MODE_SETS[7]], c.sdot, rtol=1e-9)
+    target = -s.k * c.sigma
+    rows = [valves_to_modes(r, n_modes=7) for r in (out if out.ndim == 2 else out[None])]
+    used = sorted(set(rows), key=lambda m: sdot[m])
+    if len(used) == 2:  # a split: the two modes bracket the target and are adjacent in rate
+        lo, hi = used
+        assert sdot[lo] <= target <= sdot[hi]
+        assert not any(sdot[lo] < sdot[m] < sdot[hi] for m in MODE_SETS[7])
+        share = rows.count(hi) / len(rows)
+        assert share * sdot[hi] + (1 - share) * sdot[lo] == pytest.approx(target, abs=0.01 * abs(sdot[hi] - sdot[lo]))
+    else:
+        assert target >= max(sdot.values()) or target <= min(sdot.values())
+
+
+def test_mbc7_min_pulse_rule_keeps_a_small_demand_alive():
+    from pneumaopt.controllers.mbc7 import MBC7
+    c = MBC7(QI)  # 10 ms in 10 parts; min pulse tau_open - tau_close = 3 ms
+    assert [c._split(w) for w in (0.0, 1.0, 1.6, 3.0, 8.4, 9.4, 10.0)] == [0, 0, 3, 3, 7, 10, 10]

@@ -133,6 +133,8 @@ class ControllerBase:
 REGISTRY = Registry("controller", {
     "relay": "pneumaopt.controllers.relay:Relay",
     "smc3": "pneumaopt.controllers.smc3:SMC3",
+    "smc7": "pneumaopt.controllers.smc7:SMC7",
+    "mbc7": "pneumaopt.controllers.mbc7:MBC7",
     "dvmpc1": "pneumaopt.controllers.dvmpc1:DVMPC1",
     "dvmpc2": "pneumaopt.controllers.dvmpc2:DVMPC2",
     "smc-ds": "pneumaopt.controllers.smc_ds:SMCDS",

@@ -65,13 +65,21 @@ def emitter_class(name: str):
         raise ConfigError("controller 'mimpc' cannot be exported to C: it solves a mixed-integer NLP with Bonmin "
                           "(an offline reference, not a real-time controller). Export dvmpc2, which solves the same "
                           "horizon problem by its real-time search.")
+    if name in NOT_YET:
+        raise ConfigError(f"controller {name!r} has no C export yet: {NOT_YET[name]}. Exportable: "
+                          f"{', '.join(sorted(table))}.")
     if name not in table:
         raise ConfigError(f"controller {name!r} has no C export." + suggest(name, table))
     return table[name]
 
 
+#: registered controllers without an emitter yet, and why
+NOT_YET = {"smc7": "its emitter (SMC3's with the nested thresholds) is not written",
+           "mbc7": "its emitter (the seven modes' rates and the PWM split) is not written"}
+
+
 def exportable() -> tuple[str, ...]:
-    return tuple(n for n in REGISTRY if n != "mimpc")
+    return tuple(n for n in REGISTRY if n != "mimpc" and n not in NOT_YET)
 
 
 # ---- files ------------------------------------------------------------------------------------------
