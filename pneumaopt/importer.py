@@ -134,6 +134,12 @@ class ImportSettings:
                     raise ConfigError(f"import: unknown log column '{key}' in the {name}: the log columns are "
                                       f"{', '.join(KEYS)}." + hint)
             object.__setattr__(self, name, dict(table))
+        seen: dict[str, str] = {}
+        for key, src in self.columns.items():
+            if src in seen:
+                raise ConfigError(f"import: source column '{src}' is mapped twice (to '{seen[src]}' and '{key}'); "
+                                  f"map each log column to its own source column.")
+            seen[src] = key
         for key, unit in self.units.items():
             if key not in _KIND:
                 raise ConfigError(f"import: '{key}' takes no unit (got {unit!r}): valve columns hold 0/1 and a mode "

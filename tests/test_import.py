@@ -408,6 +408,8 @@ def test_output_validated_against_the_plant_before_it_replaces_the_file(tmp_path
 
 
 def test_settings_are_validated():
+    with pytest.raises(Exception, match="mapped twice"):
+        ImportSettings(columns={"pa": "P", "pb": "P"})
     with pytest.raises(Exception, match="--resample must be a positive"):
         ImportSettings(resample=0.0)
     with pytest.raises(Exception, match="--p-atm is the atmospheric pressure in Pa"):
@@ -504,13 +506,14 @@ def test_the_shipped_logs_and_plants_pass_the_magnitude_rules():
 
 
 @pytest.mark.parametrize("key,value,looks", [("mass", 3360, "grams: 3360 g = 3.36 kg"), ("stroke", 600, "mm: 600 mm = 0.6 m"),
-                                             ("area_a", 491, "mm²: 491 mm² = 0.000491 m²"), ("p_atm", 1.0, "bar")])
+                                             ("area_a", 491, "mm²: 491 mm² = 0.000491 m²"), ("p_atm", 1.0, "bar"),
+                                             ("p_supply", 6, "bar: write 600000 Pa")])
 def test_a_plant_file_in_other_units_is_refused(tmp_path, capsys, key, value, looks):
     plant = tmp_path / "plant.toml"
     plant.write_text(f'model = "qi2019"\n[parameters]\n{key} = {value}\n')
     code, _, err = run(["simulate", "--plant", plant, "--controller", "smc3", "--duration", "0.01"], capsys)
     line = one_line(err)
-    assert code == 2 and str(plant) in line and f"'{key}'" in line and f"looks like {looks}" in line
+    assert code == 2 and str(plant) in line and key in line and f"looks like {looks}" in line
 
 
 def test_a_mass_in_grams_on_the_command_line(capsys):

@@ -36,8 +36,10 @@ class PlantParameters(FieldSet):
 
     def _check(self) -> None:
         if self.p_supply <= self.p_atm:  # type: ignore[attr-defined]
+            bar = (f" p_supply = {self.p_supply:g} looks like bar: write {self.p_supply * 1e5:g} Pa."  # type: ignore[attr-defined]
+                   if self.p_supply < 100 < self.p_atm < self.p_supply * 1e5 else "")  # type: ignore[attr-defined]
             raise ConfigError(f"p_supply ({self.p_supply:g} Pa) must exceed p_atm ({self.p_atm:g} Pa) "  # type: ignore[attr-defined]
-                              f"for model '{self.MODEL}': both are absolute pressures.")
+                              f"for model '{self.MODEL}': both are absolute pressures.{bar}")
 
     def to_toml(self, *, uncertainty: Mapping[str, float] | None = None,
                 provenance: Mapping[str, Any] | None = None) -> str:
