@@ -146,11 +146,13 @@ class ImportSettings:
                                   f"column 1/2/3. Drop '--unit {key}={unit}'.")
             valid = UNITS[_KIND[key]]
             if unit not in valid:
-                close = difflib.get_close_matches(unit, valid, n=1, cutoff=0.4) or \
-                    [u for u in valid if u.lower() == unit.lower()]
+                close = [u for u in valid if u.lower() == unit.lower()] or \
+                    difflib.get_close_matches(unit, valid, n=1, cutoff=0.4)
                 hint = f" Did you mean '{close[0]}'?" if close else ""
-                raise ConfigError(f"import: unknown {_KIND[key]} unit {unit!r} for '{key}'; expected one of "
-                                  f"{'|'.join(valid)}.{hint} Give e.g. '--unit {key}={_SI[_KIND[key]]}'.")
+                src = self.columns.get(key, key)
+                raise ConfigError(f"import: unknown {_KIND[key]} unit {unit!r} for '{key}' (source column "
+                                  f"'{src}'); expected one of {'|'.join(valid)}.{hint} Give e.g. "
+                                  f"'--unit {key}={close[0] if close else _SI[_KIND[key]]}'.")
         delim = {"tab": "\t", "\\t": "\t"}.get(self.delimiter, self.delimiter)
         if not isinstance(delim, str) or len(delim) != 1 or delim in "\"\r\n" or delim.isalnum():
             raise ConfigError(f"import: --delimiter must be one character such as ',' ';' or 'tab', got "
