@@ -13,7 +13,7 @@ import math
 import sys
 from pathlib import Path
 
-from pneumaopt import atomic
+from pneumaopt import atomic, interrupt
 from pneumaopt.errors import DataError
 from pneumaopt.params import load_plant
 from pneumaopt.results import jsonable
@@ -60,7 +60,8 @@ def run(args) -> int:
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
     result = identify(args.plant, args.log, args.free, locked=args.locked, pressure_cutoff=args.pressure_cutoff,
-                      profile=args.profile or ())
+                      profile=args.profile or (),
+                      progress=lambda phrase: print(f"identify: {phrase}", file=sys.stderr, flush=True))
     for n in result.notices:  # what was assumed about the logs: on stderr whatever the format
         print(f"notice: {n}", file=sys.stderr)
     atomic.write_text(out, result.to_toml())  # a kill or a full disk never leaves half a plant file

@@ -252,7 +252,7 @@ def _file_id(e: Experiment) -> dict:
 def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
              options: FitOptions | None = None, start: dict | None = None, locked: Sequence = (),
              pressure_cutoff: float | None = None, prior: dict | None = None,
-             profile: Sequence[str] = ()) -> IdentificationResult:
+             profile: Sequence[str] = (), progress=None) -> IdentificationResult:
     """Fit ``free`` (groups or keys, see :mod:`identification.groups`) of ``plant`` from ``logs``.
 
     plant   : preset name, plant TOML path (may carry ``[fit.start]``/``[fit.bounds]``), a
@@ -264,6 +264,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     prior   : key -> (mean, sd) [SI], Gaussian priors on free keys (a MAP fit), over the plant
               file's ``[fit.prior]``; a prior on a key that is not free is bad input
     profile : free keys to compute profile-likelihood intervals of (:mod:`identification.profile`)
+    progress: called with a short phrase as each phase starts (the command line prints it on stderr)
 
     Raises :class:`DataError` for bad input, :class:`SolverError` when the fit fails numerically.
     """
@@ -297,7 +298,9 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     log_notes: list[str] = []
     exps, notices, log_how = _load_logs(logs, base, need_p, options, locked, pressure_cutoff, notes=log_notes)
     _check_excitation(exps, free_keys, options)
+    say = progress or (lambda phrase: None)
     timings = {}
+    say(f"starting values of {len(free_keys)} parameter(s) from {len(exps)} log(s)")
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
     t0 = time.perf_counter()
     est: dict[str, float] = {}
@@ -334,6 +337,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     p_keys = [k for k in free_keys if k in PRESSURE_KEYS]
     m_keys = [k for k in free_keys if k not in PRESSURE_KEYS]
     if p_keys and m_keys:
+        say("preliminary fits of the pressure and the motion parameters")
         t0 = time.perf_counter()
         for keys, sub in ((p_keys, [e for e in exps if e.locked] or exps),
                           (m_keys, [e for e in exps if not e.locked])):
@@ -345,6 +349,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         start_params = base.replace(**est)
         timings["stages_s"] = time.perf_counter() - t0
     # -- output error by multiple shooting
+    say("output-error fit by multiple shooting (IPOPT)")
     t0 = time.perf_counter()
     try:
         prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors)
@@ -369,6 +374,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     success = bool(stats.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     fitted = base.replace(**{k: float(v) for k, v in zip(free_keys, theta)})
     # -- uncertainty
+    say("standard errors")
     t0 = time.perf_counter()
     se, corr, se_white, cov_info = _covariance(prob, w)
     timings["covariance_s"] = time.perf_counter() - t0
@@ -403,6 +409,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                  f"); the data do not bound it on that side: keep it fixed, give it a prior "
                                  f"([fit.prior]) or add an experiment that excites it (pneumaopt design).")
     # -- validation with the exact simulator
+    say("validation replay with the exact simulator")
     t0 = time.perf_counter()
     val, runs = validate(fitted, exps)
     timings["validation_s"] = time.perf_counter() - t0

@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 import casadi as ca
 import numpy as np
 
+from pneumaopt import interrupt
 from pneumaopt.native import compile_functions
 
 from .experiments import Experiment
@@ -510,10 +511,12 @@ class MultipleShooting:
             o1 = dict(opts, ipopt=dict(opts["ipopt"], max_iter=NODES_FIRST_ITER))
             first = ca.nlpsol("identify_nodes", "ipopt", {"x": x, "f": out[0], "g": out[1]}, o1)
             sol = first(x0=w0, lbx=lbf, ubx=ubf, lbg=0, ubg=0)
+            interrupt.check()  # IPOPT returns "NonIpopt_Exception_Thrown" for Ctrl-C: an interrupt, not a result
             w1 = np.asarray(sol["x"]).ravel()
             if np.all(np.isfinite(w1)):
                 w0 = np.clip(w1, lb, ub)
         sol = solver(x0=w0, lbx=lb, ubx=ub, lbg=0, ubg=0)
+        interrupt.check()
         w = np.asarray(sol["x"]).ravel()
         stats = solver.stats()
         theta, Z = self.unpack(w)

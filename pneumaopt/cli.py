@@ -5,7 +5,8 @@ Each command is a module defining ``add_arguments(parser)`` and ``run(args) -> i
 imports ``identification`` or ``tuning`` otherwise).
 
 Exit status: 0 on success, 2 for bad input (one line on stderr naming the file, field, value and
-fix), 1 for a run that failed (e.g. a diverged simulation; what was computed is still written).
+fix), 1 for a run that failed (e.g. a diverged simulation; what was computed is still written),
+130 for a command stopped by Ctrl-C or SIGTERM (one line on stderr saying what was kept).
 """
 from __future__ import annotations
 
@@ -54,22 +55,36 @@ def build_parser(command: "str | None" = None) -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from . import interrupt
+    entry = argv is None                    # the process's own command line: it exits right after
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    try:
-        command = next((a for a in argv if not a.startswith("-")), None)
-        args = build_parser(command if command in COMMANDS else "").parse_args(argv)
-        if getattr(args, "func", None) is None:
-            raise DataError(f"pneumaopt: a command is required: {', '.join(COMMANDS)} (see 'pneumaopt --help')")
-        return args.func(args)
-    except SolverError as exc:
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
-        return 1
-    except (DataError, PneumaOptError) as exc:
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
+    command = next((a for a in argv if not a.startswith("-")), None)
+    # Ctrl-C and SIGTERM mean the same everywhere (pneumaopt.interrupt): exit status 130
+    with interrupt.handling(restore=not entry):
+        try:
+            args = build_parser(command if command in COMMANDS else "").parse_args(argv)
+            if getattr(args, "func", None) is None:
+                raise DataError(f"pneumaopt: a command is required: {', '.join(COMMANDS)} (see 'pneumaopt --help')")
+            code = args.func(args)
+            interrupt.check()               # a signal a library swallowed on the way out
+            return code
+        except SolverError as exc:
+            if interrupt.requested():       # a failure that an interrupt caused is an interrupt
+                return _interrupted(interrupt.Interrupted.from_exception(exc), command)
+            print(f"error: {_one_line(exc)}", file=sys.stderr)
+            return 1
+        except (DataError, PneumaOptError) as exc:
+            print(f"error: {_one_line(exc)}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            return _interrupted(interrupt.Interrupted.from_exception(exc, getattr(exc, "saved", "")), command)
+
+
+def _interrupted(exc, command) -> int:
+    """One line on stderr and exit status 130, for Ctrl-C and SIGTERM alike."""
+    sys.stdout.flush()
+    print(_one_line(exc.message(f"pneumaopt {command}" if command in COMMANDS else "pneumaopt")), file=sys.stderr)
+    return 130
 
 
 def _one_line(exc) -> str:

@@ -282,7 +282,7 @@ def _plant_name(plant) -> str:
 
 def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *, mass: float | None = None,
                  sensors: str = "ideal", seed: int = 0, native: bool | None = None,
-                 duration: float | None = None) -> RunResult:
+                 duration: float | None = None, progress=None) -> RunResult:
     """Run ``controller`` on ``plant`` through ``scenario`` closed loop.
 
     plant      : preset name, plant TOML path or parameter set — the nominal plant, which the
@@ -295,6 +295,10 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
     native     : passed to the :class:`~pneumaopt.simulation.Simulator`
     duration   : run only the first ``duration`` seconds of the scenario (e.g. a short run of the
                  slow MI-MPC reference); default the scenario's whole duration
+    progress   : ``progress(t, duration)`` [s] after each controller step (slow controllers)
+
+    Ctrl-C or SIGTERM raises :class:`~pneumaopt.interrupt.Interrupted` with the samples before it
+    as ``exc.run`` (a :class:`RunResult` with ``success`` False), when there are any.
 
     Raises :class:`ConfigError` for a scenario outside the stroke or a controller that cannot be
     loaded or built for the plant.  A diverged run is returned with ``success`` False.
@@ -325,10 +329,17 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
     simulated = sc.plant(params)                # the plant with the mass override
     sim = Simulator(simulated, sensors=sens, native=native)
     t0 = time.perf_counter()
-    res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), length,
-                              y0=sc.initial_position(simulated))
-    wall = time.perf_counter() - t0
     model_mass = float(getattr(getattr(ctrl, "params", None), "mass", params.mass))
-    return RunResult(plant=_plant_name(plant), params=params, scenario=sc, config=config, sensors=sensors,
-                     seed=int(seed), mass=float(simulated.mass), model_mass=model_mass, result=res, wall_s=wall,
-                     controller=ctrl)
+
+    def result(res):
+        return RunResult(plant=_plant_name(plant), params=params, scenario=sc, config=config, sensors=sensors,
+                         seed=int(seed), mass=float(simulated.mass), model_mass=model_mass, result=res,
+                         wall_s=time.perf_counter() - t0, controller=ctrl)
+    try:
+        res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), length,
+                                  y0=sc.initial_position(simulated), progress=progress)
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "partial", None) is not None:
+            exc.run = result(exc.partial)
+        raise
+    return result(res)

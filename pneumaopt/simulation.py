@@ -397,14 +397,18 @@ class Simulator:
 
     # ---- closed loop ---------------------------------------------------------------------------
     def run_closed_loop(self, controller: Controller, reference: Callable[[np.ndarray], np.ndarray],
-                        duration: float, *, y0: float | None = None, x0=None, grid: float | None = None
-                        ) -> SimResult:
+                        duration: float, *, y0: float | None = None, x0=None, grid: float | None = None,
+                        progress: Callable[[float, float], None] | None = None) -> SimResult:
         """Closed-loop run: ``controller.step`` is called every ``controller.period`` with what the
         sensors measure at that instant; its command acts from that instant on.
 
         reference : vectorised ``reference(t) -> y_ref`` [m]
         duration  : run length [s] (rounded down to whole sampling periods)
         grid      : command edge grid [s] for schedules (default: 0.1 ms or Ts, the finer)
+        progress  : called as ``progress(t, duration)`` [s] after each controller step
+
+        Ctrl-C or SIGTERM (:mod:`pneumaopt.interrupt`) stops the run: the exception carries the
+        samples before it as ``exc.partial``, a :class:`SimResult` with status ``"interrupted"``.
         """
         n = int(math.floor(duration / self.Ts + 1e-9))
         if n < 1:
@@ -440,6 +444,7 @@ class Simulator:
         nsub = self.substeps
         gc_was_enabled = gc.isenabled()
         gc.disable()  # a real-time loop does not stop for the garbage collector: step times stay honest
+        k = 0
         try:
             for k in range(n):
                 zk = Z[k]
@@ -455,6 +460,8 @@ class Simulator:
                     statuses.append(getattr(controller, "status", "ok"))
                     call += 1
                     line.write(k * cells, command_rows(command, ctrl_cells), ctrl_cells)
+                    if progress is not None:
+                        progress(float(t[k]), n * self.Ts)
                 bz[:] = zk
                 bU[:] = line.fractions(k * nsub, nsub).ravel()
                 kern.run()
@@ -463,6 +470,17 @@ class Simulator:
                     Z[k + 1:] = np.nan
                     break
                 Z[k + 1] = out
+        except KeyboardInterrupt as exc:     # Ctrl-C / SIGTERM: the samples before it, marked
+            from .interrupt import Interrupted
+            stop = Interrupted.from_exception(exc)
+            m = max(min(k, call * per_ctrl), 0)  # whole samples with their command applied
+            Z[m + 1:] = np.nan
+            if m >= 1:
+                stop.partial = self._result(Z, line.commands, g, cells, m, False,
+                                            f"interrupted ({stop.signal}) at t = {m * self.Ts:.4f} s", y_ref=y_ref[:m],
+                                            compute_s=compute[:call], statuses=statuses[:call])
+                stop.partial.status = "interrupted"
+            raise stop from None
         finally:
             if gc_was_enabled:
                 gc.enable()

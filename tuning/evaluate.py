@@ -23,6 +23,7 @@ import os
 import time
 from typing import Any, Callable, Mapping, Sequence
 
+from pneumaopt import interrupt
 from pneumaopt.results import jsonable
 
 from .job import Job
@@ -79,6 +80,7 @@ def run_task(evaluator: "Callable | str | None", t: Mapping[str, Any]) -> dict[s
     t0 = time.perf_counter()
     try:
         metrics = fn(t)
+        interrupt.check()   # a solver inside the simulation may have swallowed Ctrl-C: not a result
         metrics = {str(k): (float(v) if v is not None else math.nan) for k, v in dict(metrics).items()}
         out = {"status": "ok", "reason": "", "metrics": metrics}
     except Exception as exc:  # an evaluation that raises is a failed point, recorded with its reason

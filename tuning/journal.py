@@ -17,6 +17,7 @@ import os
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+from pneumaopt import interrupt
 from pneumaopt.errors import DataError
 
 from .evaluate import record_line
@@ -70,12 +71,13 @@ class Journal:
         self.by_key.setdefault(rec["key"], rec)
 
     def append(self, rec: Mapping[str, Any]) -> None:
-        """Write one record, flush and fsync it."""
+        """Write one record, flush and fsync it (a Ctrl-C or SIGTERM waits until the line is whole)."""
         line = (record_line(rec) + "\n").encode("utf-8")
-        self._fh.write(line)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._add(dict(rec))
+        with interrupt.deferred():
+            self._fh.write(line)
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._add(dict(rec))
 
     def close(self) -> None:
         self._fh.close()

@@ -89,7 +89,8 @@ class SerialExecutor:
 
 def _worker_main(conn, evaluator) -> None:
     """The loop of one local worker process: receive a task, send back its outcome."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C and SIGTERM are the parent's to handle (a
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # worker stopped by them would record a failed point)
     try:                                            # import before the first task starts its clock
         import pneumaopt.run  # noqa: F401
         from .evaluate import resolve

@@ -28,6 +28,7 @@ import math
 import time
 from typing import Any, Callable, Mapping, Sequence
 
+from pneumaopt import interrupt
 from pneumaopt.errors import ConfigError
 
 from .evaluate import assemble, eval_key, task
@@ -109,6 +110,7 @@ class Problem:
 
     def evaluate(self, points: Sequence[Mapping[str, float]]) -> list[Outcome | None]:
         """Evaluate a block of points (values by name); ``None`` for points past the budget."""
+        interrupt.check()       # a backend's library may have swallowed Ctrl-C or SIGTERM: stop here
         out: list[Outcome | None] = [None] * len(points)
         new: list[tuple[int, int, dict[str, float], dict[str, float]]] = []   # (slot, index, x, settings)
         self._check_time()

@@ -29,13 +29,12 @@ import hashlib
 import json
 import math
 import os
-import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from pneumaopt import atomic
+from pneumaopt import atomic, interrupt
 from pneumaopt.errors import ConfigError
 from pneumaopt.results import jsonable
 
@@ -60,11 +59,16 @@ def problem_hash(job: Job) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
+#: ``TuneResult.status`` of a run stopped by Ctrl-C or SIGTERM
+STATUS_INTERRUPTED = 2
+
+
 @dataclasses.dataclass
 class TuneResult:
     """The outcome of a tuning job.
 
-    success     : a feasible point was found (``tuned.toml`` written); ``status`` 0 (found) or 1 (none)
+    success     : a feasible point was found (``tuned.toml`` written); ``status`` 0 (found), 1 (none)
+                  or 2 (:data:`STATUS_INTERRUPTED`: stopped by Ctrl-C or SIGTERM, no ``tuned.toml``)
     message     : why the backend stopped
     best        : the best feasible journal record (None if none)
     x           : its free parameters by name; ``objective`` its objective; ``constraints`` its values
@@ -172,10 +176,6 @@ def _check_folder(job: Job, out: Path) -> bool:
     return False
 
 
-class _Terminated(BaseException):
-    pass
-
-
 def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: str | None = None,
          evaluator: "Callable | str | None" = None, progress: bool = True, seconds: float | None = None,
          plot: bool = True) -> TuneResult:
@@ -198,21 +198,34 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
     bar = Progress(job, enabled=progress)
     executor = make_executor(nworkers, scheduler or job.scheduler, evaluator, job.timeout)
     problem = Problem(job, journal, executor, progress=bar.update, seconds=seconds)
-    old_term = None
-    if hasattr(signal, "SIGTERM") and _main_thread():
-        def on_term(signum, frame):
-            raise _Terminated()
-        old_term = signal.signal(signal.SIGTERM, on_term)
-    try:
-        message = get_backend(job.backend)(problem)
-    except _Terminated:
-        raise KeyboardInterrupt("terminated (SIGTERM)") from None
-    finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-        bar.close()
-        executor.close()
-        journal.close()
+    stopped_by = None
+    with interrupt.handling():              # Ctrl-C and SIGTERM alike, also when called as a library
+        try:
+            message = get_backend(job.backend)(problem)
+            interrupt.check()               # an interrupt a backend's library swallowed
+        except KeyboardInterrupt as exc:
+            stopped_by = interrupt.Interrupted.from_exception(exc)
+        finally:
+            with interrupt.deferred(reraise=False):
+                bar.close()
+                executor.close()
+                journal.close()
+        if stopped_by is None:
+            return _finish(job, out, journal, problem, message, plot=plot, t0=t0,
+                           workers=getattr(executor, "workers", nworkers))
+        # the journal is complete: write what follows from it (never tuned.toml), then stop
+        with interrupt.deferred(reraise=False):
+            res = _finish(job, out, journal, problem, f"interrupted ({stopped_by.signal})", plot=plot, t0=t0,
+                          workers=getattr(executor, "workers", nworkers), interrupted=True)
+        others = ", ".join(Path(f).name for k, f in res.files.items() if k != "journal")
+        raise interrupt.Interrupted(stopped_by.signal, saved=(
+            f"{res.evaluations} finished evaluation(s) are in {res.files['journal']} (and {others}); no tuned.toml "
+            f"from an interrupted search. Run the same command again to resume"))
+
+
+def _finish(job: Job, out: Path, journal: Journal, problem: Problem, message: str, *, plot: bool, t0: float,
+            workers: int, interrupted: bool = False) -> TuneResult:
+    """Write history, figure, ``tuned.toml`` (not for an ``interrupted`` run) and ``summary.json``."""
     records = sorted(journal.records, key=lambda r: r["index"])
     if problem.mismatches:
         message += (f" (warning: {problem.mismatches} point(s) served from the journal under another index: the "
@@ -224,7 +237,7 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
         atomic.save_figure(fig, out / "convergence.png", dpi=110)
         files["convergence"] = str(out / "convergence.png")
     best = best_record(records)
-    if best is not None:
+    if best is not None and not interrupted:
         files["tuned"] = str(write_tuned(out / "tuned.toml", tuned_config(job, best, evaluations=len(records))))
     start_key = None
     from .evaluate import eval_key
@@ -234,21 +247,17 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
     except (TypeError, ValueError):
         pass
     start = next((r for r in records if r["key"] == start_key), None)
-    res = TuneResult(success=best is not None, status=0 if best is not None else 1,
+    status = STATUS_INTERRUPTED if interrupted else (0 if best is not None else 1)
+    res = TuneResult(success=best is not None and not interrupted, status=status,
                      message=message or "finished", best=best, evaluations=len(records),
                      evaluated=problem.evaluated, served=problem.served,
                      failed=sum(1 for r in records if r["status"] != "ok"), start=start,
-                     wall_s=time.monotonic() - t0, workers=getattr(executor, "workers", nworkers), files=files,
+                     wall_s=time.monotonic() - t0, workers=workers, files=files,
                      repaired=journal.repaired, job=job)
     summary = out / "summary.json"
     atomic.write_text(summary, json.dumps(jsonable(res.to_dict()), indent=1, sort_keys=True, allow_nan=False))
     res.files["summary"] = str(summary)
     return res
-
-
-def _main_thread() -> bool:
-    import threading
-    return threading.current_thread() is threading.main_thread()
 
 
 def tune_file(job_path: "str | Path", out: "str | Path | None" = None, *, plant: "str | Path | None" = None,

@@ -19,3 +19,23 @@ def out_path(out) -> Path:
             raise DataError(f"cannot create the output folder '{path.parent}': {exc.strerror or exc}. "
                             f"Choose an --out path in a folder you can write to.") from None
     return path
+
+
+class Progress:
+    """``progress(t, duration)`` for slow closed-loop runs (the MI-MPC reference takes minutes):
+    silent for the first ``after_s`` seconds of wall time, then one line on stderr each time another
+    tenth of the run is done ("simulate: 0.4 of 1 s simulated, 12 s wall")."""
+
+    def __init__(self, command: str, after_s: float = 2.0):
+        import time
+        self.command, self.after_s, self.t0, self.shown = command, after_s, time.monotonic(), -1
+
+    def __call__(self, t: float, duration: float) -> None:
+        import sys
+        import time
+        wall = time.monotonic() - self.t0
+        tenth = int(10 * t / duration) if duration > 0 else 10
+        if wall >= self.after_s and tenth > self.shown:
+            self.shown = tenth
+            print(f"{self.command}: {t:.3g} of {duration:g} s simulated, {wall:.0f} s wall", file=sys.stderr,
+                  flush=True)

@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from ..errors import DataError, SolverError
-from . import out_path
+from . import Progress, out_path
 
 
 def add_arguments(s) -> None:
@@ -43,8 +43,17 @@ def run(args) -> int:
     if args.plot is not None and Path(args.plot).suffix.lower() not in FORMATS:
         raise DataError(f"--plot {args.plot!r}: unsupported figure format {Path(args.plot).suffix or '(no suffix)'!r}; "
                         f"expected one of {', '.join(FORMATS)}. Give the figure file one of these suffixes.")
-    run = run_scenario(args.plant, args.controller, args.scenario, mass=args.mass, sensors=args.sensors,
-                       seed=args.seed, duration=args.duration)
+    try:
+        run = run_scenario(args.plant, args.controller, args.scenario, mass=args.mass, sensors=args.sensors,
+                           seed=args.seed, duration=args.duration, progress=Progress("simulate"))
+    except KeyboardInterrupt as exc:        # Ctrl-C / SIGTERM: the samples before it, marked as such
+        from ..interrupt import Interrupted
+        stop = Interrupted.from_exception(exc)
+        part = getattr(exc, "run", None)
+        if args.out and part is not None and part.log() is not None:
+            path = write_log(out_path(args.out), part.log())
+            stop.saved = f"the {part.n_valid} samples before it are in {path} (marked '# status: {part.message}')"
+        raise stop from None
     log = run.log() if (args.out or args.plot) else None
     written = {}
     if args.out and log is not None:

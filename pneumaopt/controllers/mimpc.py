@@ -54,6 +54,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .. import interrupt
 from ..errors import ConfigError
 from .dvmpc2 import DVMPC2Settings
 from ..models import get_model
@@ -249,14 +250,20 @@ class MinlpSearch:
         for with_lyapunov in ((True, False) if pr.lyapunov else (False,)):
             lbg, ubg = (pb["lbg"], pb["ubg"]) if with_lyapunov else (pb["lbg"][:-1], pb["ubg"][:-1])
             try:
-                with _silenced():  # building the solver prints IPOPT's banner, solving Bonmin's log
+                # building the solver prints IPOPT's banner, solving Bonmin's log; Bonmin (Cbc) installs
+                # a SIGINT handler of its own, keeps it, and answers Ctrl-C with USER_INTERRUPT
+                with _silenced(), interrupt.foreign(("USER_INTERRUPT",)) as caught:
                     solver = _solver(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist),
                                      self.relaxed, with_lyapunov, self.time_limit, nm)
                     sol = solver(x0=x0, p=pv, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                stats = solver.stats()
+                    stats = solver.stats()
+                    caught(stats.get("return_status", ""))
             except RuntimeError as exc:  # a solver error is a status, never an exception in the loop
+                interrupt.check()
                 statuses.append(f"error: {exc}".splitlines()[0][:120])
                 continue
+            # Bonmin/IPOPT turn Ctrl-C into a return status: an interrupt, never a failed solve
+            interrupt.check()
             statuses.append(str(stats.get("return_status", "unknown")))
             last_w = np.array(sol["x"][:nm * n_slots]).reshape(n_slots, nm)
             if stats.get("success", False):

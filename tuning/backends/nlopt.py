@@ -36,6 +36,8 @@ from __future__ import annotations
 import nlopt as _nlopt
 import numpy as np
 
+from pneumaopt import interrupt
+
 ALGORITHMS = {"cobyla": "LN_COBYLA", "bobyqa": "LN_BOBYQA", "newuoa": "LN_NEWUOA_BOUND", "sbplx": "LN_SBPLX",
               "direct": "GN_DIRECT_L"}
 
@@ -78,6 +80,8 @@ def run(problem, algorithm: str) -> str:
     stuck = max(10, 4 * n)
 
     def outcome(u):
+        if interrupt.requested():               # NLopt turns an exception here into a forced stop
+            raise _nlopt.ForcedStop("interrupted")
         key = tuple(float(v) for v in u)
         if last.get("u") == key:
             return last["o"]
@@ -112,6 +116,8 @@ def run(problem, algorithm: str) -> str:
         runs += 1
         try:
             opt.optimize(u0)
+        except KeyboardInterrupt:
+            raise
         except _nlopt.ForcedStop:
             if problem.stopped:
                 return problem.stop_reason + f" ({runs} NLopt run(s))"
@@ -121,6 +127,8 @@ def run(problem, algorithm: str) -> str:
             if isinstance(exc, (ValueError, RuntimeError)) and "ForcedStop" not in type(exc).__name__ and runs == 1 \
                     and problem.counter == before:
                 return f"NLopt {ALGORITHMS[algorithm]} failed: {type(exc).__name__}: {exc}"
+        finally:
+            interrupt.check()                   # an interrupt is never a converged run or a restart
         if problem.stopped:
             return problem.stop_reason + f" ({runs} NLopt run(s))"
         stale = stale + 1 if problem.counter == before else 0

@@ -30,6 +30,7 @@ import contextlib
 import os
 import sys
 
+from pneumaopt import interrupt
 from pneumaopt.errors import ConfigError
 
 
@@ -101,6 +102,8 @@ def run(problem) -> str:
 
     def block_cb(block):
         n = block.size()
+        if interrupt.requested():           # stopping: fail the rest without running them
+            return [False] * n
         pts = []
         for k in range(n):
             p = block.get_x(k)
@@ -130,8 +133,12 @@ def run(problem) -> str:
     # PyNomadBBO keeps its random number generator across calls in one process: seed it anew so
     # that every run (a fresh process or not, resumed or not) asks for the same points
     PyNomad.setSeed(int(problem.seed))
-    with _stdout_to_stderr():
+    # NOMAD installs a SIGINT handler of its own while it runs and stops with "Ctrl-C" as its
+    # stop reason: the same interrupt as anywhere else (pneumaopt.interrupt), never a finished run
+    with _stdout_to_stderr(), interrupt.foreign(("ctrl-c",)) as caught:
         result = PyNomad.optimize(block_cb, x0, lb, ub, _params(problem, max_bb_eval))
+        caught(result.get("stop_reason", ""))
+    interrupt.check()
     if problem.error is not None:
         raise problem.error
     if problem.stopped:
