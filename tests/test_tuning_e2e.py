@@ -116,6 +116,7 @@ def test_sigterm_stops_cleanly_and_resumes(tmp_path, backend):
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "interrupted" in err.decode()
+    assert not (tmp_path / "out" / "tuned.toml").exists()    # never a config from an interrupted search
     data = journal.read_bytes()
     assert data.endswith(b"\n")                              # no torn line after a SIGTERM
     n = data.count(b"\n")
