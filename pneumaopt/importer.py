@@ -1,6 +1,6 @@
 """Bench exports in: turn a logger's CSV (LabVIEW, dSPACE, TwinCAT, a PLC trace...) into a log.
 
-:func:`import_log` reads a *raw* export in its own layout and returns pneumaopt logs (DESIGN §4)
+:func:`import_log` reads a *raw* export in its own layout and returns pneumaopt logs (the format of :mod:`pneumaopt.logs`)
 that the strict reader accepts; ``pneumaopt import RAW --out LOG`` (:mod:`pneumaopt.commands.import_log`)
 writes them.  What it does, in order:
 

@@ -501,7 +501,7 @@ def test_the_shipped_logs_and_plants_pass_the_magnitude_rules():
         assert check_plausible(read_log(DATA / name, stroke=plant.stroke), plant=plant) == []
     for spec in ("qi2019", "lin2021", DATA / "qi2019.toml", DATA / "lin2021.toml", DATA / "truth_bench.toml"):
         p = load_plant(spec)
-        for mass in (0.95, 1.25, 2.14, 3.25, 3.36, 5.25):  # every mass variant of the seeds
+        for mass in (0.95, 1.25, 2.14, 3.25, 3.36, 5.25):  # every mass variant of the two papers
             check_magnitudes(p.replace(mass=mass), "test")
 
 

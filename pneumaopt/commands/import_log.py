@@ -19,7 +19,7 @@ def _pair(text: str, flag: str) -> tuple[str, str]:
 def add_arguments(p) -> None:
     p.description = (
         "Convert a bench export (a logger's CSV: its own column names, units, delimiter, decimal mark, "
-        "preamble, jittered time stamps) into a pneumaopt log (DESIGN §4). The output is read back by the "
+        "preamble, jittered time stamps) into a pneumaopt log (see the README, Logs). The output is read back by the "
         "strict log reader before it replaces --out. Settings may come from --schema FILE.toml; flags "
         "override it.")
     p.add_argument("raw", metavar="RAW", help="the exported CSV file")

@@ -69,7 +69,7 @@ class PlantFile:
 
 
 #: a plant whose supply could accelerate its moving mass by less than this [m/s²] is refused: the
-#: seeds' plants reach 17 (lin2021 with its 5.25 kg payload) to 115 m/s² (qi2019), so the rule has a
+#: papers' plants reach 17 (Lin et al. 2021 with its 5.25 kg payload) to 115 m/s² (Qi et al. 2019), so the rule has a
 #: margin of more than 30; below it the mass is surely in grams (3360 "kg" for 3.36 kg)
 MIN_ACCELERATION = 0.5
 #: plausible ranges of keys whose unit is easily mistaken, [low, high] in SI, with the unit the value
