@@ -395,8 +395,20 @@ def _unknown_source(src: str, settings: ImportSettings, fields: list[str], line:
 # ------------------------------------------------------------------------------------------------
 # import
 # ------------------------------------------------------------------------------------------------
+_NUMBERS = re.compile(r"(?:[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\n)*")
+
+
 def _parse_column(cells: list[str], lines: np.ndarray, key: str, src: str, settings: ImportSettings,
                   where: str) -> np.ndarray:
+    # fast path: every cell a plain number (one regex pass over the column, one conversion)
+    text = "\n".join(cells) + "\n"
+    if settings.decimal == ",":
+        if "." not in text:
+            text = text.replace(",", ".")
+        else:
+            text = ""  # both marks somewhere: the cell-by-cell path finds and names the cell
+    if text and _NUMBERS.fullmatch(text):
+        return np.array(text.split("\n")[:-1], dtype=np.float64)
     out = np.empty(len(cells))
     valve = key in VALVE_COLUMNS
     for i, cell in enumerate(cells):
@@ -497,11 +509,15 @@ def import_log(raw, settings: ImportSettings | None = None, *, plant=None) -> Im
     # -- data rows
     rows, row_lines = [], []
     width = len(header)
-    for k in range(k_head + 1, len(lines)):
+    body = [k for k in range(k_head + 1, len(lines)) if lines[k].strip() and not lines[k].lstrip().startswith("#")]
+    if any('"' in lines[k] for k in body):  # quoted fields: the CSV rules
+        split = [[f.strip() for f in r] for r in csv.reader((lines[k] for k in body), delimiter=settings.delimiter)]
+    else:  # the common case, much faster: no quotes, so a plain split is the CSV reading
+        split = [[f.strip() for f in lines[k].split(settings.delimiter)] for k in body]
+    for k, fields in zip(body, split):
         s = lines[k].strip()
-        if not s or s.startswith("#"):
-            continue
-        fields = _trim(_fields(lines[k], settings.delimiter))
+        if fields and not fields[-1]:
+            fields = _trim(fields)
         if len(fields) != width and not (len(fields) < width and all(not h for h in header[len(fields):])):
             hint = ""
             if settings.decimal == "." and settings.delimiter == "," and len(fields) > width and \
