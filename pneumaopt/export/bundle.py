@@ -446,7 +446,9 @@ int main(void) {{
 
 def bench_text(nm: Names) -> str:
     return f"""\
-/* bench_{nm.c}.c — times {nm.P}_step over the golden run (repeated) and prints one JSON object. */
+/* bench_{nm.c}.c — times {nm.P}_step over the golden run (repeated) and prints one JSON object:
+ * step_us_* from the monotonic clock (what a real-time loop sees), cpu_us_* from the thread's CPU
+ * clock (robust on a shared machine: time spent preempted is not counted). */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -459,11 +461,15 @@ def bench_text(nm: Names) -> str:
 #endif
 #define REPEATS 5
 
-static double times_us[REPEATS * G_N];
+static double wall_us[REPEATS * G_N], cpu_us[REPEATS * G_N];
 
 static int cmp(const void *a, const void *b) {{
     double x = *(const double *)a, y = *(const double *)b;
     return (x > y) - (x < y);
+}}
+
+static double us(const struct timespec *a, const struct timespec *b) {{
+    return (double)(b->tv_sec - a->tv_sec) * 1e6 + (double)(b->tv_nsec - a->tv_nsec) * 1e-3;
 }}
 
 int main(void) {{
@@ -472,20 +478,24 @@ int main(void) {{
     pn_measurement m;
     long k = 0, n, i99;
     int r, i, sink = 0;
-    struct timespec t0, t1;
+    struct timespec t0, t1, c0, c1;
     for (r = 0; r < REPEATS; ++r) {{
         for (i = 0; i < G_N; ++i) {{
             m.t = G_MEAS[i][0]; m.y = G_MEAS[i][1]; m.pa = G_MEAS[i][2];
             m.pb = G_MEAS[i][3]; m.ps = G_MEAS[i][4]; m.y_ref = G_MEAS[i][5];
             if (i == 0) {nm.P}_init(&s, &m);
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c0);
             clock_gettime(CLOCK_MONOTONIC, &t0);
             sink += {nm.P}_step(&s, &m, G_POFF[i] < 0 ? NULL : G_PREV + G_POFF[i], &out);
             clock_gettime(CLOCK_MONOTONIC, &t1);
-            times_us[k++] = (double)(t1.tv_sec - t0.tv_sec) * 1e6 + (double)(t1.tv_nsec - t0.tv_nsec) * 1e-3;
+            clock_gettime(CLOCK_THREAD_CPUTIME_ID, &c1);
+            wall_us[k] = us(&t0, &t1);
+            cpu_us[k++] = us(&c0, &c1);
         }}
     }}
     n = k;
-    qsort(times_us, (size_t)n, sizeof times_us[0], cmp);
+    qsort(wall_us, (size_t)n, sizeof wall_us[0], cmp);
+    qsort(cpu_us, (size_t)n, sizeof cpu_us[0], cmp);
     i99 = (long)(0.99 * (double)(n - 1) + 0.5);
 #if defined(__clang__)
     const char *cc = "clang " __clang_version__;
@@ -495,10 +505,11 @@ int main(void) {{
     const char *cc = "unknown";
 #endif
     printf("{{\\"controller\\": \\"{nm.c}\\", \\"precision\\": \\"%s\\", \\"steps\\": %ld, \\"repeats\\": %d, "
-           "\\"step_us_median\\": %.4f, \\"step_us_p99\\": %.4f, \\"step_us_max\\": %.4f, \\"state_bytes\\": %lu, "
+           "\\"step_us_median\\": %.4f, \\"step_us_p99\\": %.4f, \\"step_us_max\\": %.4f, "
+           "\\"cpu_us_median\\": %.4f, \\"cpu_us_p99\\": %.4f, \\"cpu_us_max\\": %.4f, \\"state_bytes\\": %lu, "
            "\\"compiler\\": \\"%s\\", \\"flags\\": \\"%s\\", \\"status_sum\\": %d}}\\n",
-           PN_{nm.N}_PRECISION, (long)G_N, REPEATS, times_us[n / 2], times_us[i99], times_us[n - 1],
-           (unsigned long)sizeof s, cc, PN_CFLAGS, sink);
+           PN_{nm.N}_PRECISION, (long)G_N, REPEATS, wall_us[n / 2], wall_us[i99], wall_us[n - 1],
+           cpu_us[n / 2], cpu_us[i99], cpu_us[n - 1], (unsigned long)sizeof s, cc, PN_CFLAGS, sink);
     return 0;
 }}
 """
@@ -717,7 +728,10 @@ class ExportResult:
         return {"folder": str(self.folder), "controller": self.manifest["controller"]["name"],
                 "precision": self.manifest["precision"], "files": [str(f) for f in self.files],
                 "golden": self.manifest["golden"], "test": {k: v for k, v in self.test.items() if k != "output"},
-                "float_vs_double": self.manifest.get("float_vs_double"), "seconds": self.seconds}
+                "float_vs_double": self.manifest.get("float_vs_double"), "seconds": self.seconds,
+                "state_bytes": self.manifest.get("state_bytes"),
+                "targets": {k: {kk: vv for kk, vv in v.items() if kk != "stack"} if isinstance(v, dict) else v
+                            for k, v in (self.manifest.get("targets") or {}).items()}}
 
 
 def _prov_lines(manifest: dict) -> list[str]:
