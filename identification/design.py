@@ -61,13 +61,26 @@ HOLD_MS = (100, 200, 300)
 #: its value (an undetermined key's error can exceed its value many times, where the linearised
 #: effect means nothing)
 MAX_REL_SHIFT = 0.5
+def _travel_sign(params, key: str) -> float:
+    """The sign of a shift of ``key`` that makes the piston travel further: more flow, less friction
+    (a Stribeck velocity lowers the friction at speed when its branch's static friction exceeds
+    its Coulomb friction, raises it otherwise)."""
+    if key in ("vs_pos", "vs_neg"):
+        b = key[3:]
+        return -float(np.sign(getattr(params, "fs_" + b) - getattr(params, "fc_" + b)))
+    return TRAVEL_SIGN.get(key, 0.0)
+
+
 #: the sign of a key's shift that makes the piston travel further (more flow, less friction)
 TRAVEL_SIGN = {"c_fill": 1.0, "c_dis": 1.0, "c_choked": 1.0, "cs_rho": 1.0, "fs_pos": -1.0, "fs_neg": -1.0,
-               "fc_pos": -1.0, "fc_neg": -1.0, "cv_pos": -1.0, "cv_neg": -1.0, "vs_pos": -1.0, "vs_neg": -1.0,
+               "fc_pos": -1.0, "fc_neg": -1.0, "cv_pos": -1.0, "cv_neg": -1.0,
                "damping": -1.0, "mass": -1.0}
 #: designs redone with a wider internal margin when the final exact-simulator check finds a corner
 #: closer than MARGIN_M
 RETRIES = 2
+#: extra internal margin [m] of the first attempt (the final corners are stricter than the block checks)
+FIRST_EXTRA_M = 0.01
+_DEBUG = bool(__import__("os").environ.get("PNEUMAOPT_DESIGN_DEBUG"))
 #: candidate blocks checked on the exact simulator per step (best gains first)
 MAX_CHECKS = 8
 #: samples per kernel call (the fit's shooting interval)
@@ -144,12 +157,19 @@ class _Predictor:
         self.cols_d = np.array([keys_all.index(k) for k in design_keys])
         self.p = params.to_vector()
         self.theta = np.array([getattr(params, k) for k in keys_all])
+        # the unit of each key's relative scale: its value, but not below a tenth of the preset's
+        # (a fit can leave a key at ~0, where "relative" would mean nothing)
+        from pneumaopt.params import load_plant
+        preset = load_plant(params.MODEL)
+        self.unit = np.array([max(abs(float(getattr(params, k))), 0.1 * abs(float(getattr(preset, k))), 1e-12)
+                              for k in keys_all])
         self.wc = 2 * np.pi * cutoff_hz
         self.filt = cutoff_hz > 0
         self.to = (params.tau_open,) * 2
         self.tc = (params.tau_close,) * 2
         key = StepKey(self.model, self.Ts, options.substeps, 1, float(options.v_eps), surface_order(params))
-        self.kern = _Kernels(key, CHUNK, 1).sets[0][1]
+        #: one compiled sensitivity kernel per worker thread (their buffers are not shared)
+        self.kerns = [fs for _, fs in _Kernels(key, CHUNK, max(1, options.threads)).sets]
         self.fs_pos, self.fs_neg = self._band()
 
     def _band(self):
@@ -178,7 +198,7 @@ class _Predictor:
             return -1
         return prev
 
-    def run(self, z, T, modes_tail, n_tail, d_prev, directions=None, keep=False):
+    def run(self, z, T, modes_tail, n_tail, d_prev, directions=None, keep=False, worker=0):
         """Integrate the samples after ``n_tail`` of ``modes_tail`` from state ``z`` (at the first of
         them) with its sensitivity ``T`` (6 × (6 + m)) w.r.t. [z0, θ_all].  Returns per sample the
         state (n, 6) and the output Jacobian (n, 3, 6 + m) [scaled: y/σ_y, p/σ_p; θ relative; z0 by
@@ -194,7 +214,7 @@ class _Predictor:
         dk = []
         sa, sb = (4, 5) if self.filt else (2, 3)
         wy, wp = 1.0 / self.opt.sigma_y, 1.0 / self.opt.sigma_p
-        colscale = np.concatenate([Z_SCALE, self.theta])
+        colscale = np.concatenate([Z_SCALE, self.unit])
         d = d_prev
         for c in range(0, n, CHUNK):
             k = min(CHUNK, n - c)
@@ -209,7 +229,7 @@ class _Predictor:
                 motion[1, :k] = directions[c:c + k]
                 motion[1, k:] = directions[c + k - 1]
             dk.append(d)
-            Zc, Sc = self.kern(z, self.p, Dq, motion, self.wc)
+            Zc, Sc = self.kerns[worker](z, self.p, Dq, motion, self.wc)
             Sc = Sc.reshape(6, 6 + len(self.sens), CHUNK, order="F")
             Sz = np.transpose(Sc[:, :6, :k], (2, 0, 1))  # (k, 6, 6)
             Sp = np.transpose(Sc[:, 6 + self.cols_all, :k], (2, 0, 1))  # (k, 6, m)
@@ -284,13 +304,17 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     se_all = np.array([unc[k] for k in keys_all])
     nd = len(keys)
     vals = np.array([getattr(params, k) for k in keys])
+    units = pred.unit[pred.cols_d]
     # the earlier logs' information, relative units (an infinite error: none; a tiny floor keeps
     # log det finite before the new experiment adds any)
-    I0 = np.diag(np.maximum((vals / np.array([unc[k] for k in keys])) ** 2, 1e-8))
+    I0 = np.diag(np.maximum((units / np.array([unc[k] for k in keys])) ** 2, 1e-8))
     sel = np.concatenate([np.arange(6), 6 + pred.cols_d])
     Ts = pred.Ts
     n_total = int(round(duration / Ts))
-    margin = MARGIN_M
+    from concurrent.futures import ThreadPoolExecutor
+    pool = ThreadPoolExecutor(max_workers=len(pred.kerns))
+    margin = MARGIN_M + FIRST_EXTRA_M
+    extra_corners: list = []  # corners a finished attempt came too close with: the next checks them too
     for attempt in range(RETRIES + 1):
         z = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
         T = np.zeros((6, 6 + len(keys_all)))
@@ -302,14 +326,14 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
         cur = _logdet(I0)
         blocks = []
         lo_m, hi_m = np.inf, np.inf
-        se_cap = np.minimum(se_all, MAX_REL_SHIFT * np.abs(pred.theta))  # see MAX_REL_SHIFT
+        se_cap = np.minimum(se_all, MAX_REL_SHIFT * pred.unit)  # see MAX_REL_SHIFT
         # the exact simulator follows every accepted block at the nominal parameters and at the two
         # corners of the ±SE box that make the piston travel further and less far (TRAVEL_SIGN); each
         # block ends with the valves closed longer than any delay, so each run goes on from its own state
-        sgn = np.array([TRAVEL_SIGN.get(k, 0.0) for k in keys_all])
+        sgn = np.array([_travel_sign(params, k) for k in keys_all])
         corner_params = [params] + [params.replace(**{k: float(max(getattr(params, k) + c * sg * d, 0.0))
                                                       for k, sg, d in zip(keys_all, sgn, se_cap) if sg})
-                                    for c in (1.0, -1.0)]
+                                    for c in (1.0, -1.0)] + extra_corners
         sims = [Simulator(cp, Ts=pred.Ts) for cp in corner_params]
         corner_x = [np.array([y0, 0.0, params.p_atm, params.p_atm]) for _ in sims]
         hold_max = max(HOLD_MS)
@@ -317,27 +341,34 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
             tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
             left = n_total - modes.size
             ranked = []
-            for m in (1, 2):
-                for a in PULSE_MS:
-                    # one run per pulse, with the longest hold; the shorter holds are its prefixes
+            pairs = [(m, a) for m in (1, 2) for a in PULSE_MS if a <= left or a == PULSE_MS[0]]
+
+            def simulate(part, worker):
+                # one run per pulse, with the longest hold; the shorter holds are its prefixes
+                out = []
+                for m, a in part:
                     blk = np.r_[np.full(a, m), np.full(hold_max, 3)].astype(np.int64)[:left]
-                    X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
-                    spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
-                    low = np.minimum.accumulate(X[:, 0] - spread)
-                    high = np.minimum.accumulate(L - (X[:, 0] + spread))
-                    Jd = J[:, :, sel]
-                    cum = np.cumsum(np.einsum("nri,nrj->nij", Jd, Jd), axis=0)
-                    for b in HOLD_MS:
-                        n = min(a + b, blk.size)
-                        if n < min(a, blk.size) or low[n - 1] < margin or high[n - 1] < margin \
-                                or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
-                            continue
-                        M1 = M + cum[n - 1]
-                        gain = (_logdet(I0 + _schur(M1, nd) / inflation) - cur) / (n * Ts)
-                        ranked.append((gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
-                                       float(low[n - 1]), float(high[n - 1])))
-                    if blk.size < a:
-                        break
+                    out.append((m, a, blk, pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True,
+                                                     worker=worker)))
+                return out
+
+            parts = [pairs[w::len(pred.kerns)] for w in range(len(pred.kerns))]
+            runs_ = [r for part in pool.map(simulate, parts, range(len(parts))) for r in part]
+            for m, a, blk, (X, J, zs, Ts_, ds) in runs_:
+                spread = (np.abs(J[:, 0, 6:]) / (pred.unit / options.sigma_y)) @ se_cap
+                low = np.minimum.accumulate(X[:, 0] - spread)
+                high = np.minimum.accumulate(L - (X[:, 0] + spread))
+                Jd = J[:, :, sel]
+                cum = np.cumsum(np.einsum("nri,nrj->nij", Jd, Jd), axis=0)
+                for b in HOLD_MS:
+                    n = min(a + b, blk.size)
+                    if n < min(a, blk.size) or low[n - 1] < margin or high[n - 1] < margin \
+                            or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
+                        continue
+                    M1 = M + cum[n - 1]
+                    gain = (_logdet(I0 + _schur(M1, nd) / inflation) - cur) / (n * Ts)
+                    ranked.append((gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
+                                   float(low[n - 1]), float(high[n - 1])))
             best = None
             ranked.sort(key=lambda r: -r[0])
             for cand in ranked[:MAX_CHECKS]:
@@ -355,7 +386,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                 blk = np.full(min(CHUNK, left), 3, dtype=np.int64)
                 X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
                 Jd = J[:, :, sel].reshape(-1, sel.size)
-                spread = (np.abs(J[:, 0, 6:]) / (pred.theta / options.sigma_y)) @ se_cap
+                spread = (np.abs(J[:, 0, 6:]) / (pred.unit / options.sigma_y)) @ se_cap
                 best = (0.0, blk, zs[-1], Ts_[-1], ds[-1], M + Jd.T @ Jd, (3, blk.size, 0),
                         float(np.min(X[:, 0] - spread)), float(np.min(L - X[:, 0] - spread)))
                 corner_x = [sim.run(blk, x0=x).x_end.copy() for sim, x in zip(sims, corner_x)]
@@ -367,6 +398,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
         # -- the finished sequence on the exact simulator, nominal and at the worst ±SE corners
         sim_sens = SensorModel(pressure_cutoff=cutoff)
         runs = [Simulator(cp, Ts=Ts, sensors=sim_sens).run(modes, y0=y0) for cp in corner_params]
+        tried = list(corner_params)
         y_ex = runs[0].y
         rest = rest_mask(y_ex, 1e-9)
         dirs = direction_mask(y_ex, rest, Ts)
@@ -374,23 +406,30 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
         T0 = np.zeros((6, 6 + len(keys_all)))
         T0[:, :6] = np.eye(6)
         X, J, _, _, _ = pred.run(z0, T0, np.r_[np.full(CHUNK, 3), modes], CHUNK, 1, directions=dirs)
-        dy = J[:, 0, 6:] / (pred.theta / options.sigma_y)  # dy/dθ [m per SI]
+        dy = J[:, 0, 6:] / (pred.unit / options.sigma_y)  # dy/dθ [m per SI]
         for j in (int(np.argmin(y_ex)), int(np.argmax(y_ex))):
             for s in (-1, 1):
                 shift = {k: float(getattr(params, k) + s * np.sign(dy[j, i]) * se_cap[i])
                          for i, k in enumerate(keys_all)}
                 shift = {k: max(v, 1e-12) if getattr(params, k) > 0 else v for k, v in shift.items()}
-                runs.append(Simulator(params.replace(**shift), Ts=Ts, sensors=sim_sens).run(modes, y0=y0))
+                tried.append(params.replace(**shift))
+                runs.append(Simulator(tried[-1], Ts=Ts, sensors=sim_sens).run(modes, y0=y0))
+        if _DEBUG:
+            print("design attempt", attempt, margin, [(round(float(r.x[:, 0].min()), 4), round(float(r.x[:, 0].max()), 4))
+                                                      for r in runs])
         ex_lo = min(float(np.min(r.x[:, 0])) for r in runs)
         ex_hi = min(float(L - np.max(r.x[:, 0])) for r in runs)
         short = MARGIN_M - min(ex_lo, ex_hi)
         if short <= 0 or attempt == RETRIES:
             break
-        margin += short + 5e-3  # the linearised and corner checks missed a worse corner: again, wider
+        # the block checks missed a worse corner: again, with it among the checked corners
+        extra_corners += [cp for cp, r in zip(tried, runs) if min(r.x[:, 0].min(), L - r.x[:, 0].max()) < MARGIN_M
+                          and all(cp is not c for c in corner_params)]
+        margin += 5e-3
     Jd = J[:, :, sel].reshape(-1, sel.size)
     S_new = _schur(Jd.T @ Jd + np.eye(6 + nd) * np.r_[np.full(6, 1e-6), np.zeros(nd)], nd) / inflation
     C_after = np.linalg.inv(I0 + S_new)
-    after = {k: float(np.sqrt(C_after[i, i]) * abs(vals[i])) for i, k in enumerate(keys)}
+    after = {k: float(np.sqrt(C_after[i, i]) * units[i]) for i, k in enumerate(keys)}
     before = {k: unc[k] for k in keys}
     ok = ex_lo >= MARGIN_M and ex_hi >= MARGIN_M and all(r.success for r in runs)
     status = "ok" if ok else "margin"
@@ -399,6 +438,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     if not ok:
         msg += (f"; on the exact simulator the piston comes within {min(ex_lo, ex_hi) * 1e3:.1f} mm of a stop "
                 f"(less than {MARGIN_M * 1e3:.0f} mm): shorten --duration or start nearer mid-stroke")
+    pool.shutdown()
     return DesignResult(success=ok, status=status, message=msg, keys=keys, Ts=Ts, y0=y0, modes=modes,
                         stderr_before=before, stderr_after=after,
                         criterion={"name": "D-optimal", "log_det_before": float(_logdet(I0)),

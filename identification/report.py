@@ -161,7 +161,8 @@ def friction_figure(result: IdentificationResult):
         v = np.linspace(1e-4, vmax, 160) * d
         F, s = friction_band(result, v, d)
         ax.plot(v, F, color=color, lw=1.4, label=f"fitted friction, {'+' if d > 0 else '−'}y branch")
-        ax.fill_between(v, F - 2 * s, F + 2 * s, color=color, alpha=0.25, lw=0, label="±2 standard errors")
+        ax.fill_between(v, F - 2 * s, F + 2 * s, color=color, alpha=0.25, lw=0,
+                        label=f"±2 standard errors (up to ±{2 * s.max():.3g} N)")
     ax.axhline(0.0, color="k", lw=0.5)
     ax.axvline(0.0, color="k", lw=0.5)
     ax.set_ylabel("friction force [N]")

@@ -127,6 +127,11 @@ def test_priors_make_a_map_fit_and_provenance_names_the_held_keys(tmp_path):
     cols, meta = _valve_cols()
     log = Log.from_columns(cols, meta=meta, path="valve.csv")
     free = identify("qi2019", [log], "valve")
+    # the report's figure of a clamped log has no (empty) position panel: pa, pb and their residuals
+    from identification.report import fit_figure
+    fig = fit_figure(free.experiments[0], free.replays[0], free.validation[0])
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert len(labels) == 4 and not any(lb.startswith("y") for lb in labels), labels
     sc = free.stderr_curv["c_fill"]
     mu = free.x["c_fill"] + 2 * sc
     one = identify("qi2019", [log], "valve", prior={"c_fill": (mu, sc)})
@@ -224,3 +229,11 @@ def test_design_determines_the_undetermined_keys(tmp_path, capsys):
     assert refit.success, refit.message
     for k, tol in (("fs_neg", 0.10), ("fc_neg", 0.10), ("cv_neg", 0.30), ("vs_neg", 0.30)):
         assert abs(refit.x[k] / getattr(T, k) - 1) < tol, (k, refit.x[k], getattr(T, k))
+    # the report's friction curve: the -y band from the refit's covariance, the +y branch held (no band)
+    from identification.report import friction_band, write_report
+    v = np.linspace(-0.5, -0.05, 10)
+    F, s = friction_band(refit, v, -1)
+    assert np.all(s > 0) and np.all(np.isfinite(F)) and np.all(F < 0)
+    assert np.all(friction_band(refit, -v, 1)[1] == 0.0)
+    names = {p.split("/")[-1] for p in write_report(refit, tmp_path / "rep")}
+    assert {"friction.png", "fit_early.png", "fit_designed.png", "edges_designed.png"} <= names
