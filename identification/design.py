@@ -80,7 +80,6 @@ TRAVEL_SIGN = {"c_fill": 1.0, "c_dis": 1.0, "c_choked": 1.0, "cs_rho": 1.0, "fs_
 RETRIES = 2
 #: extra internal margin [m] of the first attempt (the final corners are stricter than the block checks)
 FIRST_EXTRA_M = 0.01
-_DEBUG = bool(__import__("os").environ.get("PNEUMAOPT_DESIGN_DEBUG"))
 #: candidate blocks checked on the exact simulator per step (best gains first)
 MAX_CHECKS = 8
 #: samples per kernel call (the fit's shooting interval)
@@ -414,9 +413,6 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                 shift = {k: max(v, 1e-12) if getattr(params, k) > 0 else v for k, v in shift.items()}
                 tried.append(params.replace(**shift))
                 runs.append(Simulator(tried[-1], Ts=Ts, sensors=sim_sens).run(modes, y0=y0))
-        if _DEBUG:
-            print("design attempt", attempt, margin, [(round(float(r.x[:, 0].min()), 4), round(float(r.x[:, 0].max()), 4))
-                                                      for r in runs])
         ex_lo = min(float(np.min(r.x[:, 0])) for r in runs)
         ex_hi = min(float(L - np.max(r.x[:, 0])) for r in runs)
         short = MARGIN_M - min(ex_lo, ex_hi)

@@ -1,4 +1,4 @@
-"""``pneumaopt design``: the command-line face of :func:`identification.design.design` (DESIGN §10).
+"""``pneumaopt design``: the command-line face of :func:`identification.design.design`.
 
 Writes the proposed command file ``t, mode`` (``--out``) and prints the predicted standard errors
 of the design keys before and after the experiment, and the closest approach to the stops — or,
