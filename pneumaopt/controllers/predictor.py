@@ -87,7 +87,8 @@ class SearchProblem:
 
     n_moves, n_delta : blocks and samples per block;  d_open, d_close : valve delays [samples]
     ts : sampling period [s];  lambda1, lambda2 : weights of PITAE and PSPS;  d : weight of ė² in V [s²]
-    v_threshold : [mm²];  lyapunov : enforce (38);  prune : sorted DFS (False: enumerate all)
+    v_threshold : [mm²];  lyapunov : enforce (38);  prune : 1 (True) the search, 0 (False) enumerate all,
+    2 the plain sorted DFS (children predicted whole, no lookahead bound: the benchmark's baseline)
     x0 : [y, v̂, pa, pb];  hist : modes applied at t_{k−H}..t_{k−1} (H ≥ both delays)
     yref : y_d at t_{k+1}..t_{k+Np} [m];  v_now : V(t_k) [mm²];  yref_end, vref_end : y_d, ẏ_d at t_{k+Np}
     n_modes : the mode set, 3 or 7;  hint : a sequence evaluated first as the incumbent (or None)
@@ -104,7 +105,7 @@ class SearchProblem:
     d: float
     v_threshold: float
     lyapunov: bool
-    prune: bool
+    prune: int
     x0: np.ndarray
     hist: np.ndarray
     yref: np.ndarray
@@ -251,7 +252,7 @@ class ReferenceSearch:
             for j in range(count):
                 e = (yref[start + j] - float(X[0, j])) * 1e3
                 acc += e * e + weights[start + j] * abs(e)
-            return acc * (1.0 - 1e-12)
+            return acc
 
         def leaf(x, cost):
             feasible = True
@@ -285,9 +286,9 @@ class ReferenceSearch:
             is_leaf = m == nm - 1
             kids = {}
             for k in modes:
-                c, xk, alive = block(m, k, x, partial + psps * _switches(prev, k), bound)
+                c, xk, alive = block(m, k, x, partial + psps * _switches(prev, k), bound if pr.prune == 1 else None)
                 if alive:
-                    kids[k] = (c, c if (is_leaf or not pr.prune) else c + lookahead(m, k, xk), xk)
+                    kids[k] = (c, c if (is_leaf or pr.prune != 1) else (c + lookahead(m, k, xk)) * (1.0 - 1e-12), xk)
             # cheapest key first; ties: keep the previous mode (no switch), then the lower mode
             for k in sorted(kids, key=lambda k: (kids[k][1], k != prev, k)):
                 if st["stopped"]:

@@ -20,7 +20,8 @@
  *     not depend on any later mode (the valve delays and the integrator chain valves -> pressures
  *     -> velocity -> position), so their cost is added to the child's key before pruning;
  *   - children are explored in order of that key (ties: the previous mode, then the lower mode).
- * With prune = 0 it enumerates every sequence (the brute-force reference).  budget > 0 stops the
+ * With prune = 0 it enumerates every sequence (the brute-force reference); prune = 2 is the plain
+ * sorted DFS (children predicted whole, no lookahead bound; for comparison in the benchmark).  budget > 0 stops the
  * search after that many predicted nodes (a safety net; the answer is then flagged).
  *
  * DV_API qualifies dv_solve: exported from the shared library by default; the C export of a
@@ -40,7 +41,8 @@
 
 #define DV_MAX_MOVES 10
 #define DV_MAX_MODES 7
-/* the lookahead bound is scaled by (1 - DV_MARGIN): proofs in exact arithmetic, margin for rounding */
+/* a key with the lookahead bound is scaled by (1 - DV_MARGIN): the proof is in exact arithmetic, the
+ * margin covers the rounding of sums of up to 4096 + 10 non-negative terms (docs/dvmpc7.md) */
 #define DV_MARGIN 1e-12
 
 /* valve bits of the modes: v1 = 8, v2 = 4, v3 = 2, v4 = 1 (index 0 unused) */
@@ -168,7 +170,7 @@ static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double 
         e = (c->yref[i] - x[0]) * 1e3;
         acc += e * e + w * fabs(e);
     }
-    return acc * (1.0 - DV_MARGIN);
+    return acc;
 }
 
 static void dv_leaf(dv_ctx *c, const double *x, double cost) {
@@ -217,10 +219,10 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
     c->nodes += n;
     c->phase_nodes += n;
     has = dv_bound(c, &bound);
-    dv_block(c, m, ks, n, x, cs, xs, alive, has, bound);
+    dv_block(c, m, ks, n, x, cs, xs, alive, has && c->prune == 1, bound);
     for (a = 0; a < n; ++a) {
         if (!alive[a]) continue;
-        key[a] = cs[a] + ((leaf || !c->prune) ? 0.0 : dv_lookahead(c, m, ks[a], xs[a]));
+        key[a] = (leaf || c->prune != 1) ? cs[a] : (cs[a] + dv_lookahead(c, m, ks[a], xs[a])) * (1.0 - DV_MARGIN);
         order[live++] = a;
     }
     /* insertion sort by key; ties: keep the previous mode (no switch), then the lower mode */

@@ -1,0 +1,180 @@
+"""Benchmark of the seven-mode DVMPC2 search (not a test): exactness against enumeration and step times.
+
+1. Exactness at the paper's size (Nm 4, Ndelta 32, 2401 sequences): the search's answer against an
+   enumeration of every sequence through the predictor's horizon function (CasADi, compiled here so
+   that 2401 horizons take milliseconds; not the search's code), on ``--states`` random states and on
+   states sampled from the closed-loop multistep runs at the three masses.  Counts: equal sequence,
+   equal cost (rel. 1e-9) with another sequence of the same cost, mismatches.
+2. Step times of ``DVMPC2.step`` [µs] over the whole multistep run (4000 calls, hold steps included)
+   at the masses 2.14, 3.36 and 0.95 kg (the controller keeps the nominal model), for: three modes;
+   seven modes (the exact search); seven modes with a node budget (flagged safety net); the plain
+   sorted DFS over seven modes (children predicted whole, no bound, no incumbent).  Median, p99, max,
+   the predicted blocks per search (median, max) and the steps per status.
+
+    nice -n 10 python bench/bench_dvmpc7.py [--states 200] [--budget 200]
+
+Writes bench/results_dvmpc7.json with the machine and its load average (the machine is shared: the
+maximum is the least repeatable figure).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import itertools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from bench_controllers import machine  # noqa: E402
+from pneumaopt.controllers.dvmpc2 import DVMPC2, DVMPC2Settings  # noqa: E402
+from pneumaopt.controllers.predictor import _horizon_fn, searcher  # noqa: E402
+from pneumaopt.native import compile_functions  # noqa: E402
+from pneumaopt.params import load_plant  # noqa: E402
+from pneumaopt.scenarios import get_scenario  # noqa: E402
+from pneumaopt.simulation import Simulator  # noqa: E402
+from pneumaopt.valves import MODE_SETS, VALVE_TABLE, mode_switches  # noqa: E402
+
+QI = load_plant("qi2019")
+P = QI.to_vector()
+MASSES = (2.14, 3.36, 0.95)
+
+
+class Enumeration:
+    """Every 7^Nm sequence, evaluated as evaluate_plan does, in one compiled mapped horizon call."""
+
+    def __init__(self, n_moves=4, n_delta=32):
+        self.seqs = np.array(list(itertools.product(MODE_SETS[7], repeat=n_moves)))
+        self.n_delta, self.np_ = n_delta, n_moves * n_delta
+        (self.f,) = compile_functions([_horizon_fn("qi2019", self.np_).map(len(self.seqs))], "bench_enum7")
+        prev = self.seqs
+        self.sw_inner = np.array([sum(mode_switches(int(a), int(b)) for a, b in zip(r[:-1], r[1:])) for r in prev])
+
+    def solve(self, pr):
+        seqs, np_ = self.seqs, self.np_
+        full = np.concatenate([np.tile(np.asarray(pr.hist), (len(seqs), 1)), np.repeat(seqs, self.n_delta, axis=1)], 1)
+        idx = len(pr.hist) + np.arange(np_)
+        U = VALVE_TABLE[full[:, idx - pr.d_open]] * VALVE_TABLE[full[:, idx - pr.d_close]]
+        n = len(seqs)
+        X = np.asarray(self.f(np.tile(np.asarray(pr.x0)[:, None], (1, n)), np.concatenate(list(U.transpose(0, 2, 1)), 1),
+                              np.tile(P[:, None], (1, n)), np.full((1, n), pr.ts))[0])
+        X = X.reshape(4, len(seqs), np_)
+        e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
+        sw = self.sw_inner + np.array([mode_switches(pr.last_mode, int(s0)) for s0 in seqs[:, 0]])
+        j = np.arange(1, np_ + 1)
+        cost = (e ** 2).sum(1) + pr.lambda1 * (j * pr.ts * np.abs(e)).sum(1) + pr.lambda2 * sw / (4 * np_ * pr.ts)
+        ee, eed = (pr.yref_end - X[0, :, -1]) * 1e3, (pr.vref_end - X[1, :, -1]) * 1e3
+        v_end = ee * ee + pr.d * eed * eed
+        feasible = (v_end < pr.v_now) | (v_end < pr.v_threshold)
+        i = int(np.argmin(np.where(feasible, cost, np.inf))) if feasible.any() else int(np.argmin(cost))
+        return tuple(int(v) for v in seqs[i]), float(cost[i]), bool(feasible[i]), cost
+
+
+def exactness(problems, enum, fast):
+    counts = collections.Counter()
+    for pr in problems:
+        res = fast.solve(pr, P)
+        seq, cost, feasible, costs = enum.solve(pr)
+        same_cost = abs(res.cost - cost) <= 1e-9 * abs(cost) and res.feasible == feasible
+        if res.seq == seq and same_cost:
+            counts["equal"] += 1
+        elif same_cost and np.sum(np.abs(costs - cost) <= 1e-9 * abs(cost)) > 1:
+            counts["tie"] += 1
+        else:
+            counts["mismatch"] += 1
+        counts["fallback"] += res.fallback
+    return dict(counts)
+
+
+class Plain:
+    """The plain sorted DFS: the same C search with prune = 2 and no incumbent."""
+
+    compiled = True
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def solve(self, pr, p):
+        return self.inner.solve(dataclasses.replace(pr, prune=2, hint=None), p)
+
+
+def closed_loop(mass, settings, plain=False):
+    params = QI.replace(mass=mass)
+    sc = get_scenario("multistep")
+    ctrl = DVMPC2(QI, settings)
+    nodes, problems = [], []
+    inner = Plain(ctrl._search) if plain else ctrl._search
+
+    class Recorder:
+        compiled = True
+
+        def solve(self, pr, p):
+            r = inner.solve(pr, p)
+            nodes.append(r.nodes)
+            problems.append(pr)
+            return r
+
+    ctrl._search = Recorder()
+    res = Simulator(params).run_closed_loop(ctrl, lambda t: sc.reference(t, params), sc.duration,
+                                            y0=sc.initial_position(params))
+    us = res.compute_s * 1e6
+    m = res.metrics()
+    return {"mass_kg": mass, "calls": int(us.size), "step_us_median": float(np.median(us)),
+            "step_us_p99": float(np.percentile(us, 99)), "step_us_max": float(us.max()),
+            "nodes_median": float(np.median(nodes)), "nodes_max": int(max(nodes)),
+            "statuses": dict(collections.Counter(res.statuses)),
+            "metrics": {k: float(m[k]) for k in ("itae", "rmse", "os", "sps")}}, problems
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=200)
+    ap.add_argument("--closed-loop-states", type=int, default=100, help="closed-loop states checked per mass")
+    ap.add_argument("--budget", type=int, default=200, help="node budget of the safety-net variant")
+    args = ap.parse_args()
+    info = machine()
+    info["loadavg"] = os.getloadavg()
+    print(f"machine: {info['cpu']} ({info['cores']} cores), load {info['loadavg']}")
+    fast = searcher("qi2019")
+    from test_mode_controllers import _random_problems
+    enum = Enumeration()
+    out = {"machine": info, "exactness": {}, "timing": []}
+
+    rand = [dataclasses.replace(pr, n_modes=7, hint=None if k % 2 else tuple(int(v) for v in
+                                np.random.default_rng(k).integers(1, 8, 4)))
+            for k, pr in enumerate(_random_problems(args.states, seed=2401))]
+    t0 = time.perf_counter()
+    out["exactness"]["random"] = exactness(rand, enum, fast)
+    print(f"exactness, {args.states} random states: {out['exactness']['random']} ({time.perf_counter() - t0:.0f} s)")
+
+    variants = [("dvmpc2, 3 modes", DVMPC2Settings(), False),
+                ("dvmpc2, 7 modes (exact)", DVMPC2Settings(modes=7), False),
+                (f"dvmpc2, 7 modes, budget {args.budget}", DVMPC2Settings(modes=7, node_budget=args.budget), False),
+                ("plain sorted DFS, 7 modes", DVMPC2Settings(modes=7), True)]
+    print(f"{'variant':<30} {'mass':>5} {'median':>8} {'p99':>8} {'max':>8} {'nodes med/max':>14}  statuses")
+    for name, settings, plain in variants:
+        for mass in MASSES:
+            row, problems = closed_loop(mass, settings, plain)
+            row["variant"] = name
+            out["timing"].append(row)
+            print(f"{name:<30} {mass:>5.2f} {row['step_us_median']:>8.1f} {row['step_us_p99']:>8.1f} "
+                  f"{row['step_us_max']:>8.1f} {row['nodes_median']:>6.0f}/{row['nodes_max']:<7d} {row['statuses']}")
+            if name.endswith("(exact)"):
+                pick = np.unique(np.linspace(0, len(problems) - 1, args.closed_loop_states).round().astype(int))
+                sel = [dataclasses.replace(problems[i], budget=0) for i in pick]
+                out["exactness"][f"multistep {mass} kg"] = exactness(sel, enum, fast)
+                print(f"    exactness on {len(sel)} of its states: {out['exactness'][f'multistep {mass} kg']}")
+    path = Path(__file__).with_name("results_dvmpc7.json")
+    path.write_text(json.dumps(out, indent=2))
+    print(f"written {path}")
+
+
+if __name__ == "__main__":
+    main()
