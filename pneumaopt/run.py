@@ -124,6 +124,17 @@ def step_timing(compute_s: np.ndarray | None) -> dict[str, float]:
             "step_us_max": float(np.max(us)), "steps": int(us.size)}
 
 
+def step_time_text(us: float) -> str:
+    """A compute time given in µs, in the unit that reads best: "41.2 us", "3.86 ms", "386 ms", "1.02 s"."""
+    if us is None or not math.isfinite(us):
+        return "-"
+    if us < 1e3:
+        return f"{us:.3g} us"
+    if us < 1e6:
+        return f"{us / 1e3:.3g} ms"
+    return f"{us / 1e6:.3g} s"
+
+
 # ---- one run --------------------------------------------------------------------------------------
 @dataclasses.dataclass
 class RunResult:
@@ -139,6 +150,8 @@ class RunResult:
     result     : the :class:`~pneumaopt.simulation.SimResult`
     wall_s     : wall time of the closed loop [s]
     controller : the controller object after the run
+    duration   : the simulated length [s] when only the first seconds of the scenario ran
+                 (``--duration``); None for the whole scenario (see :attr:`length`)
     """
 
     plant: str
@@ -152,6 +165,19 @@ class RunResult:
     result: SimResult
     wall_s: float
     controller: Any = None
+    duration: float | None = None
+
+    @property
+    def length(self) -> float:
+        """The simulated length [s]: :attr:`duration`, else the scenario's."""
+        return float(self.scenario.duration if self.duration is None else self.duration)
+
+    @property
+    def span(self) -> str:
+        """The run's length in words: ``"4 s"``, or ``"first 1 s of 4 s"`` for a shortened run."""
+        if self.duration is None or self.duration == self.scenario.duration:
+            return f"{self.scenario.duration:g} s"
+        return f"first {self.duration:g} s of {self.scenario.duration:g} s"
 
     @property
     def success(self) -> bool:
@@ -199,7 +225,8 @@ class RunResult:
                 "plant": self.plant, "model": self.params.MODEL, "controller": self.config.name,
                 "controller_config": self.config.source or self.config.name,
                 "settings": json.dumps(self.config.settings.to_dict(), sort_keys=True),
-                "scenario": self.scenario.name, "duration_s": repr(self.scenario.duration),
+                "scenario": self.scenario.name, "duration_s": repr(self.length),
+                "scenario_duration_s": repr(float(self.scenario.duration)),
                 "mass_kg": repr(self.mass), "controller_model_mass_kg": repr(self.model_mass),
                 "sensors": self.sensors, "seed": str(self.seed),
                 "sampling_period_s": repr(float(pr.t[1] - pr.t[0]) if pr.t.size > 1 else 1e-3),
@@ -226,7 +253,7 @@ class RunResult:
         src = self.config.source or self.config.name
         how = "default settings" if src == self.config.name else f"settings from {src}"
         lines = [f"{self.config.name} ({how}) on plant {self.plant} ({self.params.MODEL}), scenario "
-                 f"{self.scenario.name} ({self.scenario.duration:g} s), moving mass {self.mass:g} kg (controller "
+                 f"{self.scenario.name} ({self.span}), moving mass {self.mass:g} kg (controller "
                  f"model {self.model_mass:g} kg), sensors {self.sensors}"
                  + (f" (seed {self.seed})" if self.sensors != "ideal" else "")]
         names = {"itae": "ITAE", "itae_global": "ITAE (global time)", "rmse": "RMSE", "os": "overshoot", "sse": "steady-state error", "rise": "rise time (10-90 %)",
@@ -241,8 +268,8 @@ class RunResult:
                 text += f" ({values['os_pct']:.4g} % of the step)"
             lines.append(f"  {names.get(key, key):<22} {text}")
         t = self.timing()
-        lines.append(f"  {'controller step':<22} median {fmt(t['step_us_median'], 3)} us, p99 "
-                     f"{fmt(t['step_us_p99'], 3)} us, max {fmt(t['step_us_max'], 3)} us over {t['steps']} calls")
+        lines.append(f"  {'controller step':<22} median {step_time_text(t['step_us_median'])}, p99 "
+                     f"{step_time_text(t['step_us_p99'])}, max {step_time_text(t['step_us_max'])} over {t['steps']} calls")
         lines.append(f"  {'throughput':<22} {fmt(t['throughput'], 3)} simulated s per wall s")
         lines.append(f"  {'statuses':<22} " + ", ".join(f"{k} {v}" for k, v in self.status_counts().items()))
         if hasattr(self.controller, "bundle_report"):
@@ -259,7 +286,7 @@ class RunResult:
                                "source": self.config.source or self.config.name,
                                "provenance": dict(self.config.provenance)},
                 "plant": self.plant, "model": self.params.MODEL, "scenario": self.scenario.name,
-                "duration": self.scenario.duration, "mass": self.mass, "model_mass": self.model_mass,
+                "duration": self.length, "scenario_duration": float(self.scenario.duration), "mass": self.mass, "model_mass": self.model_mass,
                 "sensors": self.sensors, "seed": self.seed, "status": self.status_counts(),
                 "success": self.success, "message": self.message,
                 **({"bundle": self.controller.bundle_report(self)} if hasattr(self.controller, "bundle_report") else {})}
@@ -334,7 +361,8 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
     def result(res):
         return RunResult(plant=_plant_name(plant), params=params, scenario=sc, config=config, sensors=sensors,
                          seed=int(seed), mass=float(simulated.mass), model_mass=model_mass, result=res,
-                         wall_s=time.perf_counter() - t0, controller=ctrl)
+                         wall_s=time.perf_counter() - t0, controller=ctrl,
+                         duration=None if duration is None else length)
     try:
         res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), length,
                                   y0=sc.initial_position(simulated), progress=progress)

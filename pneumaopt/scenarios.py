@@ -67,15 +67,16 @@ _ORIGINS = ("zero", MID)
 
 
 def _finite(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
+    """``value`` as a float; ``name`` says what it is (it may hold quotes of its own: the scenario's name)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"'{name}' must be a number, got {value!r}.")
+        raise ConfigError(f"{name} must be a number, got {value!r}.")
     value = float(value)
     if not math.isfinite(value):
-        raise ConfigError(f"'{name}' must be finite, got {value!r}.")
+        raise ConfigError(f"{name} must be finite, got {value!r}.")
     if positive and value <= 0:
-        raise ConfigError(f"'{name}' must be > 0, got {value!r}.")
+        raise ConfigError(f"{name} must be > 0, got {value!r}.")
     if nonneg and value < 0:
-        raise ConfigError(f"'{name}' must be >= 0, got {value!r}.")
+        raise ConfigError(f"{name} must be >= 0, got {value!r}.")
     return value
 
 
@@ -210,7 +211,7 @@ class Scenario:
             raise ConfigError(f"scenario '{self.name}': the last step (t = {self.signal.times[-1]:g} s) must come "
                               f"before the end of the run ({self.duration:g} s).")
         if self.mass is not None:
-            object.__setattr__(self, "mass", _finite(f"scenario '{self.name}' mass [kg]", self.mass, positive=True))
+            object.__setattr__(self, "mass", _finite(f"the moving mass of scenario '{self.name}' [kg]", self.mass, positive=True))
 
     # ---- derived data ----------------------------------------------------------------------------
     @property
@@ -247,7 +248,7 @@ class Scenario:
     def with_mass(self, kg: "float | None") -> "Scenario":
         """A copy with the moving-mass override ``kg`` [kg] (``None`` removes it)."""
         if kg is not None:
-            kg = _finite(f"scenario '{self.name}' mass [kg]", kg, positive=True)
+            kg = _finite(f"the moving mass of scenario '{self.name}' [kg]", kg, positive=True)
         return dataclasses.replace(self, mass=kg)
 
     def plant(self, params):

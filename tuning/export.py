@@ -34,6 +34,40 @@ from .job import Job
 DEPENDENCIES = ("casadi", "numpy", "scipy", "pandas", "PyNomadBBO", "nlopt", "distributed")
 
 
+#: a tuned value within this fraction of its search range (unit coordinate, log scale where the
+#: parameter is searched so) from a bound counts as on the bound: 0.1 % is finer than any mesh or
+#: step the backends take near a bound, and coarser than the rounding of the values written
+BOUND_TOL = 1e-3
+
+
+def on_bounds(job: Job, x: Mapping[str, float]) -> list[dict[str, Any]]:
+    """The free parameters of ``x`` that sit on a bound of their search range (:data:`BOUND_TOL`):
+    ``[{"name", "side" ("lower"/"upper"), "bound", "value"}]`` in the job's order.  The optimum may
+    lie beyond such a bound: widen it."""
+    out = []
+    for f in job.free:
+        v = float(x[f.name])
+        if f.high == f.low:
+            continue
+        if f.integer:
+            side = "lower" if v <= f.low else "upper" if v >= f.high else None
+        else:
+            u = f.to_unit(v)
+            side = "lower" if u <= BOUND_TOL else "upper" if u >= 1.0 - BOUND_TOL else None
+        if side is not None:
+            out.append({"name": f.name, "side": side, "bound": f.low if side == "lower" else f.high, "value": v})
+    return out
+
+
+def bound_advice(hits: Sequence[Mapping[str, Any]]) -> str:
+    """One sentence naming the parameters on a bound and what to do ("" when none)."""
+    if not hits:
+        return ""
+    names = ", ".join(f"{h['name']} at its {h['side']} bound {h['bound']:g}" for h in hits)
+    return (f"{names}: the best point may lie beyond; widen {'this bound' if len(hits) == 1 else 'these bounds'} "
+            f"in the job's [[free]] table (low/high) and tune again in a new --out folder.")
+
+
 def best_record(records: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | None:
     best = None
     for r in sorted(records, key=lambda r: r["index"]):
@@ -79,15 +113,19 @@ def _clean(value):
 def tuned_config(job: Job, best: Mapping[str, Any], *, evaluations: int, date: str | None = None) -> ControllerConfig:
     """The best point of ``job`` as a controller config with provenance."""
     settings = controller_class(job.controller).settings_cls.from_dict(job.settings(best["x"]))
+    hits = on_bounds(job, best["x"])
     prov = {
         "source": "pneumaopt tune",
-        "job": job.path, "job_sha256": job.text_hash,
+        # absolute: the tuned file is used from other folders; the hash identifies the job if it moves
+        "job": str(Path(job.path).resolve()), "job_sha256": job.text_hash,
         "plant": job.plant, "plant_model": job.plant_model, "plant_sha256": job.plant_hash(),
         "plant_parameters": dict(job.plant_params),
         "pneumaopt": __version__, "git_commit": git_commit(), "versions": versions(),
         "backend": job.backend, "seed": job.seed, "date": date or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "evaluations": int(evaluations), "best_index": int(best["index"]),
         "free": list(job.names),
+        **({"on_bound": [f"{h['name']} at its {h['side']} bound {h['bound']!r}" for h in hits],
+            "bound_advice": bound_advice(hits)} if hits else {}),
         "objective": {"metric": job.objective, "aggregate": job.aggregate, "value": best["objective"]},
         "constraints": {c.label: best["constraints"][c.label] for c in job.constraints},
         "scenarios": {sc.label: {"name": sc.name, "mass": sc.mass, "metrics": best["metrics"][sc.label]}
@@ -97,8 +135,11 @@ def tuned_config(job: Job, best: Mapping[str, Any], *, evaluations: int, date: s
 
 
 def write_tuned(path: "str | Path", config: ControllerConfig) -> Path:
+    """Write ``config`` as TOML; a tuned point on a bound is said first, in a comment, too."""
     path = Path(path)
-    atomic.write_text(path, config.to_toml())
+    advice = config.provenance.get("bound_advice", "")
+    head = f"# NOTE: tuned on a bound of the search range: {advice}\n" if advice else ""
+    atomic.write_text(path, head + config.to_toml())
     return path
 
 

@@ -39,7 +39,8 @@ from pneumaopt.errors import ConfigError
 from pneumaopt.results import jsonable
 
 from .backends import get_backend
-from .export import best_record, convergence_figure, tuned_config, write_history, write_tuned
+from .export import (best_record, bound_advice, convergence_figure, on_bounds, tuned_config, write_history,
+                     write_tuned)
 from .job import Job
 from .journal import Journal
 from .pool import make_executor
@@ -49,14 +50,41 @@ from .progress import Progress
 
 def problem_hash(job: Job) -> str:
     """SHA-256 of the job's problem (see the module documentation)."""
-    doc = {"plant_model": job.plant_model, "plant_params": {k: repr(v) for k, v in job.plant_params.items()},
+    return hashlib.sha256(json.dumps(problem_doc(job), sort_keys=True).encode()).hexdigest()
+
+
+def problem_doc(job: Job) -> dict[str, Any]:
+    """What :func:`problem_hash` hashes, as plain data (kept in ``job.json`` to name what differs)."""
+    return {"plant_model": job.plant_model, "plant_params": {k: repr(v) for k, v in job.plant_params.items()},
            "controller": job.controller, "fixed": {k: repr(v) for k, v in sorted(job.fixed.items())},
            "free": [dataclasses.asdict(f) for f in job.free],
            "scenarios": [dataclasses.asdict(s) for s in job.scenarios], "objective": job.objective,
            "aggregate": job.aggregate, "constraints": [dataclasses.asdict(c) for c in job.constraints],
            "backend": job.backend, "seed": job.seed, "block": job.block, "barrier": job.barrier,
            "penalty": job.penalty, "opportunistic": job.opportunistic}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def _short(value, width: int = 60) -> str:
+    text = json.dumps(value, sort_keys=True) if not isinstance(value, str) else repr(value)
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def problem_differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The settings that differ between two :func:`problem_doc` s, each as "key old vs new"."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key, "(none)"), new.get(key, "(none)")
+        if a == b:
+            continue
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += problem_differences(a, b, f"{prefix}{key}.")
+        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and all(
+                isinstance(x, Mapping) and isinstance(y, Mapping) for x, y in zip(a, b)):
+            for i, (x, y) in enumerate(zip(a, b)):
+                out += problem_differences(x, y, f"{prefix}{key}[{i}].")
+        else:
+            out.append(f"{prefix}{key} {_short(a)} vs {_short(b)}")
+    return out
 
 
 #: ``TuneResult.status`` of a run stopped by Ctrl-C or SIGTERM
@@ -106,6 +134,11 @@ class TuneResult:
     def constraints(self):
         return None if self.best is None else dict(self.best["constraints"])
 
+    @property
+    def on_bound(self) -> list[dict[str, Any]]:
+        """The best point's free parameters on a bound of their range (:func:`tuning.export.on_bounds`)."""
+        return [] if self.best is None else on_bounds(self.job, self.best["x"])
+
     def to_dict(self) -> dict[str, Any]:
         return {"success": self.success, "status": self.status, "message": self.message,
                 "job": self.job.path, "controller": self.job.controller, "backend": self.job.backend,
@@ -118,7 +151,8 @@ class TuneResult:
                     "constraints": self.start.get("constraints"), "feasible": self.start.get("feasible")},
                 "evaluations": self.evaluations, "evaluated": self.evaluated, "served": self.served,
                 "failed": self.failed, "wall_s": self.wall_s, "workers": self.workers, "files": self.files,
-                "repaired": self.repaired}
+                "repaired": self.repaired, "on_bound": self.on_bound,
+                "bound_advice": bound_advice(self.on_bound) or None}
 
     def format(self) -> str:
         job = self.job
@@ -147,6 +181,8 @@ class TuneResult:
             lines.append("  per scenario (best): " + "; ".join(
                 f"{lab}: " + ", ".join(f"{k} {v:.4g}" for k, v in m.items() if k in (job.objective, *[c.metric for c in job.constraints]) and v is not None)
                 for lab, m in self.best["metrics"].items()))
+        if self.on_bound:
+            lines.append(f"  on a bound: {bound_advice(self.on_bound)}")
         for key, path in self.files.items():
             lines.append(f"  {key + ' written':<22} {path}")
         return "\n".join(lines)
@@ -163,15 +199,33 @@ def _check_folder(job: Job, out: Path) -> bool:
             raise ConfigError(f"{ident}: cannot be read ({exc}); it identifies the job of this output folder. "
                               "Delete the folder to start afresh.") from None
         if doc.get("problem_sha256") != phash:
-            raise ConfigError(f"output folder '{out}' holds a different tuning job ({doc.get('job')!r}, problem hash "
-                              f"{str(doc.get('problem_sha256'))[:12]}, here {phash[:12]}): only the budget, timeout and "
-                              "workers may change on resume. Use another --out folder or delete this one.")
+            diffs = problem_differences(doc["problem"], problem_doc(job)) if isinstance(doc.get("problem"), dict) else []
+            what = (f"it differs in {'; '.join(diffs[:4])}" + (f" and {len(diffs) - 4} more" if len(diffs) > 4 else "")
+                    + " (the folder's vs this job's)") if diffs else (
+                f"problem hash {str(doc.get('problem_sha256'))[:12]}, here {phash[:12]}")
+            raise ConfigError(f"output folder '{out}' holds a different tuning job ({doc.get('job')!r}): {what}; only "
+                              "the budget, timeout and workers may change on resume. Use another --out folder or "
+                              "delete this one.")
         return True
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out '{out}' is a file; a tuning job writes into a folder (journal, history, tuned.toml). "
+                          f"Give a new or empty folder, or the folder of this job to resume it.")
     if (out / "journal.jsonl").exists():
         raise ConfigError(f"output folder '{out}' has a journal.jsonl but no job.json, so the job it belongs to is "
                           "unknown. Use another --out folder or delete this one.")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic.write_text(ident, json.dumps({"job": job.path, "job_sha256": job.text_hash, "problem_sha256": phash},
+    if out.is_dir():
+        others = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+        if others:
+            raise ConfigError(f"output folder '{out}' is not empty ({', '.join(others[:3])}"
+                              f"{', ...' if len(others) > 3 else ''}) and is not a tuning folder (no job.json): it "
+                              f"would be written into. Give a new or empty folder, or the folder of this job.")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out '{out}': cannot create the folder ({exc.strerror or exc}). Choose a folder you can "
+                          f"write to.") from None
+    atomic.write_text(ident, json.dumps({"job": str(Path(job.path).resolve()), "job_sha256": job.text_hash,
+                                         "problem_sha256": phash, "problem": problem_doc(job)},
                                         indent=1, sort_keys=True))
     return False
 
@@ -190,6 +244,10 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
     """
     out = Path(out)
     t0 = time.monotonic()
+    if seconds is not None and (isinstance(seconds, bool) or not isinstance(seconds, (int, float))
+                                or not (0 < seconds < math.inf)):
+        raise ConfigError(f"--seconds must be a positive number of seconds (the wall-time budget of this run), got "
+                          f"{seconds!r}. Give e.g. --seconds 600, or leave it out for the job's budget.")
     _check_folder(job, out)
     journal = Journal(out / "journal.jsonl")
     nworkers = int(workers if workers is not None else job.workers)

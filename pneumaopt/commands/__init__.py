@@ -9,6 +9,18 @@ from pathlib import Path
 from ..errors import DataError
 
 
+def noise_seed(args, command: str) -> int:
+    """The sensor-noise seed of ``--seed``: only the bench sensors have noise, so ``--seed`` without
+    ``--sensors bench`` is bad input (it would be silently ignored); default 0."""
+    seed = getattr(args, "seed", None)
+    if seed is None:
+        return 0
+    if getattr(args, "sensors", "ideal") != "bench":
+        raise DataError(f"pneumaopt {command}: --seed {seed} has no effect with --sensors {args.sensors} (the ideal "
+                        f"sensors add no noise). Add --sensors bench, or drop --seed.")
+    return int(seed)
+
+
 def out_path(out) -> Path:
     """The output path, its folder created if needed (a folder that cannot be made is bad input)."""
     path = Path(out)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 from ..errors import SolverError
+from . import noise_seed
 
 
 def add_arguments(c) -> None:
@@ -18,7 +19,8 @@ def add_arguments(c) -> None:
                                                "and every run's log (created if missing; default: write nothing)")
     c.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
                    help="sensor model: ideal, or the seed 001 bench")
-    c.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
+    c.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="seed of the sensor noise (with --sensors bench only; default 0)")
     c.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
 
 
@@ -26,7 +28,7 @@ def run(args) -> int:
     from ..compare import compare
     from ..results import jsonable
 
-    res = compare(args.table, out=args.out, sensors=args.sensors, seed=args.seed)
+    res = compare(args.table, out=args.out, sensors=args.sensors, seed=noise_seed(args, "compare"))
     if args.json:
         print(json.dumps(jsonable(res.to_dict()), allow_nan=False))
     else:

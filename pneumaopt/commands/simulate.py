@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from ..errors import DataError, SolverError
-from . import Progress, out_path
+from . import Progress, noise_seed, out_path
 
 
 def add_arguments(s) -> None:
@@ -15,10 +15,11 @@ def add_arguments(s) -> None:
                      "its model: the mass-mismatch test). Prints the metrics (DESIGN §6), the "
                      "per-step compute time and the controller's step statuses.")
     s.add_argument("--plant", required=True, help="preset name (qi2019, lin2021) or plant TOML file")
+    from ..controllers.base import REGISTRY
     s.add_argument("--controller", required=True, metavar="CTRL",
-                   help="controller name with default settings (smc3, dvmpc1, dvmpc2, smc-ds, pid-ds, pid-pwm, "
-                        "relay), a config TOML ([controller] name = ... and a settings table) or an export folder "
-                        "(pneumaopt export: the compiled C bundle runs in the loop)")
+                   help=f"controller name with default settings ({', '.join(REGISTRY)}; mimpc is the slow MINLP "
+                        "reference), a config TOML ([controller] name = ... and a settings table) or an export "
+                        "folder (pneumaopt export: the compiled C bundle runs in the loop)")
     s.add_argument("--scenario", default="multistep", metavar="NAME",
                    help="multistep (default), step30, randsteps, sine02 or sine1 (DESIGN §7)")
     s.add_argument("--duration", type=float, default=None, metavar="S",
@@ -28,7 +29,8 @@ def add_arguments(s) -> None:
     s.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
                    help="sensor model: ideal, or the seed 001 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
                         "low-pass)")
-    s.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the sensor noise (with --sensors bench)")
+    s.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="seed of the sensor noise (with --sensors bench only; default 0)")
     s.add_argument("--out", default=None, metavar="CSV", help="write the run's log (CSV, DESIGN §4)")
     s.add_argument("--plot", default=None, metavar="FIG", help="write a figure of the run (.png, .pdf or .svg)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
@@ -45,7 +47,8 @@ def run(args) -> int:
                         f"expected one of {', '.join(FORMATS)}. Give the figure file one of these suffixes.")
     try:
         run = run_scenario(args.plant, args.controller, args.scenario, mass=args.mass, sensors=args.sensors,
-                           seed=args.seed, duration=args.duration, progress=Progress("simulate"))
+                           seed=noise_seed(args, "simulate"), duration=args.duration,
+                           progress=Progress("simulate"))
     except KeyboardInterrupt as exc:        # Ctrl-C / SIGTERM: the samples before it, marked as such
         from ..interrupt import Interrupted
         stop = Interrupted.from_exception(exc)
@@ -59,7 +62,7 @@ def run(args) -> int:
     if args.out and log is not None:
         written["log"] = str(write_log(out_path(args.out), log))
     if args.plot and log is not None and log.n >= 2:
-        title = f"{run.config.name} on {run.plant}, {run.scenario.label}"
+        title = f"{run.config.name} on {run.plant}, {run.scenario.label} ({run.span})"
         written["plot"] = str(plot_log(log, out_path(args.plot), title=title))
     if args.json:
         doc = run.summary()
