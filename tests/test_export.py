@@ -330,3 +330,21 @@ def test_fmu_validates_and_runs_closed_loop_with_the_same_commands(bundles, plan
     py = run_scenario(plant, ctrl, PLANTS[plant], duration=0.5)
     np.testing.assert_array_equal(got.commands, py.result.commands)
     assert got.statuses == py.result.statuses
+
+
+def test_float_report_counts_and_explains_differences():
+    from pneumaopt.export.bundle import Golden, float_report
+    from pneumaopt.export.smc3 import SMC3Emitter
+    n = 6
+    g = Golden(np.zeros((n, 6)), [None] * n, np.full((n, 1), 9), np.zeros(n, dtype=np.int64),
+               [(1e-3,), (5.2e-4,), (2e-3,), (0.1,), (0.2,), (0.3,)], "multistep", 0.006, {})
+    cmd = g.cmd.copy()
+    cmd[1, 0] = 6   # float chose mode 2 where double chose 1, at a sigma next to epsilon
+    cmd[4, 0] = 0   # and mode 3 far from any threshold
+    diag = [np.array([v[0], 0, 0, 0]) for v in g.diag]
+    diag[1][0] = 5.2000004e-4
+    diag[4][0] = 1e-5
+    rep = float_report(SMC3Emitter.__new__(SMC3Emitter), g, cmd, g.status, diag)
+    assert rep["differ"] == 2 and rep["differing_steps"] == [1, 4]
+    assert "near a threshold" in rep["first"][0]["why"] and "parted" in rep["first"][1]["why"]
+    assert "2 decision(s)" in rep["summary"]

@@ -242,6 +242,7 @@ def header_text(em, nm: Names, prov_lines: list[str]) -> str:
     status = ", ".join(f"{s} = PN_{s.upper().replace('-', '_')}" for s in em.statuses)
     state = _subst(em.state_c(), nm, defines)
     R = "double" if nm.precision == "double" else "float"
+    preview_doc = (em.preview_doc or "not used (pass NULL)").replace("PN_{N}", "PN_" + nm.N)
     return f"""\
 /* {nm.P}.h — controller '{em.controller}' exported by pneumaopt as one C99 unit ({nm.precision} precision).
 {chr(10).join(' * ' + comment(l) for l in prov_lines)}
@@ -270,7 +271,7 @@ typedef struct {{
 /* Start an instance from the first measurement m0 (then call step with m0 at the same instant).
  * Returns PN_OK, or PN_ERR_ARG for a NULL pointer. */
 int {nm.P}_init({nm.P}_state *s, const pn_measurement *m0);
-/* One period: m measured at its start; y_ref_preview: {comment(em.preview_doc or 'not used (pass NULL)')}.
+/* One period: m measured at its start; y_ref_preview: {comment(preview_doc)}.
  * Fills *out with the valve commands of the period and returns its status (negative: error). */
 int {nm.P}_step({nm.P}_state *s, const pn_measurement *m, const double *y_ref_preview, pn_command *out);
 /* Replays {SELFTEST_STEPS} embedded steps of the golden run; returns the number of mismatches (0: pass). */
@@ -550,10 +551,13 @@ clean:
 
 
 def readme_text(em, nm: Names, manifest: dict) -> str:
-    statuses = "\n".join(f"| `PN_{s.upper().replace('-', '_')}` | {STATUS_CODES[s]} | {s} |" for s in em.statuses)
+    statuses = "\n".join(f"| `PN_{s.upper().replace('-', '_')}` | {STATUS_CODES[s]} | {cgen.STATUS_MEANING.get(s, s)} |"
+                          for s in em.statuses)
     period_ms = em.period * 1e3
     per = max(1, int(round(em.period / 1e-3)))
-    preview = (f"`y_ref_preview` points at `PN_{nm.N}_PREVIEW` = {em.preview} doubles: {em.preview_doc}."
+    preview = (f"`y_ref_preview` points at `PN_{nm.N}_PREVIEW` = {em.preview} doubles: "
+               f"{em.preview_doc.replace('PN_{N}', 'PN_' + nm.N)}.  The reference trajectory is known in advance "
+               f"on the bench (as in the papers' experiments): keep it in an array and pass a pointer into it."
                if em.preview else "The controller takes no preview: pass `NULL`.")
     fl = manifest.get("float_vs_double")
     float_note = ""
@@ -628,7 +632,7 @@ void on_1khz_tick(double t, double y, double pa, double pb, double ps, double y_
 {{
     pn_measurement m = {{ t, y, pa, pb, ps, y_ref }};
     if (tick == 0) pn_{nm.c}_init(&axis, &m);
-    if (tick % {per} == 0) {{
+    {'if (tick % ' + str(per) + ' == 0) ' if per > 1 else ''}{{
         int st = pn_{nm.c}_step(&axis, &m, {'preview' if em.preview else 'NULL'}, &cmd);
         if (st < 0) {{ /* PN_ERR_ARG / PN_ERR_INPUT: every valve is closed in cmd */ }}
         /* cmd.valve[i][q] (q = 0..3 for v1..v4) is the command of sub-interval i of cmd.n_sub
@@ -862,24 +866,37 @@ def _state_size(folder: Path, c_name: str) -> int:
     return int(fn())
 
 
+def classify_difference(d_double, d_float) -> str:
+    """Why one float decision differs: the decision variables of both precisions compared."""
+    if not d_double or not d_float:
+        return "the decision variable is not available on the Python side"
+    a, b = float(d_double[0]), float(d_float[0])
+    rel = abs(a - b) / max(abs(a), abs(b), 1e-300)
+    if rel <= 1e-4:
+        return (f"near a threshold: the decision variable is {a:.9g} in double and {b:.9g} in float (relative "
+                f"difference {rel:.1e}, float rounding), on opposite sides of its threshold or tie")
+    return (f"the decision variable is {a:.6g} in double and {b:.6g} in float (relative difference {rel:.2g}): "
+            f"more than rounding, so the two controllers' states had already parted (an earlier differing "
+            f"decision changes the velocity estimate, the integral or the mode history) or a branch of the "
+            f"model amplified the rounding")
+
+
 def float_report(em, golden: Golden, cmd, status, diag) -> dict:
     """How the float unit's decisions on the golden measurements differ from the double ones, and why."""
     differ = [i for i in range(golden.n) if status[i] != golden.status[i] or not np.array_equal(cmd[i], golden.cmd[i])]
     first = []
     for i in differ[:5]:
         d_py = golden.diag[i] if i < len(golden.diag) else ()
+        d_f = [float(v) for v in diag[i][:max(1, len(d_py))]]
         first.append({"step": i, "t": float(golden.meas[i, 0]), "double_status": int(golden.status[i]),
-                      "float_status": int(status[i]), "double_diag": [float(v) for v in d_py],
-                      "float_diag": [float(v) for v in diag[i][:max(1, len(d_py))]]})
+                      "float_status": int(status[i]), "double_diag": [float(v) for v in d_py], "float_diag": d_f,
+                      "why": classify_difference(d_py, d_f)})
     if not differ:
-        why = ("no decision differs: every decision variable stays far enough from its threshold for float "
-               "rounding (relative 6e-8) not to cross it on this run")
+        why = ("no decision differs: on this run every decision variable stays farther from its threshold than "
+               "float rounding moves it (positions are differenced in double, from the double measurement)")
     else:
-        why = (f"the first differing step is {differ[0]} (t = {golden.meas[differ[0], 0]:.3f} s); there the decision "
-               f"variable ({em.diag_doc()}) is {first[0]['double_diag']} in double and {first[0]['float_diag']} in "
-               f"float: a decision close to its threshold (or, for the MPCs, a near-tie between two sequences) "
-               f"flips under float rounding; each later difference also follows from the state the changed "
-               f"decision leaves (velocity, integral, mode history)")
+        why = (f"the first differing step is {differ[0]} (t = {golden.meas[differ[0], 0]:.3f} s; {em.diag_doc()}): "
+               f"{first[0]['why']}")
     summary = (f"On the golden run's measurements ({golden.n} steps, scenario {golden.scenario}) the float unit "
                f"takes {len(differ)} decision(s) different from double ({100.0 * len(differ) / max(golden.n, 1):.2f} %). "
                f"Why: {why}.")

@@ -76,6 +76,9 @@ typedef struct {
 STATUS_CODES = {"budget": 9, "ok": 0, "fallback": 1, "hold": 2, "stop-band": 3, "stop": 4, "min-pulse": 5, "below-min": 6,
                 "saturated": 7, "short-pulse": 8}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
+#: what each status means (the bundle README's table)
+STATUS_MEANING = {m.group(1).lower().replace("_", "-"): m.group(2).strip()
+                  for m in re.finditer(r"#define PN_(\w+)[ \t]+-?\d+[ \t]+/\* (.*?) \*/", COMMON_HEADER)}
 
 FLT_MIN = 1.1754943508222875e-38
 

@@ -180,13 +180,12 @@ class BundleController:
             if shadow.status != status or not np.array_equal(ref, rows):
                 differ.append({"t": m.t, "double_status": shadow.status, "float_status": status,
                                "double_diag": list(self.emitter.python_diag(shadow)), "float_diag": diag[:3].tolist()})
-        first = differ[0] if differ else None
+        from .bundle import classify_difference
+        for d in differ[:5]:
+            d["why"] = classify_difference(d["double_diag"], d["float_diag"])
         why = ("none differs" if not differ else
-               f"first at t = {first['t']:.4f} s: double '{first['double_status']}' with decision variable "
-               f"{first['double_diag']}, float '{first['float_status']}' with {first['float_diag']} "
-               f"({self.emitter.diag_doc()}): a decision near its threshold (or a near-tie of two MPC sequences) "
-               f"flips under float rounding; the steps after it may differ also because the two controllers then "
-               f"carry different histories (velocity, integral, applied modes)")
+               f"first at t = {differ[0]['t']:.4f} s, double '{differ[0]['double_status']}', float "
+               f"'{differ[0]['float_status']}' ({self.emitter.diag_doc()}): {differ[0]['why']}")
         self._float_report = {"steps": len(self._log), "differ": len(differ), "first": differ[:5], "why": why}
         return self._float_report
 

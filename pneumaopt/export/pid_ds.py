@@ -11,7 +11,7 @@ from .emitter import Const, Emitter, setting_const
 
 PID_STATE = ("    $R integral; /* integral of the error [mm*s] */\n"
              "    $R e_prev;   /* error at the previous call [mm] */\n")
-PID_INIT = "    s->integral = PN_C(0.0);\n    s->e_prev = (($R)m0->y_ref - ($R)m0->y) * K_MM;\n"
+PID_INIT = "    s->integral = PN_C(0.0);\n    s->e_prev = ($R)(m0->y_ref - m0->y) * K_MM;\n"
 PID_CODE = """\
 /* pid.PID.update: error e [m]; lim_pos / lim_neg the output magnitudes beyond which it saturates */
 static $R pid_update(S *s, $R e, $R lim_pos, $R lim_neg) {
@@ -60,7 +60,7 @@ class PIDDSEmitter(DSEmitter):
         return """\
     $R y = ($R)m->y, pa = ($R)m->pa, pb = ($R)m->pb, e, ra, rb, lp, ln, u;
     (void)preview;
-    e = ($R)m->y_ref - y;
+    e = ($R)(m->y_ref - m->y);
     if (PN_FABS(e) < K_E_BAND) {
         s->e_prev = e * K_MM;
         ds_clear(out);
@@ -113,7 +113,7 @@ class PIDPWMEmitter(Emitter):
     (void)preview;
     out->n_sub = K_M;
     memset(out->valve, 0, sizeof(out->valve[0]) * (size_t)K_M);
-    e = ($R)m->y_ref - ($R)m->y;
+    e = ($R)(m->y_ref - m->y);
     if (PN_FABS(e) < K_E_BAND) {
         s->e_prev = e * K_MM;
         return PN_STOP_BAND;

@@ -15,19 +15,20 @@ class RelayEmitter(Emitter):
                 setting_const(s, "t_lead", "K_LEAD"), MODE_PATTERNS]
 
     def state_c(self):
-        return "    $R y_prev; /* measured position at the previous call [m] */\n"
+        return "    double y_prev; /* measured position at the previous call [m] */\n"
 
     def init_c(self):
-        return "    s->y_prev = ($R)m0->y;\n"
+        return "    s->y_prev = m0->y;\n"
 
     def step_c(self):
         return """\
-    $R y = ($R)m->y, v, e;
+    $R v, e;
     int mode;
     (void)preview;
-    v = (y - s->y_prev) / K_T;
-    s->y_prev = y;
-    e = ($R)m->y_ref - (y + K_LEAD * v);
+    /* differences of positions in double (the measurement's precision), then the bundle's */
+    v = ($R)(m->y - s->y_prev) / K_T;
+    s->y_prev = m->y;
+    e = ($R)(m->y_ref - (m->y + (double)(K_LEAD * v)));
     s->diag[0] = (double)e;
     mode = e > K_BAND ? 1 : (e < -K_BAND ? 2 : 3);
     out->n_sub = 1;

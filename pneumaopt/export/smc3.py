@@ -28,16 +28,16 @@ class SMC3Emitter(Emitter):
                 plant_table(p), MODE_PATTERNS]
 
     def state_c(self):
-        return ("    $R y_prev;   /* measured position at the previous call [m] */\n"
-                "    $R ref_prev; /* reference at the previous call [m] */\n"
+        return ("    double y_prev;   /* measured position at the previous call [m] */\n"
+                "    double ref_prev; /* reference at the previous call [m] */\n"
                 "    $R vd_prev;  /* reference rate at the previous call [m/s] */\n")
 
     def init_c(self):
-        return ("    s->y_prev = ($R)m0->y;\n    s->ref_prev = ($R)m0->y_ref;\n    s->vd_prev = PN_C(0.0);\n")
+        return ("    s->y_prev = m0->y;\n    s->ref_prev = m0->y_ref;\n    s->vd_prev = PN_C(0.0);\n")
 
     def step_c(self):
         return """\
-    $R y = ($R)m->y, pa = ($R)m->pa, pb = ($R)m->pb, y_ref = ($R)m->y_ref;
+    $R y = ($R)m->y, pa = ($R)m->pa, pb = ($R)m->pb;
     $R v, x[4], f_net = PN_C(0.0), f_fric = PN_C(0.0), a, vd, ad, e, ed, edd, sigma;
     const pn_gen_real *arg[2];
     pn_gen_real *res[2];
@@ -45,18 +45,19 @@ class SMC3Emitter(Emitter):
     pn_gen_real w[1];
     int mode;
     (void)preview;
-    v = (y - s->y_prev) / K_T;
-    s->y_prev = y;
+    /* differences of positions in double (the measurement's precision), then the bundle's */
+    v = ($R)(m->y - s->y_prev) / K_T;
+    s->y_prev = m->y;
     x[0] = y; x[1] = v; x[2] = pa; x[3] = pb;
     arg[0] = x; arg[1] = K_P;
     res[0] = &f_net; res[1] = &f_fric;
     forces(arg, res, iw, w, 0);
     a = (f_net - f_fric) / K_MASS;
-    vd = (y_ref - s->ref_prev) / K_T;
+    vd = ($R)(m->y_ref - s->ref_prev) / K_T;
     ad = (vd - s->vd_prev) / K_T;
-    s->ref_prev = y_ref;
+    s->ref_prev = m->y_ref;
     s->vd_prev = vd;
-    e = y_ref - y;
+    e = ($R)(m->y_ref - m->y);
     ed = vd - v;
     edd = ad - a;
     sigma = edd / K_OMEGA_SQ + PN_C(2.0) * K_XI * ed / K_OMEGA + e;

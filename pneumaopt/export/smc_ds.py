@@ -45,25 +45,25 @@ class SMCDSEmitter(DSEmitter):
         return self.ds_code()
 
     def state_c(self):
-        return "    $R y_prev; /* measured position at the previous call [m] */\n"
+        return "    double y_prev; /* measured position at the previous call [m] */\n"
 
     def init_c(self):
-        return "    s->y_prev = ($R)m0->y;\n"
+        return "    s->y_prev = m0->y;\n"
 
     def step_c(self):
         return """\
     $R y = ($R)m->y, pa = ($R)m->pa, pb = ($R)m->pb, v, e, yd = PN_C(0.0), ydd = PN_C(0.0);
     $R ed, sl, sgn, w, b, gamma, need, u, ra, rb;
-    v = (y - s->y_prev) / K_T;
-    s->y_prev = y;
-    e = ($R)m->y_ref - y;
+    /* differences of positions in double (the measurement's precision), then the bundle's */
+    v = ($R)(m->y - s->y_prev) / K_T;
+    s->y_prev = m->y;
+    e = ($R)(m->y_ref - m->y);
     if (PN_FABS(e) < K_E_MIN) {
         ds_clear(out);
         return PN_STOP_BAND;
     }
     if (preview != NULL) {
-        $R r0 = ($R)preview[0], r1 = ($R)preview[1], r2 = ($R)preview[2];
-        $R back = r1 - r0, fwd = r2 - r1;
+        $R back = ($R)(preview[1] - preview[0]), fwd = ($R)(preview[2] - preview[1]);
         if ((back == PN_C(0.0)) == (fwd == PN_C(0.0))) {
             yd = (fwd + back) / K_2H;
             ydd = (fwd - back) / K_HH;
