@@ -62,6 +62,7 @@ def test_golden_vectors_pass_and_bundle_commands_equal_python_in_the_loop(bundle
     assert c.controller.__class__.__name__ == "BundleController"
     np.testing.assert_array_equal(c.result.commands, py.result.commands)
     assert c.result.statuses == py.result.statuses
+    assert (c.result.commands.sum(axis=1) == 1).any()  # single-valve modes were used
     assert c.metrics() == py.metrics()
 
 
@@ -348,3 +349,15 @@ def test_float_report_counts_and_explains_differences():
     assert rep["differ"] == 2 and rep["differing_steps"] == [1, 4]
     assert "near a threshold" in rep["first"][0]["why"] and "parted" in rep["first"][1]["why"]
     assert "2 decision(s)" in rep["summary"]
+
+
+def test_seven_mode_dvmpc2_bundle_equals_python_in_the_loop(tmp_path):
+    cfg = tmp_path / "d7.toml"
+    cfg.write_text('[controller]\nname = "dvmpc2"\nsettings = { modes = 7 }\n')
+    res = export_bundle(str(cfg), "qi2019", tmp_path / "b", duration=0.6, targets=False)
+    assert res.test["failed"] == 0
+    py = run_scenario("qi2019", str(cfg), "multistep", duration=0.6)
+    c = run_scenario("qi2019", str(tmp_path / "b"), "multistep", duration=0.6)
+    np.testing.assert_array_equal(c.result.commands, py.result.commands)
+    assert c.result.statuses == py.result.statuses
+    assert (c.result.commands.sum(axis=1) == 1).any()  # single-valve modes were used
