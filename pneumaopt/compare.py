@@ -62,6 +62,12 @@ __all__ = ["TABLE2_CONTROLLERS", "TABLE3_CONTROLLERS", "TABLE3_SCENARIOS", "TABL
 
 TABLE2_CONTROLLERS = ("smc3", "dvmpc1", "dvmpc2")
 TABLE3_CONTROLLERS = ("smc-ds", "pid-ds", "pid-pwm")
+#: the extended tables (``--tuned`` runs these): Table 2 adds SMC7, MBC7 and DVMPC2 over seven modes,
+#: Table 3 adds MBC7 (Lin et al. 2021's comparator)
+TABLE2_EXTENDED = ("smc3", "smc7", "mbc7", "dvmpc1", "dvmpc2", "dvmpc2-7")
+TABLE3_EXTENDED = ("smc-ds", "pid-ds", "pid-pwm", "mbc7")
+#: row labels that are a registered controller with fixed settings
+VARIANTS: Mapping[str, tuple[str, dict]] = types.MappingProxyType({"dvmpc2-7": ("dvmpc2", {"modes": 7})})
 TABLE3_SCENARIOS = ("step30", "sine02", "sine1")
 
 #: ``--table`` values -> the tables they run
@@ -69,7 +75,24 @@ TABLES: Mapping[str, tuple[str, ...]] = types.MappingProxyType(
     {"qi2019": ("table2",), "lin2021": ("table3",), "all": ("table2", "table3")})
 
 _LABEL = {"smc3": "SMC3", "dvmpc1": "DVMPC1", "dvmpc2": "DVMPC2", "smc-ds": "SMC-DS", "pid-ds": "PID-DS",
-          "pid-pwm": "PID-PWM"}
+          "pid-pwm": "PID-PWM", "smc7": "SMC7", "mbc7": "MBC7", "dvmpc2-7": "DVMPC2 (7 modes)"}
+
+
+def base_name(label: str) -> str:
+    """The registered controller behind a row label (a variant's base, else the label itself)."""
+    return VARIANTS[label][0] if label in VARIANTS else label
+
+
+def config_for(label: str, configs: "Mapping[str, ControllerConfig] | None" = None) -> ControllerConfig:
+    """The config a row label runs: ``configs[label]`` if given, else the default settings (with a
+    variant's fixed settings)."""
+    if configs and label in configs:
+        return configs[label]
+    if label in VARIANTS:
+        name, values = VARIANTS[label]
+        cfg = resolve_controller(name)
+        return ControllerConfig(name, cfg.settings.replace(**values), {}, label)
+    return resolve_controller(label)
 
 
 def _label(name: str) -> str:
@@ -160,8 +183,9 @@ class TableResult:
         else:
             body = _format_table3(self.rows)
         lines = [self.title, f"paper: {self.source}",
-                 f"sim:   this simulation, sensors {self.sensors}, each controller's default settings, controller "
-                 f"model at the nominal mass", "", body, "", "Orderings claimed by the seed (checked on the simulation):"]
+                 f"sim:   this simulation, sensors {self.sensors}, "
+                 f"{'each controller' + chr(39) + 's default settings' if set(self.rows.get('settings', ['defaults'])) <= {'defaults'} else 'the settings named in each row'}"
+                 f", controller model at the nominal mass", "", body, "", "Orderings claimed by the seed (checked on the simulation):"]
         lines += [f"  {o.text()}" for o in self.orderings] or ["  (none: their controllers were not all run)"]
         lines += ["", "Compute time per controller step and closed-loop throughput:", _format_timing(self.timing)]
         if self.files:
@@ -196,18 +220,18 @@ def _grid(header: list[list[str]], rows: list[list[str]], left: int = 2) -> str:
 
 
 def _format_table2(rows) -> str:
-    head1 = ["controller", "mass"]
-    head2 = ["", "[kg]"]
+    head1 = ["controller", "settings", "mass"]
+    head2 = ["", "", "[kg]"]
     for m in TABLE2_METRICS:
         head1 += [f"{m.upper()} [{METRIC_UNITS[m]}]", ""]
         head2 += ["paper", "sim"]
     body = []
     for _, r in rows.iterrows():
-        line = [_label(r["controller"]), f"{r['mass_kg']:g}"]
+        line = [_label(r["controller"]), str(r.get("settings", "defaults")), f"{r['mass_kg']:g}"]
         for m in TABLE2_METRICS:
             line += [fmt(r[f"{m}_paper"]), fmt(r[m])]
         body.append(line)
-    return _grid([head1, head2], body)
+    return _grid([head1, head2], body, left=3)
 
 
 def _format_table3(rows) -> str:
@@ -215,7 +239,7 @@ def _format_table3(rows) -> str:
     sines = rows[rows["scenario"] != "step30"]
     parts = []
     if len(steps):
-        head1, head2 = ["controller", "scenario"], ["", ""]
+        head1, head2 = ["controller", "scenario", "settings"], ["", "", ""]
         for m, title in (("rise", "rise [s]"), ("os_pct", "OS [%]"), ("sse", "SSE [mm]")):
             head1 += [title, ""]
             head2 += ["paper", "sim"]
@@ -223,12 +247,12 @@ def _format_table3(rows) -> str:
         head2 += ["sim", "sim"]
         body = []
         for _, r in steps.iterrows():
-            line = [_label(r["controller"]), r["scenario"]]
+            line = [_label(r["controller"]), r["scenario"], str(r.get("settings", "defaults"))]
             for m in ("rise", "os_pct", "sse"):
                 line += [fmt(r[f"{m}_paper"]), fmt(r[m])]
             line += [fmt(r["os"]), fmt(r["sps"])]
             body.append(line)
-        parts.append(_grid([head1, head2], body))
+        parts.append(_grid([head1, head2], body, left=3))
     if len(sines):
         head1 = ["controller", "scenario", "settings", "RMSE [mm]", "max|e| [mm]", "", "mean|e| [mm]", "", "SPS [1/s]"]
         head2 = ["", "", "", "sim", "paper", "sim", "paper", "sim", "sim"]
@@ -322,7 +346,8 @@ def _figure(panels: list[tuple[str, list[RunResult]]], path: Path, title: str) -
                 ax.plot(res.t, res.y_ref * 1e3, color="k", lw=1.0, ls="--", drawstyle="steps-post",
                         label="reference")
                 ref_drawn = True
-            ax.plot(res.t[:n], res.y[:n] * 1e3, color=f"C{k}", lw=1.2, label=_label(run.config.name)
+            ax.plot(res.t[:n], res.y[:n] * 1e3, color=f"C{k}", lw=1.2,
+                    label=getattr(run, "label", None) or _label(run.config.name)
                     + ("" if run.success else " (diverged)"))
         ax.set_ylabel("position [mm]")
         ax.set_title(name, fontsize="medium")
@@ -336,28 +361,37 @@ def _figure(panels: list[tuple[str, list[RunResult]]], path: Path, title: str) -
 
 def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers: Sequence[str] = TABLE2_CONTROLLERS,
                plant="qi2019", scenario: str = "multistep", sensors: str = "ideal", seed: int = 0,
-               out=None, native: bool | None = None) -> TableResult:
+               out=None, native: bool | None = None, configs: "Mapping[str, ControllerConfig] | None" = None,
+               settings_label: str = "defaults") -> TableResult:
     """Seed 001 Table 2 in simulation: each controller at each mass on ``multistep``.
 
     The controllers are built from the nominal plant (``plant`` as loaded, 2.14 kg for the preset);
     the simulator runs the plant at each of ``masses`` [kg] — the mass-mismatch experiment.  With
     ``out`` (a directory) writes ``table2_qi2019.csv``, ``table2_qi2019.png`` (the nominal case) and
     each run's log under ``logs/table2_qi2019/``.
+
+    ``controllers`` are row labels: registered names or :data:`VARIANTS` (``"dvmpc2-7"``); ``configs``
+    (label -> config) replaces a label's default settings, and ``settings_label`` names them in the
+    ``settings`` column ("defaults", "tuned").
     """
     import pandas as pd
 
-    require_controllers(controllers)
+    require_controllers([base_name(c) for c in controllers])
     masses = [float(m) for m in masses]
     folder = _prepare_out(out)
     params = load_plant(plant)
     runs: list[RunResult] = []
+    labels: list[str] = []
+    cfgs = {label: config_for(label, configs) for label in controllers}
     for mass in masses:
-        for name in controllers:
-            runs.append(run_scenario(plant, name, scenario, mass=mass, sensors=sensors, seed=seed, native=native))
+        for label in controllers:
+            runs.append(run_scenario(plant, cfgs[label], scenario, mass=mass, sensors=sensors, seed=seed,
+                                     native=native))
+            labels.append(label)
     records = []
-    for run in runs:
-        paper = TABLE2_PAPER.get((run.config.name, round(run.mass, 2)), {}) if scenario == "multistep" else {}
-        rec = {"controller": run.config.name, "scenario": run.scenario.name, "mass_kg": run.mass,
+    for label, run in zip(labels, runs):
+        paper = TABLE2_PAPER.get((label, round(run.mass, 2)), {}) if scenario == "multistep" else {}
+        rec = {"controller": label, "scenario": run.scenario.name, "settings": settings_label, "mass_kg": run.mass,
                "model_mass_kg": run.model_mass}
         cols = _run_columns(run)
         for m in TABLE2_METRICS:
@@ -369,7 +403,7 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
     orderings = []
     src = "seed 001 §5.2 and Table 2"
     for mass in masses:
-        by = {r.config.name: r for r in runs if r.mass == mass}
+        by = {label: r for label, r in zip(labels, runs) if r.mass == mass}
         case = f"{mass:g} kg"
         m = {n: by[n].metrics() for n in by}
         if "dvmpc2" in m and "smc3" in m:
@@ -379,15 +413,24 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
         if "dvmpc2" in m and "dvmpc1" in m:
             orderings.append(_ordering("DVMPC2 has a lower SPS than DVMPC1", src, "sps", "dvmpc2", "dvmpc1", case,
                                        m["dvmpc2"]["sps"], m["dvmpc1"]["sps"]))
+        # seven modes (Qi et al. 2019 §1 citing Hodgson et al. 2012, and their conclusion's expectation)
+        for better, worse, claim_src in (("smc7", "smc3", "Qi et al. 2019 §1 (Hodgson et al. 2012)"),
+                                         ("dvmpc2-7", "dvmpc2", "Qi et al. 2019 §6 (expected of seven modes)")):
+            if better in m and worse in m:
+                for metric, what in (("os", "overshoots less"), ("sps", "switches less")):
+                    orderings.append(_ordering(f"{_label(better)} {what} than {_label(worse)}", claim_src, metric,
+                                               better, worse, case, m[better][metric], m[worse][metric]))
     name = "table2_qi2019"
     files: dict[str, Path] = {}
     if folder is not None:
-        keys = [f"{r.config.name}_{r.mass:g}kg" for r in runs]
+        keys = [f"{label}_{r.mass:g}kg" for label, r in zip(labels, runs)]
         rows["log"] = _write_logs(runs, keys, folder / "logs" / name, files)
         csv = folder / f"{name}.csv"
         atomic.write_text(csv, rows.to_csv(index=False))
         files["csv"] = csv
         nominal = [r for r in runs if math.isclose(r.mass, params.mass)] or [r for r in runs if r.mass == masses[0]]
+        for r, label in zip(runs, labels):
+            r.label = _label(label)
         files["figure"] = _figure([(f"{scenario}, {nominal[0].mass:g} kg (nominal)", nominal)],
                                   folder / f"{name}.png", f"Seed 001 Table 2 in simulation ({params.MODEL})")
     title = f"Seed 001 Table 2 in simulation: {params.MODEL}, scenario {scenario}, masses " \
@@ -397,7 +440,8 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
 
 def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Sequence[str] = TABLE3_SCENARIOS,
                paper_settings: bool = True, plant="lin2021", sensors: str = "ideal", seed: int = 0, out=None,
-               native: bool | None = None) -> TableResult:
+               native: bool | None = None, configs: "Mapping[str, ControllerConfig] | None" = None,
+               settings_label: str = "defaults") -> TableResult:
     """Seed 000 Table 3 in simulation: each controller on ``step30`` (rise time, overshoot %, SSE)
     and on the sines (RMSE, max and mean |e|), on the nominal plant (1.2 kg for the preset).
 
@@ -407,7 +451,7 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
     """
     import pandas as pd
 
-    require_controllers(controllers)
+    require_controllers([base_name(c) for c in controllers])
     for s in scenarios:
         get_scenario(s)
     folder = _prepare_out(out)
@@ -415,8 +459,8 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
     cases: list[tuple[str, str, str, ControllerConfig]] = []   # (key, scenario, settings label, config)
     for scn in scenarios:
         for name in controllers:
-            cfg = resolve_controller(name)
-            cases.append((f"{name}_{scn}", scn, "defaults", cfg))
+            cfg = config_for(name, configs)
+            cases.append((f"{name}_{scn}", scn, settings_label, cfg))
             if paper_settings and name == "smc-ds" and scn in SINE_PAPER_SETTINGS:
                 label, values = SINE_PAPER_SETTINGS[scn]
                 cases.append((f"{name}-paper_{scn}", scn, label,
@@ -442,12 +486,16 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
     rows = pd.DataFrame.from_records(records)
     orderings = []
     src = "seed 000 Table 3 and §5.1"
-    step = {cfg.name: run for (_, scn, label, cfg), run in zip(cases, runs) if scn == "step30" and label == "defaults"}
-    for better, worse in (("smc-ds", "pid-pwm"), ("pid-ds", "pid-pwm"), ("smc-ds", "pid-ds")):
+    step = {cfg.name: run for (_, scn, label, cfg), run in zip(cases, runs)
+            if scn == "step30" and label == settings_label}
+    for better, worse in (("smc-ds", "pid-pwm"), ("pid-ds", "pid-pwm"), ("smc-ds", "pid-ds"), ("smc-ds", "mbc7")):
         if better in step and worse in step:
             orderings.append(_ordering(f"{_label(better)} overshoots less than {_label(worse)}", src, "os_pct",
                                        better, worse, "step30", step[better].metrics()["os_pct"],
                                        step[worse].metrics()["os_pct"]))
+    if "smc-ds" in step and "mbc7" in step:  # Lin et al. 2021 §5.1: DS needs more switching than MBC7
+        orderings.append(_ordering("MBC7 switches less than SMC-DS", "Lin et al. 2021 §5.1", "sps", "mbc7", "smc-ds",
+                                   "step30", step["mbc7"].metrics()["sps"], step["smc-ds"].metrics()["sps"]))
     name = "table3_lin2021"
     files: dict[str, Path] = {}
     if folder is not None:
@@ -457,7 +505,7 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
         files["csv"] = csv
         panels = []
         for scn in scenarios:
-            mine = [run for (_, s, label, _), run in zip(cases, runs) if s == scn and label == "defaults"]
+            mine = [run for (_, s, label, _), run in zip(cases, runs) if s == scn and label == settings_label]
             panels.append((f"{scn}, {params.mass:g} kg (nominal), default settings", mine))
         files["figure"] = _figure(panels, folder / f"{name}.png", f"Seed 000 Table 3 in simulation ({params.MODEL})")
     title = f"Seed 000 Table 3 in simulation: {params.MODEL}, scenarios {', '.join(scenarios)}, mass {params.mass:g} kg"

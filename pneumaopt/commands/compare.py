@@ -22,13 +22,27 @@ def add_arguments(c) -> None:
     c.add_argument("--seed", type=int, default=None, metavar="N",
                    help="seed of the sensor noise (with --sensors bench only; default 0)")
     c.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
+    c.add_argument("--tuned", action="store_true",
+                   help="first tune every controller of the table(s) with the same job and budget (Table 2 also "
+                        "with SMC7, MBC7 and seven-mode DVMPC2, Table 3 with MBC7), then report tuned, default and "
+                        "paper figures side by side; needs --out")
+    c.add_argument("--budget", type=int, default=60, metavar="N", help="evaluations per controller with --tuned "
+                                                                       "(default 60)")
+    c.add_argument("--backend", default="nomad", metavar="B", help="tuning backend with --tuned (default nomad)")
+    c.add_argument("--workers", type=int, default=1, metavar="N", help="tuning worker processes with --tuned")
 
 
 def run(args) -> int:
     from ..compare import compare
     from ..results import jsonable
 
-    res = compare(args.table, out=args.out, sensors=args.sensors, seed=noise_seed(args, "compare"))
+    seed = noise_seed(args, "compare")
+    if args.tuned:
+        from tuning.compare import compare_tuned
+        res = compare_tuned(args.table, out=args.out, budget=args.budget, backend=args.backend, workers=args.workers,
+                            sensors=args.sensors, seed=seed, progress=not args.json)
+    else:
+        res = compare(args.table, out=args.out, sensors=args.sensors, seed=seed)
     if args.json:
         print(json.dumps(jsonable(res.to_dict()), allow_nan=False))
     else:

@@ -1,0 +1,51 @@
+"""``pneumaopt compare --tuned`` end to end on a small budget, and its bad requests."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pneumaopt.cli import main as run
+from pneumaopt.controllers.base import load_controller
+from tuning.compare import JOBS, SPACES, job_text
+from tuning.job import parse_job
+
+
+def test_every_tuned_controller_has_a_valid_job():
+    for table, spec in JOBS.items():
+        for label in spec["controllers"]:
+            job = parse_job(job_text(table, label, budget=5, backend="random"), where=label)
+            assert job.names == tuple(f[0] for f in SPACES[label]) and job.evaluations == 5
+            assert job.constraints[0].metric == spec["constraint"][0]
+    # the seven-mode DVMPC2 row tunes DVMPC2 with modes = 7 fixed
+    assert parse_job(job_text("table2", "dvmpc2-7", budget=5, backend="random"), where="x").fixed["modes"] == 7
+
+
+def test_compare_tuned_end_to_end_on_a_small_budget(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert run(["compare", "--table", "lin2021", "--tuned", "--budget", "6", "--backend", "random",
+                "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    rows = doc["tables"]["table3_lin2021"]["rows"]
+    assert {r["controller"] for r in rows} == set(JOBS["table3"]["controllers"])
+    settings = [r["settings"] for r in rows]
+    assert settings.count("defaults") == 4 and "tuned" in settings
+    for r in rows:
+        if r["settings"] == "tuned":  # its tuned config was written, and it is not the default
+            cfg = load_controller(out / "tuned" / "table3" / f"{r['controller']}.toml")
+            assert cfg.settings != load_controller(r["controller"]).settings
+            assert (out / "tuning" / "table3" / r["controller"] / "journal.jsonl").exists()
+    assert (out / "table3_lin2021_tuned.csv").exists()
+    claims = [o["claim"] for o in doc["tables"]["table3_lin2021"]["orderings"]]
+    assert "SMC-DS overshoots less than MBC7" in claims and "MBC7 switches less than SMC-DS" in claims
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--budget", "0"], "--budget"),
+    ([], "--out"),
+])
+def test_compare_tuned_bad_requests_exit_2_with_one_line(tmp_path, capsys, argv, needle):
+    extra = ["--out", str(tmp_path / "o")] if needle != "--out" else []
+    assert run(["compare", "--table", "lin2021", "--tuned", *argv, *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
