@@ -19,7 +19,8 @@ weights, threshold and d; DVMPC1 tunes its horizon.  SMC7's three thresholds are
 ranges so that every point is nested.  A controller whose search finds no feasible point keeps its
 default settings, labelled so.
 
-Files under ``--out``: ``tuning/<table>/<label>/`` (each job's journal, history, summary), the tuned
+Files under ``--out``: ``tuning/<table>/<label>.job.toml`` (each job) and ``tuning/<table>/<label>/``
+(its journal, history, summary), the tuned
 configs ``tuned/<table>/<label>.toml``, and the combined tables ``<table>_tuned.csv`` (rows with
 ``settings`` = "tuned" and "defaults").
 """
@@ -103,16 +104,17 @@ def tune_table(table: str, out: Path, *, budget: int = 60, backend: str = "nomad
     for label in JOBS[table]["controllers"]:
         text = job_text(table, label, budget=budget, backend=backend, seed=seed)
         folder = out / "tuning" / table / label
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "job.toml").write_text(text, encoding="utf-8")
-        job = parse_job(text, where=str(folder / "job.toml"))
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        job_file = folder.parent / f"{label}.job.toml"   # beside the tuning folder, which tune owns
+        from pneumaopt import atomic
+        atomic.write_text(job_file, text)
+        job = parse_job(text, where=str(job_file))
         res = tune(job, folder, workers=workers, progress=progress, plot=False)
         if res.success:
             cfg = parse_controller_toml(Path(res.files["tuned"]).read_text(encoding="utf-8"), res.files["tuned"])
             cfg = ControllerConfig(cfg.name, cfg.settings, cfg.provenance, f"{label} (tuned)")
             dest = out / "tuned" / table / f"{label}.toml"
             dest.parent.mkdir(parents=True, exist_ok=True)
-            from pneumaopt import atomic
             atomic.write_text(dest, cfg.to_toml())
             entries[label] = TunedEntry(label, cfg, True, res)
         else:
