@@ -45,8 +45,12 @@ CONTRACT_XFAIL = {
 OFFLINE = {"mimpc"}
 
 
+#: settings variants that run the contract too, as (controller, settings): DVMPC over the seven modes
+VARIANTS = {"dvmpc1-7modes": ("dvmpc1", {"modes": 7}), "dvmpc2-7modes": ("dvmpc2", {"modes": 7})}
+
+
 def _cases():
-    for name in sorted(set(REGISTRY) - OFFLINE):
+    for name in sorted(set(REGISTRY) - OFFLINE) + sorted(VARIANTS):
         for plant in ("qi2019", "lin2021"):
             reason = CONTRACT_XFAIL.get((name, plant))
             marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
@@ -57,8 +61,9 @@ def _cases():
 def test_quarter_stroke_step_ends_within_2_mm(name, plant):
     params = load_plant(plant)
     L = params.stroke
-    cls = controller_class(name)
-    ctrl = cls(params, cls.settings_cls.from_dict(CONTRACT_SETTINGS.get((name, plant), {})))
+    base, extra = VARIANTS.get(name, (name, {}))
+    cls = controller_class(base)
+    ctrl = cls(params, cls.settings_cls.from_dict({**CONTRACT_SETTINGS.get((base, plant), {}), **extra}))
     res = Simulator(params).run_closed_loop(ctrl, lambda t: np.full_like(t, 0.75 * L), 3.0, y0=0.5 * L)
     assert res.success
     err_mm = np.abs(res.y_ref - res.y)[-100:] * 1e3  # over the last 100 ms, not just the last sample
