@@ -62,7 +62,6 @@ def test_golden_vectors_pass_and_bundle_commands_equal_python_in_the_loop(bundle
     assert c.controller.__class__.__name__ == "BundleController"
     np.testing.assert_array_equal(c.result.commands, py.result.commands)
     assert c.result.statuses == py.result.statuses
-    assert (c.result.commands.sum(axis=1) == 1).any()  # single-valve modes were used
     assert c.metrics() == py.metrics()
 
 

@@ -46,9 +46,10 @@ from .emitter import Const, Table
 DEFAULT_SCENARIO = {"qi2019": "multistep", "lin2021": "step30"}
 #: steps replayed by selftest() on the target
 SELFTEST_STEPS = 16
-#: flags of every compilation the exporter runs (the bundle's Makefile uses the same by default)
-WARN = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic")
-CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-ffp-contract=off")
+#: flags of every compilation the exporter runs (the bundle's Makefile uses the same by default):
+#: no FMA contraction and no fast-math (the decisions stay those of pneumaopt), -fno-math-errno (sqrt
+#: inlined: 15 % off DVMPC2's step, the values are the same — only errno is not set)
+CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-ffp-contract=off", "-fno-math-errno")
 PRECISIONS = ("double", "float")
 
 
@@ -760,10 +761,15 @@ def _info(manifest: dict) -> str:
 
 
 def _git_commit() -> str:
+    """The commit of the checkout the package runs from ("" if none), "-dirty" with uncommitted changes."""
     root = Path(__file__).resolve().parent.parent.parent
     try:
         p = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        return p.stdout.strip() if p.returncode == 0 else ""
+        if p.returncode != 0:
+            return ""
+        d = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+                           text=True, timeout=10)
+        return p.stdout.strip() + ("-dirty" if d.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return ""
 

@@ -74,8 +74,8 @@ def worst_stack(frames, edges, root: str, recursion: dict[str, int]) -> tuple[in
 def _compile(cc: str, flags, folder: Path, name: str, tmp: Path) -> dict:
     src = folder / f"pn_{name}.c"
     obj = tmp / f"pn_{name}.o"
-    proc = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-ffp-contract=off",
-                           *flags, "-fstack-usage", "-fcallgraph-info=su", "-I", str(folder), "-c", str(src),
+    from .bundle import CFLAGS
+    proc = subprocess.run([cc, *CFLAGS, "-Werror", *flags, "-fstack-usage", "-fcallgraph-info=su", "-I", str(folder), "-c", str(src),
                            "-o", str(obj)], capture_output=True, text=True, cwd=tmp)
     if proc.returncode != 0:
         return {"error": proc.stderr.strip()[:600]}
