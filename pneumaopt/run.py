@@ -346,6 +346,9 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
         raise ConfigError(f"seed must be an integer, got {seed!r}.")
     sens = sensor_model(sensors, int(seed))
     sc.check(params)
+    if isinstance(controller, (str, Path)) and Path(controller).is_dir() and not _is_bundle(controller):
+        raise ConfigError(f"controller folder '{controller}' holds no bundle.json, so it is not an export folder. "
+                          f"Give a controller name, a config TOML, or a folder written by 'pneumaopt export'.")
     if isinstance(controller, (str, Path)) and _is_bundle(controller):
         from .export.loop import BundleController   # an export folder: the compiled C in the loop
         ctrl = BundleController(controller, params)

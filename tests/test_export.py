@@ -360,3 +360,12 @@ def test_seven_mode_dvmpc2_bundle_equals_python_in_the_loop(tmp_path):
     np.testing.assert_array_equal(c.result.commands, py.result.commands)
     assert c.result.statuses == py.result.statuses
     assert (c.result.commands.sum(axis=1) == 1).any()  # single-valve modes were used
+
+
+def test_simulate_with_a_folder_that_is_no_bundle_or_for_another_plant_exits_2(bundles, tmp_path, capsys):
+    assert main(["simulate", "--plant", "qi2019", "--controller", str(tmp_path)]) == 2
+    assert "bundle.json" in capsys.readouterr().err
+    folder = bundles["qi2019", "smc3"].folder
+    assert main(["simulate", "--plant", "lin2021", "--scenario", "step30", "--controller", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "qi2019" in err
