@@ -122,9 +122,8 @@ class DesignResult:
         return {"success": self.success, "status": self.status, "message": self.message, "plant": self.plant,
                 "keys": list(self.keys), "Ts": self.Ts, "y0": self.y0, "duration_s": self.modes.size * self.Ts,
                 "stderr_before": self.stderr_before, "stderr_after": self.stderr_after,
-                "rel_stderr_before": {k: self.stderr_before[k] / abs(self.criterion["values"][k])
-                                      for k in self.keys},
-                "rel_stderr_after": {k: self.stderr_after[k] / abs(self.criterion["values"][k]) for k in self.keys},
+                "rel_stderr_before": {k: _rel(self.stderr_before[k], self.criterion["values"][k]) for k in self.keys},
+                "rel_stderr_after": {k: _rel(self.stderr_after[k], self.criterion["values"][k]) for k in self.keys},
                 "criterion": self.criterion, "margins": self.margins, "blocks": len(self.blocks),
                 "wall_s": self.wall_s}
 
@@ -133,13 +132,17 @@ class DesignResult:
         for k in self.keys:
             v = self.criterion["values"][k]
             b, a = self.stderr_before[k], self.stderr_after[k]
-            lines.append(f"{k:<10} {v:>11.5g} {b:>11.3g} {b / abs(v):>8.2%} {a:>11.3g} {a / abs(v):>8.2%}")
+            lines.append(f"{k:<10} {v:>11.5g} {b:>11.3g} {_rel(b, v):>8.2%} {a:>11.3g} {_rel(a, v):>8.2%}")
         m = self.margins
         lines.append(f"closest approach to the stops: predicted ±SE {m['predicted_lower_m'] * 1e3:.1f} / "
                      f"{m['predicted_upper_m'] * 1e3:.1f} mm, exact simulator (nominal and ±SE corners) "
                      f"{m['exact_lower_m'] * 1e3:.1f} / {m['exact_upper_m'] * 1e3:.1f} mm (at least "
                      f"{MARGIN_M * 1e3:.0f} mm kept)")
         return "\n".join(lines)
+
+
+def _rel(se: float, value: float) -> float:
+    return se / abs(value) if value else float("inf")
 
 
 class _Predictor:
@@ -285,9 +288,9 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
         raise DataError(f"design: --y0 {y0!r} m must lie at least {MARGIN_M * 1e3:.0f} mm from both stops "
                         f"(within [{MARGIN_M}, {L - MARGIN_M:.4g}] m for a stroke of {L} m).")
     for k in keys:
-        if not unc[k] > 0 or getattr(params, k) == 0:
-            raise DataError(f"design: '{k}' has value {getattr(params, k)!r} and standard error {unc[k]!r} in "
-                            f"'{plant}'; the design needs a non-zero value and a positive error (inf: unknown).")
+        if not unc[k] > 0:
+            raise DataError(f"design: '{k}' has the standard error {unc[k]!r} in '{plant}'; the design needs a "
+                            f"positive error (inf: unknown) in [uncertainty].")
     prov = pf.provenance or {}
     fo = prov.get("fit_options", {}) if isinstance(prov.get("fit_options", {}), dict) else {}
     options = options or FitOptions(**{k: fo[k] for k in ("sigma_y", "sigma_p", "substeps", "v_eps")
