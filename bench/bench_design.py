@@ -68,6 +68,7 @@ def main(argv=None) -> int:
     first = identify(str(tmp / "plant.toml"), [e1], "friction")
     fit1_s = time.perf_counter() - t0
     (tmp / "fitted.toml").write_text(first.to_toml())
+    design(str(tmp / "fitted.toml"), "friction", 0.3)  # the compiled kernels loaded (not timed)
     walls, res = [], None
     for _ in range(args.repeat):
         t0 = time.perf_counter()
@@ -79,7 +80,8 @@ def main(argv=None) -> int:
     refit_s = time.perf_counter() - t0
     out = {
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "cpus": os.cpu_count(), "python": platform.python_version()},
+                    "cpus": os.cpu_count(), "python": platform.python_version(),
+                    "load_average_at_end": os.getloadavg()},
         "design": {"keys": list(res.keys), "duration_s": args.duration, "wall_s": walls,
                    "wall_s_median": float(np.median(walls)), "blocks": len(res.blocks), "success": res.success,
                    "margins": res.margins, "stderr_before": res.stderr_before, "stderr_after": res.stderr_after},
