@@ -41,7 +41,7 @@ from . import __version__
 from .controllers.base import REGISTRY, ControllerConfig, controller_class, load_controller
 from .errors import ConfigError, DataError, suggest
 from .metrics import METRIC_KEYS, METRIC_UNITS
-from .params import PlantParameters, load_plant
+from .params import PlantParameters, load_plant, plant_sha256
 from .results import fmt
 from .scenarios import Scenario, get_scenario
 from .sensors import IDEAL, SensorModel
@@ -152,6 +152,8 @@ class RunResult:
     controller : the controller object after the run
     duration   : the simulated length [s] when only the first seconds of the scenario ran
                  (``--duration``); None for the whole scenario (see :attr:`length`)
+    warnings   : sentences about the run that do not stop it (a config tuned on another plant:
+                 :func:`plant_mismatch`)
     """
 
     plant: str
@@ -166,6 +168,7 @@ class RunResult:
     wall_s: float
     controller: Any = None
     duration: float | None = None
+    warnings: list = dataclasses.field(default_factory=list)
 
     @property
     def length(self) -> float:
@@ -274,6 +277,7 @@ class RunResult:
         lines.append(f"  {'statuses':<22} " + ", ".join(f"{k} {v}" for k, v in self.status_counts().items()))
         if hasattr(self.controller, "bundle_report"):
             lines += self.controller.format_report(self)
+        lines += [f"  warning: {w}" for w in self.warnings]
         if not self.success:
             lines.append(f"  FAILED: {self.message}")
         return "\n".join(lines)
@@ -288,8 +292,40 @@ class RunResult:
                 "plant": self.plant, "model": self.params.MODEL, "scenario": self.scenario.name,
                 "duration": self.length, "scenario_duration": float(self.scenario.duration), "mass": self.mass, "model_mass": self.model_mass,
                 "sensors": self.sensors, "seed": self.seed, "status": self.status_counts(),
-                "success": self.success, "message": self.message,
+                "success": self.success, "message": self.message, "warnings": list(self.warnings),
                 **({"bundle": self.controller.bundle_report(self)} if hasattr(self.controller, "bundle_report") else {})}
+
+
+def plant_mismatch(config: ControllerConfig, params: PlantParameters, plant: str) -> str:
+    """A warning when ``config`` was tuned on another plant than ``params`` ("" otherwise).
+
+    A tuned config records the plant it was tuned on (provenance ``plant``, ``plant_model``,
+    ``plant_sha256``, ``plant_parameters``: see :mod:`tuning.export`); its metrics and constraint
+    values hold for that plant only.  Running it on another plant is a legitimate experiment (the
+    robustness of a tuned config on a fitted or perturbed plant, as the mass-mismatch runs are),
+    so this is a warning, never a refusal — but never silent: it names the parameters that differ.
+    """
+    prov = config.provenance or {}
+    recorded = prov.get("plant_sha256")
+    if not isinstance(recorded, str) or not recorded:
+        return ""
+    here = plant_sha256(params.MODEL, params.to_dict())
+    if recorded == here:
+        return ""
+    old_model = str(prov.get("plant_model", "?"))
+    if old_model != params.MODEL:
+        diff = f"the model differs ({old_model} vs {params.MODEL})"
+    else:
+        old = prov.get("plant_parameters") or {}
+        keys = [k for k, v in params.to_dict().items() if k in old and old[k] != v]
+        diff = ("its parameters differ: " + ", ".join(f"{k} {old[k]!r} vs {params.to_dict()[k]!r}" for k in keys[:4])
+                + (f" and {len(keys) - 4} more" if len(keys) > 4 else "")) if keys else "its parameters differ"
+    limits = prov.get("constraints") or {}
+    met = [f"{k} with {v:.4g}" for k, v in limits.items() if isinstance(v, (int, float))]
+    held = (f"; it met {', '.join(met)} on that plant, which need not hold here" if met
+            else "; its recorded metrics hold for that plant only")
+    return (f"controller config {config.source or config.name} was tuned on plant {prov.get('plant', '?')!r} "
+            f"(sha256 {recorded[:12]}), not on {plant!r} (sha256 {here[:12]}): {diff}{held}")
 
 
 def _is_bundle(spec) -> bool:
@@ -365,7 +401,9 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
         return RunResult(plant=_plant_name(plant), params=params, scenario=sc, config=config, sensors=sensors,
                          seed=int(seed), mass=float(simulated.mass), model_mass=model_mass, result=res,
                          wall_s=time.perf_counter() - t0, controller=ctrl,
-                         duration=None if duration is None else length)
+                         duration=None if duration is None else length, warnings=list(warnings))
+    mismatch = plant_mismatch(config, params, _plant_name(plant))
+    warnings = [mismatch] if mismatch else []
     try:
         res = sim.run_closed_loop(ctrl, lambda t: sc.reference(t, simulated), length,
                                   y0=sc.initial_position(simulated), progress=progress)

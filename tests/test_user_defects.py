@@ -195,3 +195,32 @@ def test_every_registered_controller_is_named_in_help_and_readme():
     for name in REGISTRY:
         assert re.search(rf"\b{re.escape(name)}\b", helptext), name
         assert f"`{name}`" in readme, name
+
+
+# ---- a config tuned on another plant -------------------------------------------------------------
+def test_a_config_from_another_plant_is_warned_about_on_stderr_and_in_json(tmp_path, capsys):
+    from tuning import load_job, tune
+    tune(load_job(_job(tmp_path, evaluations=2)), tmp_path / "out", evaluator=bowl, progress=False, plot=False)
+    tuned = str(tmp_path / "out" / "tuned.toml")
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text('model = "qi2019"\n[parameters]\nmass = 3.36\n')
+    run = ["simulate", "--controller", tuned, "--scenario", "step30", "--duration", "0.05"]
+    assert main(run + ["--plant", "qi2019", "--json"]) == 0          # the plant it was tuned on: silent
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["warnings"] == []
+    assert main(run + ["--plant", str(heavy), "--json"]) == 0
+    captured = capsys.readouterr()
+    line = _err_of(captured.err)
+    assert line.startswith(f"warning: controller config {tuned} was tuned on plant 'qi2019' (sha256 ")
+    assert "its parameters differ: mass 2.14 vs 3.36" in line and "max(sps) <= 15 with" in line
+    assert json.loads(captured.out)["warnings"] == [line[len("warning: "):]]
+    assert main(run + ["--plant", "lin2021"]) == 0
+    captured = capsys.readouterr()
+    assert "the model differs (qi2019 vs lin2021)" in _err_of(captured.err)
+    assert "  warning: controller config" in captured.out             # the text summary says it too
+
+
+def _err_of(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, lines
+    return lines[0]

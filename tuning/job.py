@@ -200,8 +200,8 @@ class Job:
 
     def plant_hash(self) -> str:
         """SHA-256 of the plant's model name and parameters (repr of each value, key order)."""
-        text = self.plant_model + ";" + ";".join(f"{k}={self.plant_params[k]!r}" for k in self.plant_params)
-        return hashlib.sha256(text.encode()).hexdigest()
+        from pneumaopt.params import plant_sha256
+        return plant_sha256(self.plant_model, self.plant_params)
 
     def settings(self, x: Mapping[str, float]) -> dict[str, float]:
         """The full settings dict for the free values ``x`` (validated by the settings class)."""

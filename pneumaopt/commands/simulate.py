@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from ..errors import DataError, SolverError
@@ -57,6 +58,8 @@ def run(args) -> int:
             path = write_log(out_path(args.out), part.log())
             stop.saved = f"the {part.n_valid} samples before it are in {path} (marked '# status: {part.message}')"
         raise stop from None
+    for w in run.warnings:                  # on stderr whatever the format (the JSON has them too)
+        print(f"warning: {w}", file=sys.stderr)
     log = run.log() if (args.out or args.plot) else None
     written = {}
     if args.out and log is not None:

@@ -9,7 +9,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..errors import ConfigError, suggest
-from .base import PlantFile, PlantParameters, check_magnitudes, parse_plant_toml
+from .base import PlantFile, PlantParameters, check_magnitudes, parse_plant_toml, plant_sha256
 from .lin2021 import Lin2021Parameters
 from .qi2019 import Qi2019Parameters
 
@@ -59,5 +59,5 @@ def load_plant(spec: "str | Path | PlantParameters") -> PlantParameters:
     return read_plant(spec).parameters
 
 
-__all__ = ["MODELS", "PRESETS", "PlantFile", "PlantParameters", "Qi2019Parameters", "Lin2021Parameters",
+__all__ = ["MODELS", "PRESETS", "PlantFile", "PlantParameters", "plant_sha256", "Qi2019Parameters", "Lin2021Parameters",
            "load_plant", "read_plant", "preset_path"]

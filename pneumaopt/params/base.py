@@ -52,6 +52,15 @@ class PlantParameters(FieldSet):
         return tomli_w.dumps(doc)
 
 
+def plant_sha256(model: str, values) -> str:
+    """The plant's identity: SHA-256 of its model name and its parameters (``repr`` of each value,
+    in the parameter set's key order).  Recorded in a tuned config's provenance (``plant_sha256``)
+    and compared with the plant a config is run on."""
+    import hashlib
+    text = str(model) + ";" + ";".join(f"{k}={values[k]!r}" for k in values)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 @dataclasses.dataclass(frozen=True)
 class PlantFile:
     """A plant file as read: the parameters plus the optional fitted tables.
