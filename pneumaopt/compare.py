@@ -226,12 +226,19 @@ def _format_table2(rows) -> str:
         head1 += [f"{m.upper()} [{METRIC_UNITS[m]}]", ""]
         head2 += ["paper", "sim"]
     body = []
+    head1.append("status")
+    head2.append("")
     for _, r in rows.iterrows():
         line = [_label(r["controller"]), str(r.get("settings", "defaults")), f"{r['mass_kg']:g}"]
         for m in TABLE2_METRICS:
             line += [fmt(r[f"{m}_paper"]), fmt(r[m])]
-        body.append(line)
+        body.append(line + [_status(r)])
     return _grid([head1, head2], body, left=3)
+
+
+def _status(row) -> str:
+    """A row's status words (pneumaopt.flags), or the run's status word ("ok", "diverged")."""
+    return str(row.get("flags") or row.get("run_status") or "ok").replace("; ", ", ")
 
 
 def _format_table3(rows) -> str:
@@ -243,24 +250,25 @@ def _format_table3(rows) -> str:
         for m, title in (("rise", "rise [s]"), ("os_pct", "OS [%]"), ("sse", "SSE [mm]")):
             head1 += [title, ""]
             head2 += ["paper", "sim"]
-        head1 += ["OS [mm]", "SPS [1/s]"]
-        head2 += ["sim", "sim"]
+        head1 += ["OS [mm]", "SPS [1/s]", "status"]
+        head2 += ["sim", "sim", ""]
         body = []
         for _, r in steps.iterrows():
             line = [_label(r["controller"]), r["scenario"], str(r.get("settings", "defaults"))]
             for m in ("rise", "os_pct", "sse"):
                 line += [fmt(r[f"{m}_paper"]), fmt(r[m])]
-            line += [fmt(r["os"]), fmt(r["sps"])]
+            line += [fmt(r["os"]), fmt(r["sps"]), _status(r)]
             body.append(line)
         parts.append(_grid([head1, head2], body, left=3))
     if len(sines):
-        head1 = ["controller", "scenario", "settings", "RMSE [mm]", "max|e| [mm]", "", "mean|e| [mm]", "", "SPS [1/s]"]
-        head2 = ["", "", "", "sim", "paper", "sim", "paper", "sim", "sim"]
+        head1 = ["controller", "scenario", "settings", "RMSE [mm]", "max|e| [mm]", "", "mean|e| [mm]", "", "SPS [1/s]",
+                 "status"]
+        head2 = ["", "", "", "sim", "paper", "sim", "paper", "sim", "sim", ""]
         body = []
         for _, r in sines.iterrows():
             body.append([_label(r["controller"]), r["scenario"], r["settings"], fmt(r["rmse"]),
                          fmt(r["max_abs_e_paper"]), fmt(r["max_abs_e"]), fmt(r["mean_abs_e_paper"]),
-                         fmt(r["mean_abs_e"]), fmt(r["sps"])])
+                         fmt(r["mean_abs_e"]), fmt(r["sps"]), _status(r)])
         text = _grid([head1, head2], body, left=3)
         notes = sorted({r["paper_note"] for _, r in sines.iterrows() if r["paper_note"]})
         parts.append(text + "".join(f"\n  paper values: {n}" for n in notes))
@@ -300,7 +308,8 @@ def _run_columns(run: RunResult) -> dict[str, Any]:
             "step_us_median": t["step_us_median"], "step_us_p99": t["step_us_p99"], "step_us_max": t["step_us_max"],
             "steps": t["steps"], "throughput": t["throughput"], "wall_s": t["wall_s"],
             "statuses": ";".join(f"{k}={v}" for k, v in run.status_counts().items()),
-            "success": run.success, "message": run.message}
+            "success": run.success, "run_status": run.run_status,
+            "flags": "; ".join(f.word for f in run.flags), "message": run.message}
 
 
 def _prepare_out(out) -> Path | None:
@@ -348,7 +357,7 @@ def _figure(panels: list[tuple[str, list[RunResult]]], path: Path, title: str) -
                 ref_drawn = True
             ax.plot(res.t[:n], res.y[:n] * 1e3, color=f"C{k}", lw=1.2,
                     label=getattr(run, "label", None) or _label(run.config.name)
-                    + ("" if run.success else " (diverged)"))
+                    + ("" if run.success else f" ({run.run_status})"))
         ax.set_ylabel("position [mm]")
         ax.set_title(name, fontsize="medium")
         ax.grid(True, lw=0.4, alpha=0.5)

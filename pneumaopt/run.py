@@ -28,6 +28,7 @@ first non-finite state, the metrics are NaN and :attr:`RunResult.success` is Fal
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import time
@@ -40,6 +41,7 @@ import numpy as np
 from . import __version__
 from .controllers.base import REGISTRY, ControllerConfig, controller_class, load_controller
 from .errors import ConfigError, DataError, suggest
+from .flags import run_flags
 from .metrics import METRIC_KEYS, METRIC_UNITS
 from .params import PlantParameters, load_plant, plant_sha256
 from .results import fmt
@@ -183,12 +185,37 @@ class RunResult:
         return f"first {self.duration:g} s of {self.scenario.duration:g} s"
 
     @property
+    def diverged(self) -> bool:
+        """The simulation stopped early (a non-finite state; or an interrupted run's samples)."""
+        return not bool(self.result.success)
+
+    @functools.cached_property
+    def flags(self) -> list:
+        """The run's status words (:mod:`pneumaopt.flags`: "no motion", "end-stop contact", "not
+        settled"), each a :class:`~pneumaopt.flags.RunFlag`; empty for a good or a diverged run."""
+        if self.diverged or self.result.y_ref is None:
+            return []
+        res = self.result
+        return run_flags(res.t, res.x[:, 0], res.x[:, 1], res.y_ref, float(self.params.stroke),
+                         settling=self.duration is None or self.duration >= self.scenario.duration)
+
+    @property
     def success(self) -> bool:
-        return bool(self.result.success)
+        """Neither diverged nor flagged: a flagged run is a failed run (its metrics are still computed)."""
+        return not self.diverged and not self.flags
+
+    @property
+    def run_status(self) -> str:
+        """One word: "ok", "diverged", "interrupted", or the first of :attr:`flags`."""
+        if self.diverged:
+            return "interrupted" if self.result.status == "interrupted" else "diverged"
+        return self.flags[0].word if self.flags else "ok"
 
     @property
     def message(self) -> str:
-        return self.result.message
+        if self.diverged:
+            return self.result.message
+        return "; ".join(f.text() for f in self.flags) or self.result.message
 
     @property
     def n_valid(self) -> int:
@@ -196,14 +223,15 @@ class RunResult:
         return self.result.n_valid
 
     def metrics(self) -> dict[str, float]:
-        """The metrics of DESIGN §6 (:meth:`SimResult.metrics`); all NaN for a diverged run."""
-        if not self.success:
+        """The metrics of DESIGN §6 (:meth:`SimResult.metrics`); all NaN for a diverged run (a
+        flagged run has its metrics: they are what happened)."""
+        if self.diverged:
             return {k: math.nan for k in METRIC_KEYS}
         return self.result.metrics()
 
     def errors(self) -> dict[str, float]:
         """``max_abs_e`` and ``mean_abs_e`` [mm] over the whole run (NaN for a diverged run)."""
-        if not self.success:
+        if self.diverged:
             return {k: math.nan for k in ERROR_KEYS}
         e = np.abs(self.result.y_ref - self.result.y) * 1e3
         return {"max_abs_e": float(e.max()), "mean_abs_e": float(e.mean())}
@@ -233,7 +261,7 @@ class RunResult:
                 "mass_kg": repr(self.mass), "controller_model_mass_kg": repr(self.model_mass),
                 "sensors": self.sensors, "seed": str(self.seed),
                 "sampling_period_s": repr(float(pr.t[1] - pr.t[0]) if pr.t.size > 1 else 1e-3),
-                "status": "ok" if self.success else pr.message}
+                "status": "ok" if self.success else self.message}
         return meta
 
     def log(self):
@@ -278,7 +306,9 @@ class RunResult:
         if hasattr(self.controller, "bundle_report"):
             lines += self.controller.format_report(self)
         lines += [f"  warning: {w}" for w in self.warnings]
-        if not self.success:
+        for f in self.flags:
+            lines.append(f"  FLAGGED: {f.text()}")
+        if self.diverged:
             lines.append(f"  FAILED: {self.message}")
         return "\n".join(lines)
 
@@ -293,6 +323,7 @@ class RunResult:
                 "duration": self.length, "scenario_duration": float(self.scenario.duration), "mass": self.mass, "model_mass": self.model_mass,
                 "sensors": self.sensors, "seed": self.seed, "status": self.status_counts(),
                 "success": self.success, "message": self.message, "warnings": list(self.warnings),
+                "run_status": self.run_status, "flags": [f.to_dict() for f in self.flags],
                 **({"bundle": self.controller.bundle_report(self)} if hasattr(self.controller, "bundle_report") else {})}
 
 

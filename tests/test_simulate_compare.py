@@ -87,10 +87,11 @@ def test_jsonable_turns_non_finite_numbers_into_null():
 
 
 def test_seeded_bench_runs_repeat_exactly(capsys):
-    argv = ("--plant", "lin2021", "--controller", "smc3", "--scenario", "step30", "--sensors", "bench", "--seed", "7")
+    # sine1: SMC3 (tuned for qi2019) chatters on lin2021's step30 and is flagged "not settled" there
+    argv = ("--plant", "lin2021", "--controller", "smc3", "--scenario", "sine1", "--sensors", "bench", "--seed", "7")
     first, second = _main_json(capsys, *argv), _main_json(capsys, *argv)
     assert first["metrics"] == second["metrics"]   # seeded: exact equality
-    lib = _library_run(LIN, LIN, sensors=SensorModel.bench(7))
+    lib = _library_run(LIN, LIN, "sine1", sensors=SensorModel.bench(7))
     _same_metrics(first["metrics"], lib.metrics())
 
 
@@ -99,8 +100,8 @@ def test_config_toml_settings_change_the_run(capsys, tmp_path):
     cfg = tmp_path / "soft.toml"
     cfg.write_text('[controller]\nname = "smc3"\nsettings = { omega = 40.0, xi = 1.0 }\n\n'
                    '[provenance]\njob = "hand-written"\n', encoding="utf-8")
-    base = _main_json(capsys, "--plant", "lin2021", "--controller", "smc3", "--scenario", "step30")
-    tuned = _main_json(capsys, "--plant", "lin2021", "--controller", str(cfg), "--scenario", "step30")
+    base = _main_json(capsys, "--plant", "lin2021", "--controller", "smc3", "--scenario", "sine1")
+    tuned = _main_json(capsys, "--plant", "lin2021", "--controller", str(cfg), "--scenario", "sine1")
     assert tuned["controller"]["settings"]["omega"] == 40.0 and tuned["controller"]["settings"]["xi"] == 1.0
     assert tuned["controller"]["provenance"] == {"job": "hand-written"}
     assert tuned["metrics"]["itae"] != base["metrics"]["itae"]
@@ -119,12 +120,12 @@ def test_unknown_setting_key_exits_2_with_a_suggestion(capsys, tmp_path):
 # ---- simulate: the mass-mismatch rule -----------------------------------------------------------------
 def test_mass_changes_the_plant_but_not_the_controller_model(capsys):
     heavy = LIN.replace(mass=3.25)
-    doc = _main_json(capsys, "--plant", "lin2021", "--controller", "smc3", "--scenario", "step30", "--mass", "3.25")
+    doc = _main_json(capsys, "--plant", "lin2021", "--controller", "smc3", "--scenario", "sine1", "--mass", "3.25")
     assert doc["mass"] == 3.25 and doc["model_mass"] == LIN.mass
-    mismatch = _library_run(LIN, heavy)        # controller on the nominal model, heavy plant
+    mismatch = _library_run(LIN, heavy, "sine1")        # controller on the nominal model, heavy plant
     _same_metrics(doc["metrics"], mismatch.metrics())
-    matched = _library_run(heavy, heavy)       # what a controller told the true mass would do
-    nominal = _library_run(LIN, LIN)
+    matched = _library_run(heavy, heavy, "sine1")       # what a controller told the true mass would do
+    nominal = _library_run(LIN, LIN, "sine1")
     assert mismatch.metrics()["itae"] != matched.metrics()["itae"]   # SMC3's model uses the mass
     assert mismatch.metrics()["itae"] != nominal.metrics()["itae"]   # and the plant is heavier
 
@@ -191,20 +192,20 @@ def test_diverged_run_exits_1_and_keeps_what_was_computed(capsys, monkeypatch, t
 # ---- simulate: files ----------------------------------------------------------------------------------------
 def test_out_and_plot_files_are_valid(capsys, tmp_path):
     out_csv, out_png = tmp_path / "logs" / "run.csv", tmp_path / "figs" / "run.png"
-    rc = cli.main(["simulate", "--plant", "lin2021", "--controller", "smc3", "--scenario", "step30", "--mass", "1.8",
+    rc = cli.main(["simulate", "--plant", "lin2021", "--controller", "smc3", "--scenario", "sine1", "--mass", "1.8",
                    "--out", str(out_csv), "--plot", str(out_png)])
     text, err = capsys.readouterr()
     assert rc == 0 and err == ""
     assert "ITAE" in text and "s*mm" in text and "1.8 kg" in text     # the human summary, with units
     log = read_log(out_csv, stroke=LIN.stroke)
-    lib = _library_run(LIN, LIN.replace(mass=1.8))
+    lib = _library_run(LIN, LIN.replace(mass=1.8), "sine1")
     assert np.array_equal(log.y, lib.y) and np.array_equal(log.y_ref, lib.y_ref)
     assert np.array_equal(log.valves, lib.valves)
     for col in ("v", "pa", "pb"):
         assert getattr(log, col) is not None
     m = log.meta
     assert (m["plant"], m["controller"], m["scenario"], m["mass_kg"], m["controller_model_mass_kg"]) == \
-        ("lin2021", "smc3", "step30", "1.8", repr(LIN.mass))
+        ("lin2021", "smc3", "sine1", "1.8", repr(LIN.mass))
     assert json.loads(m["settings"]) == load_controller("smc3").settings.to_dict()
     assert out_png.read_bytes()[:8] == PNG_MAGIC and out_png.stat().st_size > 1000
 
@@ -245,10 +246,18 @@ def test_table3_subset_reports_the_overshoot_ordering(tmp_path):
 def test_compare_cli_json_on_lin2021(capsys, tmp_path):
     rc = cli.main(["compare", "--table", "lin2021", "--out", str(tmp_path), "--json"])
     out, err = capsys.readouterr()
-    assert rc == 0, err
+    # PID-DS hunts and PID-PWM limit-cycles into the end stop on step30 (and hits it on sine02) with
+    # the paper's settings: flagged runs, so the table is not a success (exit 1), and the rows say why
+    assert rc == 1 and err.startswith("error: 3 run(s) failed, first: pid-ds on step30: not settled"), err
     doc = json.loads(out)
     table = doc["tables"]["table3_lin2021"]
-    assert doc["success"] is True and list(doc["tables"]) == ["table3_lin2021"]
+    assert doc["success"] is False and list(doc["tables"]) == ["table3_lin2021"]
+    flags = {(r["controller"], r["scenario"], r["settings"]): r["flags"] for r in table["rows"]}
+    assert flags[("pid-pwm", "step30", "defaults")] == "end-stop contact; not settled"
+    assert flags[("pid-ds", "step30", "defaults")] == "not settled" and flags[("smc-ds", "step30", "defaults")] == ""
+    assert flags[("pid-pwm", "sine02", "defaults")] == "end-stop contact"
+    assert all(r["success"] == (r["flags"] == "") for r in table["rows"])
+    assert table["rows"][0]["sse"] is not None                 # a flagged run keeps its metrics
     scen = {(r["controller"], r["scenario"], r["settings"]) for r in table["rows"]}
     assert ("smc-ds", "sine02", "defaults") in scen and ("pid-pwm", "sine1", "defaults") in scen
     sine02 = next(r for r in table["rows"] if r["controller"] == "smc-ds" and r["scenario"] == "sine02")

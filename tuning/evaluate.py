@@ -58,7 +58,7 @@ def simulate_task(t: Mapping[str, Any]) -> dict[str, float]:
     cls = controller_class(t["controller"]).settings_cls
     config = ControllerConfig(t["controller"], cls.from_dict(t["settings"]), {}, t["controller"])
     run = run_scenario(params, config, t["scenario"], mass=t["mass"])
-    if not run.success:
+    if run.diverged:   # a flagged run (no motion, not settled...) is a point with metrics, penalised by them
         raise RuntimeError(f"simulation failed: {run.message}")
     return run.metrics()
 

@@ -49,6 +49,7 @@ def run(args) -> int:
         print(res.format())
     if not res.success:
         failures = res.failures()
-        raise SolverError(f"{len(failures)} run(s) failed, first: {failures[0]}; their rows hold NaN metrics"
-                          + (f" and their logs what was computed, in {args.out}" if args.out else ""))
+        raise SolverError(f"{len(failures)} run(s) failed, first: {failures[0]}; their rows say why in 'status' (a "
+                          f"diverged run's metrics are NaN, a flagged run's are what happened)"
+                          + (f" and their logs hold what was computed, in {args.out}" if args.out else ""))
     return 0

@@ -77,7 +77,8 @@ def run(args) -> int:
             if key in written:
                 text += f"\n  {key + ' written':<22} {written[key]}"
         print(text)
-    if not run.success:
-        kept = f"; the {run.n_valid} samples before it are in {written['log']}" if "log" in written else ""
+    if not run.success:   # diverged, or flagged (pneumaopt.flags): a failed run, exit status 1
+        kept = (f"; the {run.n_valid} samples before it are in {written['log']}" if run.diverged else
+                f"; the run is in {written['log']}") if "log" in written else ""
         raise SolverError(f"{run.config.name} on {run.plant}, scenario {run.scenario.label}: {run.message}{kept}")
     return 0
