@@ -23,9 +23,13 @@ def test_every_tuned_controller_has_a_valid_job():
 
 def test_compare_tuned_end_to_end_on_a_small_budget(tmp_path, capsys):
     out = tmp_path / "cmp"
+    # exit 1: with the paper's settings PID-DS and PID-PWM do not settle on step30 (flagged runs,
+    # pneumaopt.flags); every failure is such a flag, none a diverged run
     assert run(["compare", "--table", "lin2021", "--tuned", "--budget", "6", "--backend", "random",
-                "--out", str(out), "--json"]) == 0
+                "--out", str(out), "--json"]) == 1
     doc = json.loads(capsys.readouterr().out)
+    failed = [r for r in doc["tables"]["table3_lin2021"]["rows"] if not r["success"]]
+    assert failed and all(r["flags"] and r["run_status"] != "diverged" for r in failed)
     rows = doc["tables"]["table3_lin2021"]["rows"]
     assert {r["controller"] for r in rows} == set(JOBS["table3"]["controllers"])
     settings = [r["settings"] for r in rows]
