@@ -6,7 +6,6 @@ The Python controllers are the oracle; the bundle's C is compared with them comm
 """
 from __future__ import annotations
 
-import ctypes
 import json
 import shutil
 import subprocess
