@@ -26,8 +26,13 @@ writes them.  What it does, in order:
    format's 1 %.  With ``resample = DT`` [s] the samples are put on the grid of the whole multiples
    ``k·DT`` that lie within the source's span (rounded to 1e-12 s):
    measurements (``y``, ``v``, ``pa``, ``pb``, ``ps``) are interpolated linearly between the two
-   source rows around each grid time, commands (``mode``, ``v1..v4``) and the reference ``y_ref``
-   (a command too) are held from the last source row at or before it ("the row in force").  The
+   source rows around each grid time (a row's measurements were taken at its stamp); commands
+   (``mode``, ``v1..v4``) and the reference ``y_ref`` (a command too) are held from the row in
+   force.  Which row is in force is decided with the jitter taken out: each row stands for the grid
+   slot nearest its stamp (``round(t / DT)``), and a grid time holds the last row whose slot is at
+   or before it.  So a command edge keeps its sample exactly while the jitter stays below DT/2
+   (holding the last row *stamped* at or before the grid time would delay every edge whose stamp
+   came late by a whole period — half of them, for symmetric jitter).  The
    largest jitter, ``max |Δt − median Δt|`` over the source's steps that are not gaps, is reported.  A step longer
    than :data:`GAP_FACTOR` · DT is a *gap*: an error, unless ``split_gaps`` makes one log per
    contiguous piece (``LOG_1.csv``, ``LOG_2.csv``...; a piece too short to hold two grid samples is
@@ -687,7 +692,10 @@ def _resample(cols: Mapping[str, np.ndarray], DT: float) -> dict[str, np.ndarray
     grid = np.clip(grid, t[0], t[-1])  # within 1e-6 DT of the span's ends: no extrapolation
     # rounded to 1e-12 s so that the grid reads as written (e.g. 0.003 rather than 0.0030000000000000001)
     grid = np.round(grid, 12)
-    held = np.searchsorted(t, grid + 1e-9 * DT, side="right") - 1
+    # commands: each source row stands for the grid slot nearest its stamp (the jitter taken out);
+    # a grid time holds the command of the last row whose slot is at or before it
+    slot = np.rint(t / DT)
+    held = np.searchsorted(slot, np.arange(k0, k1 + 1), side="right") - 1
     out = {"t": grid}
     for k, v in cols.items():
         if k == "t":

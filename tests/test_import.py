@@ -256,10 +256,11 @@ def test_jitter_is_refused_without_resample_and_gridded_with_it(tmp_path, capsys
     got = read_log(out)
     assert np.allclose(np.diff(got.t), 1e-3, rtol=0, atol=1e-12)
     np.testing.assert_allclose(got.y, 0.2 + 0.05 * got.t, rtol=0, atol=1e-14)
-    # commands: the source row in force at each grid time (brute force, the last stamp <= t)
-    for k, tk in enumerate(got.t):
-        j = max(i for i in range(ref.n) if stamps[i] <= tk + 1e-12)
-        assert got.mode[k] == ref.mode[j] and np.array_equal(got.valves[k], ref.valves[j])
+    # commands: with the jitter (<= 0.3 ms) below half a period, every row keeps its own slot, so
+    # the commands come back exactly as they were on the uniform grid
+    n = got.n
+    assert got.t[0] == 0.0 and n >= ref.n - 1  # the last stamp may come early: its grid time is not inside
+    assert np.array_equal(got.mode, ref.mode[:n]) and np.array_equal(got.valves, ref.valves[:n])
     jitter = np.max(np.abs(np.diff(stamps) - np.median(np.diff(stamps))))
     assert f"largest jitter {jitter:.3g} s" in text
     assert got.meta["resampled"].endswith(f"largest jitter {jitter:.3g} s")
@@ -323,7 +324,7 @@ def test_shipped_export_is_reproducible_and_imports_to_its_source(tmp_path, caps
     # jittered stamp and back costs at most a fraction of a sample step
     assert np.max(np.abs(got.y - source.y[sl])) < 2e-5
     assert np.sqrt(np.mean((got.pa - source.pa[sl]) ** 2)) < 500.0
-    assert np.mean(np.any(got.valves != source.valves[sl], axis=1)) < 0.01  # edges move by <= 1 sample
+    assert np.array_equal(got.valves, source.valves[sl])  # the jitter (0.2 ms) is below half a period
     from identification.experiments import experiment_from_log  # identify takes it
     experiment_from_log(got, stroke=0.6)
 
