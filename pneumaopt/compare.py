@@ -339,32 +339,45 @@ def _write_logs(runs: Sequence[RunResult], keys: Sequence[str], folder: Path, fi
     return paths
 
 
+#: line styles of the overlaid controllers: the first drawn is the widest, so none hides another
+_STYLES = ("-", "--", "-.", ":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)), (0, (1, 1)))
+
+
 def _figure(panels: list[tuple[str, list[RunResult]]], path: Path, title: str) -> Path:
-    """Position vs time, one panel per case, the controllers overlaid with the reference."""
+    """One row per case: position with the reference (left) and the tracking error (right), the
+    controllers overlaid in distinct colours, styles and decreasing widths (each stays visible
+    where curves coincide), a time axis label on every panel."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9.0, 2.2 + 2.6 * len(panels)), layout="constrained")
+    fig = Figure(figsize=(12.0, 1.4 + 3.0 * len(panels)), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(len(panels), 1, squeeze=False)[:, 0]
-    for ax, (name, runs) in zip(axes, panels):
-        ref_drawn = False
+    axes = fig.subplots(len(panels), 2, squeeze=False, gridspec_kw={"width_ratios": [3, 2]})
+    for (ax, ax_e), (name, runs) in zip(axes, panels):
+        if runs:
+            res = runs[0].result
+            ax.plot(res.t, res.y_ref * 1e3, color="0.55", lw=2.4, ls="-", drawstyle="steps-post",
+                    label="reference", zorder=1)
+        width = 2.6
         for k, run in enumerate(runs):
             res, n = run.result, run.n_valid
-            if not ref_drawn:
-                ax.plot(res.t, res.y_ref * 1e3, color="k", lw=1.0, ls="--", drawstyle="steps-post",
-                        label="reference")
-                ref_drawn = True
-            ax.plot(res.t[:n], res.y[:n] * 1e3, color=f"C{k}", lw=1.2,
-                    label=getattr(run, "label", None) or _label(run.config.name)
-                    + ("" if run.success else f" ({run.run_status})"))
+            label = (getattr(run, "label", None) or _label(run.config.name)) + (
+                "" if run.success else f" ({run.run_status})")
+            style = {"color": f"C{k}", "lw": width, "ls": _STYLES[k % len(_STYLES)], "alpha": 0.9, "zorder": 2 + k}
+            ax.plot(res.t[:n], res.y[:n] * 1e3, label=label, **style)
+            ax_e.plot(res.t[:n], (res.y_ref[:n] - res.y[:n]) * 1e3, label=label, **style)
+            width = max(1.0, width - 0.5)
+        ax_e.axhline(0.0, color="0.3", lw=0.6, zorder=0)
         ax.set_ylabel("position [mm]")
-        ax.set_title(name, fontsize="medium")
-        ax.grid(True, lw=0.4, alpha=0.5)
+        ax_e.set_ylabel("error y_ref - y [mm]")
+        ax.set_title(name, fontsize="medium", loc="left")
+        ax_e.set_title("tracking error", fontsize="medium", loc="left")
+        for a in (ax, ax_e):
+            a.set_xlabel("time [s]")
+            a.grid(True, lw=0.4, alpha=0.5)
         ax.legend(loc="best", fontsize="small")
-    axes[-1].set_xlabel("time [s]")
     fig.suptitle(title)
-    atomic.save_figure(fig, path, dpi=120)
+    atomic.save_figure(fig, path, dpi=110)
     return path
 
 

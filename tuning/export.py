@@ -25,6 +25,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from pneumaopt import __version__, atomic
 from pneumaopt.controllers.base import ControllerConfig, controller_class
 
@@ -170,11 +172,26 @@ def write_history(path: "str | Path", job: Job, records) -> Path:
 
 
 def convergence_figure(job: Job, records):
-    """The convergence plot as a matplotlib ``Figure`` (not shown, not saved)."""
+    """The convergence plot as a matplotlib ``Figure`` (not shown, not saved).
+
+    Top: the objective of every evaluation (feasible, infeasible, failed at the top) and the best
+    feasible objective so far, with the objective's unit; a log axis with plain-number ticks when
+    every objective is positive; whole-number evaluation ticks.  Below, one panel per constraint:
+    its value at every evaluation against its bound (the feasible side shaded), so a run with no
+    feasible point shows how far off it stayed ("closest: ... over the bound")."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
+
+    from pneumaopt.metrics import METRIC_UNITS
+
     df = history_frame(job, records)
-    fig = Figure(figsize=(7, 4))
-    ax = fig.add_subplot(1, 1, 1)
+    n_c = len(job.constraints)
+    fig = Figure(figsize=(7.5, 4.0 + 2.2 * n_c), layout="constrained")
+    axes = fig.subplots(1 + n_c, 1, sharex=True, squeeze=False,
+                        gridspec_kw={"height_ratios": [2.0] + [1.0] * n_c})[:, 0]
+    ax = axes[0]
+    unit = METRIC_UNITS.get(job.objective, "")
+    plain = FuncFormatter(lambda v, _pos: f"{v:g}")
     if len(df):
         ok = df[df.feasible]
         inf = df[(~df.feasible) & (df.status == "ok")]
@@ -184,12 +201,53 @@ def convergence_figure(job: Job, records):
         if len(failed):
             top = df["objective"].max() if df["objective"].notna().any() else 1.0
             ax.plot(failed["index"], [top] * len(failed), "v", ms=4, color="tab:red", label="failed (at top)")
-        ax.step(df["index"], df["best_feasible"], where="post", color="k", lw=1.5, label="best feasible")
-        ax.set_yscale("log" if (df["objective"] > 0).all() and df["objective"].notna().all() else "linear")
-    ax.set_xlabel("evaluation")
-    ax.set_ylabel(f"{job.aggregate} {job.objective}")
-    ax.set_title(f"{job.controller}: {job.backend}, seed {job.seed}")
-    ax.legend(loc="upper right", fontsize=8)
+        ax.step(df["index"], df["best_feasible"], where="post", color="k", lw=1.5, label="best feasible so far")
+        values = df["objective"].dropna()
+        if len(values) and (values > 0).all():
+            ax.set_yscale("log")
+            ax.yaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+            ax.yaxis.set_major_formatter(plain)
+            ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.set_ylabel(f"{job.aggregate} {job.objective}" + (f" [{unit}]" if unit else ""))
+    feasible = bool(len(df)) and bool(df.feasible.any())
+    ax.set_title(f"{job.controller} on {job.plant}: {job.backend}, seed {job.seed}, {len(df)} evaluations"
+                 + ("" if feasible or not len(df) else " — no feasible point"), fontsize="medium")
+    ax.legend(loc="best", fontsize=8, framealpha=0.8)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
+    for ax_c, c in zip(axes[1:], job.constraints):
+        cunit = METRIC_UNITS.get(c.metric, "")
+        if len(df) and c.label in df:
+            vals = df[c.label]
+            good = df.feasible
+            ax_c.plot(df["index"][good], vals[good], "o", ms=3, color="tab:blue", label="feasible point")
+            ax_c.plot(df["index"][~good], vals[~good], "x", ms=4, color="tab:orange", label="infeasible point")
+            finite = vals.dropna()
+            bounds = [b for b in (c.max, c.min) if b is not None]
+            lo, hi = min(list(finite) + bounds), max(list(finite) + bounds)
+            pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
+            lo, hi = lo - pad, hi + pad
+            ax_c.set_ylim(lo, hi)
+            for bound, side in ((c.max, "max"), (c.min, "min")):
+                if bound is None:
+                    continue
+                ax_c.axhline(bound, color="k", lw=1.0, ls="--", label=f"bound {'<=' if side == 'max' else '>='} {bound:g}")
+                ax_c.axhspan(lo, bound, color="tab:green", alpha=0.08, lw=0) if side == "max" else \
+                    ax_c.axhspan(bound, hi, color="tab:green", alpha=0.08, lw=0)
+            if not feasible and vals.notna().any():
+                viol = [max(c.violations(float(v))) if v == v else math.inf for v in vals]
+                k = int(np.argmin(viol))
+                bound = c.max if c.max is not None and vals.iloc[k] > c.max else c.min
+                if bound is not None:
+                    over = abs(vals.iloc[k] - bound)
+                    ax_c.annotate(f"closest: {vals.iloc[k]:.4g} at evaluation {int(df['index'].iloc[k])}, "
+                                  f"{over:.3g}{(' ' + cunit) if cunit else ''} past the bound "
+                                  f"({100 * over / max(abs(bound), 1e-12):.0f} %)",
+                                  (df["index"].iloc[k], vals.iloc[k]), xytext=(0.02, 0.9),
+                                  textcoords="axes fraction", fontsize=8, color="tab:red", va="top",
+                                  arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 0.8})
+            ax_c.legend(loc="best", fontsize=7, framealpha=0.8)
+        ax_c.set_ylabel(f"{c.aggregate} {c.metric}" + (f" [{cunit}]" if cunit else ""))
+        ax_c.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("evaluation")
+    axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
     return fig
