@@ -58,8 +58,10 @@ PULSE_MS = (20, 40, 80, 140, 220)
 #: closed-valve holds after a pulse [ms]
 HOLD_MS = (100, 200, 300)
 #: the stop margins allow for each fitted key off by its standard error, but by at most this share of
-#: its value (an undetermined key's error can exceed its value many times, where the linearised
-#: effect means nothing)
+#: its value (an undetermined key's error can exceed its value many times or be infinite, where a
+#: linearised effect means nothing).  A smaller share designs faster (10 s for 8 undetermined keys:
+#: ~45 s at 0.2, ~75 s at 0.5 on the loaded 2-core machine) but a 20 % box did not hold the truth of
+#: the design test, whose −y friction was 60 % below the undetermined fit's
 MAX_REL_SHIFT = 0.5
 def _travel_sign(params, key: str) -> float:
     """The sign of a shift of ``key`` that makes the piston travel further: more flow, less friction
@@ -80,6 +82,8 @@ TRAVEL_SIGN = {"c_fill": 1.0, "c_dis": 1.0, "c_choked": 1.0, "cs_rho": 1.0, "fs_
 RETRIES = 2
 #: extra internal margin [m] of the first attempt (the final corners are stricter than the block checks)
 FIRST_EXTRA_M = 0.01
+#: samples of closed valves appended when no candidate block keeps clear of the stops
+FALLBACK_HOLD = 100
 #: candidate blocks checked on the exact simulator per step (best gains first)
 MAX_CHECKS = 8
 #: samples per kernel call (the fit's shooting interval)
@@ -384,8 +388,8 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                 else:
                     best, corner_x = cand, ends
                     break
-            if best is None:  # nothing keeps clear of the stops: close the valves for a chunk
-                blk = np.full(min(CHUNK, left), 3, dtype=np.int64)
+            if best is None:  # nothing keeps clear of the stops: close the valves for a while
+                blk = np.full(min(FALLBACK_HOLD, left), 3, dtype=np.int64)
                 X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
                 Jd = J[:, :, sel].reshape(-1, sel.size)
                 spread = (np.abs(J[:, 0, 6:]) / (pred.unit / options.sigma_y)) @ se_cap
