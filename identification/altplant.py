@@ -70,6 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pneumaopt.errors import ConfigError
 from pneumaopt.params import load_plant
 
 #: ratio of specific heats and gas constant of air (the paper's values)
@@ -137,7 +138,7 @@ class SensorChain:
 
     def __post_init__(self):
         if self.filter not in ("none", "analog1", "discrete1", "butter2"):
-            raise ValueError(f"unknown sensor filter {self.filter!r}")
+            raise ConfigError(f"unknown sensor filter {self.filter!r}; expected none, analog1, discrete1 or butter2.")
 
     def describe(self) -> str:
         f = "no filter" if self.filter == "none" else f"{self.filter} {self.cutoff_hz:g} Hz"
@@ -224,7 +225,7 @@ class AltPlant:
 
     def __init__(self, params, departures: Departures | None = None, Ts: float = 1e-3, substeps: int = 20):
         if params.MODEL != "qi2019":
-            raise ValueError("AltPlant writes the qi2019 plant")
+            raise ConfigError(f"AltPlant simulates the qi2019 plant, got a {params.MODEL} parameter set.")
         self.P = {k: float(getattr(params, k)) for k in params.keys()}
         self.dep = departures or Departures()
         self.Ts, self.S = Ts, substeps

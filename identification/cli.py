@@ -9,7 +9,6 @@ with ``--json``, one JSON object and nothing else on stdout.  Exit status 0 when
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -69,29 +68,12 @@ def run(args) -> int:
     written = {"plant": str(out)}
     if args.report is not None:
         written["report"] = write_report(result, Path(args.report))
-    summary = jsonable(result.summary())
+    summary = jsonable(result.to_dict())
     summary["written"] = written
     if args.json:
         print(json.dumps(summary, sort_keys=True))
     else:
-        print(result.message)
-        print(f"{'parameter':<11} {'start':>12} {'fitted':>12} {'std. error':>11} {'rel.':>8}")
-        for k in result.free:
-            rel = result.stderr[k] / abs(result.x[k]) if result.x[k] else math.inf
-            print(f"{k:<11} {result.start[k]:>12.5g} {result.x[k]:>12.5g} {result.stderr[k]:>11.3g} {rel:>8.2%}")
-        print("validation replay (exact simulator), NRMSE:")
-        for row in result.validation:
-            n = row["nrmse"]
-            cells = ", ".join(f"{s} {100 * n[s]:.2f} %" for s in ("y", "pa", "pb")
-                              if n[s] is not None and math.isfinite(n[s]))
-            print(f"  {row['name']}: {cells}")
-        for row in result.profiles:
-            lo = "unbounded" if row["lower"] is None else f"{row['lower']:.5g}"
-            hi = "unbounded" if row["upper"] is None else f"{row['upper']:.5g}"
-            print(f"profile {row['key']}: 95 % interval [{lo}, {hi}] (quadratic from the reported error: "
-                  f"[{row['quadratic'][0]:.5g}, {row['quadratic'][1]:.5g}])")
-        for w in result.warnings:
-            print(f"warning: {w}")
+        print(result.format())
         print(f"wrote {out}" + (f" and the report in {args.report}" if args.report else ""))
     if result.warnings and args.json:
         for w in result.warnings:

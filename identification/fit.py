@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -19,6 +20,8 @@ import numpy as np
 
 from pneumaopt.errors import ConfigError, DataError, SolverError, suggest
 from pneumaopt.logs import Log, check_plausible, read_log
+from pneumaopt.provenance import provenance
+from pneumaopt.results import Result, StatusTable, solver_succeeded
 from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 
@@ -40,11 +43,19 @@ MIN_VALVE_SAMPLES = 100
 MIN_MOVING_SAMPLES = 200
 
 
+#: the status words of an :class:`IdentificationResult`
+FIT_STATUS = StatusTable("fit", {
+    "converged": (True, "IPOPT converged (solve succeeded, or to its acceptable level)"),
+    "not converged": (False, "IPOPT stopped before converging; the result is the last iterate"),
+})
+
+
 @dataclasses.dataclass
-class IdentificationResult:
+class IdentificationResult(Result):
     """The outcome of :func:`identify` (attributes as scipy's ``OptimizeResult``).
 
-    success, status, message : IPOPT converged; its return status; a sentence for people
+    success, status, message : IPOPT converged; a word of :data:`FIT_STATUS`; a sentence for people
+    solver_status : IPOPT's return status
     params       : the fitted parameter set
     free         : the fitted keys
     x            : key -> fitted value [SI]
@@ -87,21 +98,45 @@ class IdentificationResult:
     notices: list = dataclasses.field(default_factory=list)
     profiles: list = dataclasses.field(default_factory=list)
     stderr_curv: dict = dataclasses.field(default_factory=dict)
+    solver_status: str = ""
+
+    STATUS = FIT_STATUS
 
     def to_toml(self) -> str:
         """The fitted plant file: parameters, ``[uncertainty]`` and ``[provenance]``."""
         return self.params.to_toml(uncertainty=self.stderr, provenance=self.provenance)
 
-    def summary(self) -> dict:
-        """A JSON-ready summary."""
-        return {"success": bool(self.success), "status": self.status, "message": self.message,
-                "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
+    def to_dict(self) -> dict:
+        """The fit as plain data (what ``pneumaopt identify --json`` prints, with ``written``)."""
+        return {**self.result_fields(), "solver_status": self.solver_status, "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
                 "stderr": self.stderr, "stderr_white": self.stderr_white,
                 "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
                 "unidentified": self.unidentified, "warnings": self.warnings, "notices": self.notices,
                 "profiles": self.profiles, "validation": self.validation,
                 "cost": self.cost, "nit": self.nit, "wall_s": self.wall_s, "timings": self.timings}
+
+
+    def format(self) -> str:
+        """The message, the fitted parameters with their standard errors, the validation, the profile
+        intervals and the warnings."""
+        lines = [self.message, f"{'parameter':<11} {'start':>12} {'fitted':>12} {'std. error':>11} {'rel.':>8}"]
+        for k in self.free:
+            rel = self.stderr[k] / abs(self.x[k]) if self.x[k] else math.inf
+            lines.append(f"{k:<11} {self.start[k]:>12.5g} {self.x[k]:>12.5g} {self.stderr[k]:>11.3g} {rel:>8.2%}")
+        lines.append("validation replay (exact simulator), NRMSE:")
+        for row in self.validation:
+            n = row["nrmse"]
+            cells = ", ".join(f"{s} {100 * n[s]:.2f} %" for s in ("y", "pa", "pb")
+                              if n[s] is not None and math.isfinite(n[s]))
+            lines.append(f"  {row['name']}: {cells}")
+        for row in self.profiles:
+            lo = "unbounded" if row["lower"] is None else f"{row['lower']:.5g}"
+            hi = "unbounded" if row["upper"] is None else f"{row['upper']:.5g}"
+            lines.append(f"profile {row['key']}: 95 % interval [{lo}, {hi}] (quadratic from the reported error: "
+                         f"[{row['quadratic'][0]:.5g}, {row['quadratic'][1]:.5g}])")
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
 
 
 def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
@@ -231,7 +266,7 @@ def _stage(params, keys, bounds, exps, options: FitOptions, prior=None) -> dict 
     None when the logs cannot be cut into intervals or the fit returns non-finite values."""
     try:
         prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior)
-    except ValueError:
+    except DataError:
         return None
     th, Z, st, _ = prob.solve(np.array([getattr(params, k) for k in keys]), prob.initial_nodes())
     if not (np.all(np.isfinite(th)) and np.all(np.isfinite(Z))):
@@ -353,7 +388,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     t0 = time.perf_counter()
     try:
         prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors)
-    except ValueError as exc:
+    except DataError as exc:
         raise DataError(f"the logs cannot be cut into shooting intervals: {exc}. Record longer runs away "
                         f"from the end stops.") from None
     timings["setup_s"] = time.perf_counter() - t0
@@ -371,7 +406,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         raise SolverError("the fit diverged: IPOPT returned non-finite parameters. Check the logs and the "
                           "starting values ([fit.start]).")
     status = str(stats.get("return_status", "unknown"))
-    success = bool(stats.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    success = solver_succeeded(stats)
     fitted = base.replace(**{k: float(v) for k, v in zip(free_keys, theta)})
     # -- uncertainty
     say("standard errors")
@@ -421,18 +456,18 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     if not success:
         msg = f"the fit did not converge ({status} after {nit} iterations); the result is the last iterate"
     cost = float(prob.value(w)[0])
-    import pneumaopt
-    prov = {"method": "equation-error starts, delay grid search, multiple shooting (IPOPT), Gauss-Newton "
-                      "standard errors; validation with the exact simulator",
-            "tool": f"pneumaopt identify {getattr(pneumaopt, '__version__', '')}".strip(),
-            "plant": str(fp.source), "free": list(free_keys), "status": status, "iterations": nit,
-            "cost": cost, "logs": [dict(_file_id(e), read_as=h) for e, h in zip(exps, log_how)],
-            "fit_options": {k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
-                            for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
-            "start": {k: float(est0[k]) for k in free_keys},
-            "stages": stages,
-            "nrmse": {row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
-                                    if x is not None and np.isfinite(x)} for row in val}}
+    prov = provenance(
+        "pneumaopt identify",
+        method="equation-error starts, delay grid search, multiple shooting (IPOPT), Gauss-Newton "
+               "standard errors; validation with the exact simulator",
+        plant=str(fp.source), free=list(free_keys), status=status, iterations=nit,
+        cost=cost, logs=[dict(_file_id(e), read_as=h) for e, h in zip(exps, log_how)],
+        fit_options={k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
+                     for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
+        start={k: float(est0[k]) for k in free_keys},
+        stages=stages,
+        nrmse={row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
+                             if x is not None and np.isfinite(x)} for row in val})
     ratio = [vr / vc for vr, vc in zip(cov_info["var_robust"], cov_info["var_curv"])
              if np.isfinite(vr) and np.isfinite(vc) and vc > 0 and vr > 0]
     if ratio:  # how much less a sample told than white noise would (pneumaopt design uses it)
@@ -447,7 +482,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
     if info.get("delay_grid_samples") is not None:
         prov["delay_grid_samples"] = info["delay_grid_samples"]
-    return IdentificationResult(success=success, status=status, message=msg, params=fitted, free=free_keys,
+    return IdentificationResult(success=success, status="converged" if success else "not converged", message=msg,
+                                solver_status=status, params=fitted, free=free_keys,
                                 x={k: float(v) for k, v in zip(free_keys, theta)},
                                 start={k: float(est0[k]) for k in free_keys}, stderr=stderr, corr=corr,
                                 unidentified=unident, warnings=warns, validation=val, cost=cost, nit=nit,

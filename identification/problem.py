@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from pneumaopt import interrupt
+from pneumaopt.errors import DataError
 from pneumaopt.native import compile_functions
 
 from .experiments import Experiment
@@ -128,7 +129,8 @@ class MultipleShooting:
                                     for k, s in zip(self.free, self.scale)])
         Ts = {round(e.Ts, 12) for e in experiments}
         if len(Ts) != 1:
-            raise ValueError("all logs of one fit must share the sampling period")
+            raise DataError(f"all logs of one fit must share the sampling period; got {sorted(Ts)} s. Resample the "
+                            f"logs to one period or fit them separately.")
         self.Ts = experiments[0].Ts
         self.exps = experiments
         N = options.interval
@@ -168,7 +170,7 @@ class MultipleShooting:
                     ik.append(a + q * N)
                 ends.append(first + m)
         if not ia:
-            raise ValueError("no shooting interval fits in the usable samples")
+            raise DataError("no shooting interval fits in the usable samples")
         self.ia, self.ib, self.ie, self.ik = (np.array(v, dtype=int) for v in (ia, ib, ie, ik))
         self.node_sample, self.node_exp = np.array(node_sample, dtype=int), np.array(node_exp, dtype=int)
         self.ends = np.array(ends, dtype=int)

@@ -53,6 +53,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from pneumaopt.errors import ModelError
 from pneumaopt.models import PlantModel, get_model
 
 #: default blend width of the smooth friction law [m/s] (FitOptions.v_eps)
@@ -237,7 +238,7 @@ def pulse_data(commands: np.ndarray, substeps: int, to_range: tuple[float, float
             need = max(need, len(pairs))
     K = max(need, 1) if n_slots is None else n_slots
     if need > K:
-        raise ValueError(f"pulse data need {need} slots, {K} given")
+        raise ModelError(f"pulse data need {need} slots, {K} given.")
     w = 1 + 4 * K
     D = np.full((N, 4 * w), _FAR)
     for i in range(4):

@@ -50,9 +50,10 @@ from .controllers.base import ControllerConfig
 from .errors import ConfigError, DataError, suggest
 from .metrics import METRIC_UNITS
 from .params import load_plant
+from .provenance import provenance
 from .published import (SINE_PAPER, SINE_PAPER_SETTINGS, TABLE2_METRICS, TABLE2_PAPER, TABLE2_SOURCE, TABLE3_METRICS,
                         TABLE3_PAPER, TABLE3_SOURCE)
-from .results import fmt
+from .results import Result, StatusTable, fmt
 from .run import ERROR_KEYS, ERROR_UNITS, RunResult, require_controllers, resolve_controller, run_scenario, \
     sensor_model, step_timing
 from .scenarios import MASS_VARIANTS, get_scenario
@@ -147,8 +148,15 @@ def _ordering(claim, source, metric, better, worse, case, a, b) -> Ordering:
 
 
 # ---- tables ---------------------------------------------------------------------------------------
+#: the status words of a :class:`TableResult` and a :class:`CompareResult`
+TABLE_STATUS = StatusTable("comparison table", {
+    "ok": (True, "every run of the table reached its end"),
+    "failed runs": (False, "some runs failed; their rows hold NaN metrics and their logs what was computed"),
+})
+
+
 @dataclasses.dataclass
-class TableResult:
+class TableResult(Result):
     """One comparison table: rows (a pandas DataFrame, one row per run), the runs, the orderings,
     per-controller timing and the files written.
 
@@ -169,9 +177,19 @@ class TableResult:
     files: dict[str, Path]
     sensors: str
 
+    STATUS = TABLE_STATUS
+
+    @property
+    def status(self) -> str:
+        return "ok" if all(r.success for r in self.runs) else "failed runs"
+
     @property
     def success(self) -> bool:
-        return all(r.success for r in self.runs)
+        return self.STATUS.success(self.status)
+
+    @property
+    def message(self) -> str:
+        return _message(len(self.runs), self.failures())
 
     def failures(self) -> list[str]:
         return [f"{r.config.name} on {r.scenario.label}: {r.message}" for r in self.runs if not r.success]
@@ -199,7 +217,7 @@ class TableResult:
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "title": self.title, "source": self.source, "sensors": self.sensors,
-                "success": self.success, "failures": self.failures(),
+                **self.result_fields(), "failures": self.failures(),
                 "rows": self.rows.to_dict(orient="records"),
                 "orderings": [o.to_dict() for o in self.orderings],
                 "timing": self.timing.to_dict(orient="records"),
@@ -534,15 +552,33 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
     return TableResult(name, title, TABLE3_SOURCE, rows, runs, orderings, _timing_frame(runs), files, sensors)
 
 
+def _message(runs: int, failures: Sequence[str]) -> str:
+    if not failures:
+        return f"all {runs} runs reached their end"
+    return f"{len(failures)} of {runs} runs failed, first: {failures[0]}"
+
+
 @dataclasses.dataclass
-class CompareResult:
-    """The tables of one ``pneumaopt compare``: ``tables`` (name -> :class:`TableResult`)."""
+class CompareResult(Result):
+    """The tables of one ``pneumaopt compare``: ``tables`` (name -> :class:`TableResult`) and the
+    ``provenance`` of the report (:func:`pneumaopt.provenance.provenance`)."""
 
     tables: dict[str, TableResult]
+    provenance: dict = dataclasses.field(default_factory=dict)
+
+    STATUS = TABLE_STATUS
+
+    @property
+    def status(self) -> str:
+        return "ok" if all(t.success for t in self.tables.values()) else "failed runs"
 
     @property
     def success(self) -> bool:
-        return all(t.success for t in self.tables.values())
+        return self.STATUS.success(self.status)
+
+    @property
+    def message(self) -> str:
+        return _message(sum(len(t.runs) for t in self.tables.values()), self.failures())
 
     def failures(self) -> list[str]:
         return [f for t in self.tables.values() for f in t.failures()]
@@ -551,8 +587,8 @@ class CompareResult:
         return ("\n\n" + "=" * 100 + "\n\n").join(t.format() for t in self.tables.values())
 
     def to_dict(self) -> dict[str, Any]:
-        return {"tables": {k: t.to_dict() for k, t in self.tables.items()}, "success": self.success,
-                "failures": self.failures()}
+        return {"tables": {k: t.to_dict() for k, t in self.tables.items()}, **self.result_fields(),
+                "failures": self.failures(), "provenance": dict(self.provenance)}
 
 
 def compare(table: str = "all", *, out=None, sensors: str = "ideal", seed: int = 0,
@@ -572,4 +608,4 @@ def compare(table: str = "all", *, out=None, sensors: str = "ideal", seed: int =
     if "table3" in wanted:
         t = run_table3(sensors=sensors, seed=seed, out=out, native=native)
         tables[t.name] = t
-    return CompareResult(tables)
+    return CompareResult(tables, provenance("pneumaopt compare", table=table, sensors=sensors, seed=int(seed)))

@@ -32,7 +32,7 @@ from .controllers.predictor import searcher, zoh_samples
 from . import atomic
 from .errors import DataError
 from .params import load_plant
-from .results import jsonable
+from .results import Result, StatusTable, jsonable
 from .scenarios import get_scenario
 from .simulation import Simulator
 
@@ -41,15 +41,43 @@ LABELS = {"dvmpc2": "DVMPC2 (sorted DFS)", "mb_bonmin": "Bonmin, move-blocked", 
           "mb_relaxed": "relaxation + rounding"}
 
 
+#: the status words of a :class:`GapReport` (a solver failure is counted, never a failed report)
+GAP_STATUS = StatusTable("gap report", {
+    "ok": (True, "every solve of every state succeeded"),
+    "solver failures": (True, "some Bonmin/IPOPT solves failed; they are counted per method"),
+})
+
+
 @dataclasses.dataclass
-class GapReport:
+class GapReport(Result):
     """Per state and method: cost, (38) feasibility, first mode, solve time [s], solver status."""
 
     rows: list
     settings: dict
 
-    def summary(self) -> dict:
-        out = {"states": len(self.rows), "settings": self.settings, "methods": {}}
+    STATUS = GAP_STATUS
+
+    @property
+    def failures(self) -> int:
+        """Solves that failed, over every state and method."""
+        return int(sum(r[m]["failed"] for r in self.rows for m in METHODS))
+
+    @property
+    def status(self) -> str:
+        return "solver failures" if self.failures else "ok"
+
+    @property
+    def success(self) -> bool:
+        return self.STATUS.success(self.status)
+
+    @property
+    def message(self) -> str:
+        return (f"{len(self.rows)} states, {len(METHODS)} methods"
+                + (f", {self.failures} failed solve(s)" if self.failures else ", every solve succeeded"))
+
+    def to_dict(self) -> dict:
+        """The report's figures as plain data (what ``pneumaopt gap --json`` prints)."""
+        out = {**self.result_fields(), "states": len(self.rows), "settings": self.settings, "methods": {}}
         dv_times = [r["dvmpc2"]["time_s"] for r in self.rows]
         for m in METHODS:
             gaps = [r[m]["gap"] for r in self.rows]
@@ -70,7 +98,7 @@ class GapReport:
         return out
 
     def format(self) -> str:
-        s = self.summary()
+        s = self.to_dict()
         lines = [f"Gap report: {s['states']} states from a closed-loop DVMPC2 run "
                  f"({s['settings']['plant']}, {s['settings']['scenario']}); gap = cost / best cost found - 1",
                  f"{'method':<26}{'gap med':>9}{'gap max':>9}{'best':>6}{'1st mode=':>10}{'(38) ok':>8}"
@@ -86,7 +114,7 @@ class GapReport:
     def write(self, out: Path) -> list[Path]:
         out.mkdir(parents=True, exist_ok=True)
         files = [out / "gap.json", out / "gap.png"]
-        atomic.write_text(files[0], json.dumps(jsonable({"summary": self.summary(), "rows": self.rows}), indent=1,
+        atomic.write_text(files[0], json.dumps(jsonable({"summary": self.to_dict(), "rows": self.rows}), indent=1,
                                        allow_nan=False))
         from matplotlib.figure import Figure
         fig = Figure(figsize=(7, 4))
@@ -137,10 +165,8 @@ def _entry(search, pr, p):
     t0 = time.perf_counter()
     res = search.solve(pr, p)
     elapsed = time.perf_counter() - t0
-    status = getattr(res, "status", "ok")
-    failed = bool(status) and not any(k in status.split("; ")[-1] for k in ("SUCCESS", "Solve_Succeeded", "ok"))
     return {"seq": list(res.seq), "cost": float(res.cost), "feasible": bool(res.feasible), "time_s": elapsed,
-            "status": status, "failed": failed}
+            "status": getattr(res, "solver_status", "ok"), "failed": not getattr(res, "success", True)}
 
 
 def gap_report(plant="qi2019", scenario="multistep", *, samples=8, time_limit=20.0, settings=None) -> GapReport:

@@ -26,6 +26,8 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
+from .errors import ModelError
+
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 
 
@@ -96,7 +98,7 @@ class _Compiled:
         n_arg, n_res, n_iw, n_w = (int(s.value) for s in sz)
         for i in range(fun.n_in()):
             if not fun.sparsity_in(i).is_dense():
-                raise ValueError(f"input {i} of {name} is sparse; only dense functions are compiled")
+                raise ModelError(f"input {i} of {name} is sparse; only dense functions are compiled.")
         self._in = self.inputs = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
         self._out = self.outputs = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
         self.shapes_in = [(fun.size1_in(i), fun.size2_in(i)) for i in range(fun.n_in())]
@@ -117,7 +119,7 @@ class _Compiled:
         for buf, a, shape in zip(self._in, args, self.shapes_in):
             a = np.asarray(a, dtype=float)
             if a.size != buf.size:
-                raise ValueError(f"{self.name}: argument of shape {a.shape} given where {shape} is expected")
+                raise ModelError(f"{self.name}: argument of shape {a.shape} given where {shape} is expected.")
             buf[:] = a.ravel(order="F") if a.ndim == 2 else a.ravel()
         self.run()
         return [b.reshape(s, order="F").copy() if s[1] > 1 else b.copy()

@@ -44,12 +44,12 @@ from .errors import ConfigError, DataError, suggest
 from .flags import run_flags
 from .metrics import METRIC_KEYS, METRIC_UNITS
 from .params import PlantParameters, load_plant, plant_sha256
-from .results import fmt
+from .results import Result, StatusTable, fmt
 from .scenarios import Scenario, get_scenario
 from .sensors import IDEAL, SensorModel
 from .simulation import SimResult, Simulator
 
-__all__ = ["SENSORS", "ERROR_KEYS", "ERROR_UNITS", "RunResult", "sensor_model", "resolve_controller",
+__all__ = ["SENSORS", "ERROR_KEYS", "ERROR_UNITS", "RUN_STATUS", "RunResult", "sensor_model", "resolve_controller",
            "require_controllers", "run_scenario", "step_timing"]
 
 #: the sensor models by name (``--sensors``)
@@ -138,9 +138,22 @@ def step_time_text(us: float) -> str:
 
 
 # ---- one run --------------------------------------------------------------------------------------
+#: the status words of a :class:`RunResult` (add a row for a new outcome of a run)
+RUN_STATUS = StatusTable("run", {
+    "ok": (True, "the run reached the end of the scenario"),
+    "diverged": (False, "the simulation diverged; the metrics are NaN and the log holds the samples before it"),
+    "interrupted": (False, "stopped by Ctrl-C or SIGTERM; the log holds the samples before it"),
+    # the flags of pneumaopt.flags: the run ended, but is not what a servo run is for
+    "no motion": (False, "the reference asks for a move but the piston never moves"),
+    "end-stop contact": (False, "the piston hits an end of the stroke that the reference does not ask for"),
+    "not settled": (False, "the run ends on a constant reference with the piston still moving"),
+})
+
+
 @dataclasses.dataclass
-class RunResult:
-    """One closed-loop run of a scenario.
+class RunResult(Result):
+    """One closed-loop run of a scenario (``success``, ``status`` a word of :data:`RUN_STATUS`,
+    ``message``, :meth:`to_dict`, :meth:`format`).
 
     plant      : the plant as given (a preset name or a TOML path)
     params     : the nominal plant parameters (the controller's model)
@@ -184,6 +197,17 @@ class RunResult:
             return f"{self.scenario.duration:g} s"
         return f"first {self.duration:g} s of {self.scenario.duration:g} s"
 
+    STATUS = RUN_STATUS
+
+    @property
+    def status(self) -> str:
+        """The run's status word: the simulation's when it stopped early (``diverged``,
+        ``interrupted``), else the
+        first of :attr:`flags` (``no motion``...), else ``ok``."""
+        if self.diverged:
+            return self.result.status
+        return self.flags[0].word if self.flags else "ok"
+
     @property
     def diverged(self) -> bool:
         """The simulation stopped early (a non-finite state; or an interrupted run's samples)."""
@@ -201,15 +225,12 @@ class RunResult:
 
     @property
     def success(self) -> bool:
-        """Neither diverged nor flagged: a flagged run is a failed run (its metrics are still computed)."""
-        return not self.diverged and not self.flags
+        return self.STATUS.success(self.status)
 
     @property
     def run_status(self) -> str:
-        """One word: "ok", "diverged", "interrupted", or the first of :attr:`flags`."""
-        if self.diverged:
-            return "interrupted" if self.result.status == "interrupted" else "diverged"
-        return self.flags[0].word if self.flags else "ok"
+        """The same word as :attr:`status` (the name of its column in the comparison tables)."""
+        return self.status
 
     @property
     def message(self) -> str:
@@ -312,17 +333,18 @@ class RunResult:
             lines.append(f"  FAILED: {self.message}")
         return "\n".join(lines)
 
-    def summary(self) -> dict[str, Any]:
-        """The run as plain data (what ``pneumaopt simulate --json`` prints)."""
+    def to_dict(self) -> dict[str, Any]:
+        """The run as plain data (what ``pneumaopt simulate --json`` prints); ``statuses`` counts the
+        controller's step statuses."""
         return {"metrics": self.metrics(), "units": dict(METRIC_UNITS), "errors": self.errors(),
                 "timing": self.timing(),
                 "controller": {"name": self.config.name, "settings": self.config.settings.to_dict(),
                                "source": self.config.source or self.config.name,
                                "provenance": dict(self.config.provenance)},
                 "plant": self.plant, "model": self.params.MODEL, "scenario": self.scenario.name,
-                "duration": self.length, "scenario_duration": float(self.scenario.duration), "mass": self.mass, "model_mass": self.model_mass,
-                "sensors": self.sensors, "seed": self.seed, "status": self.status_counts(),
-                "success": self.success, "message": self.message, "warnings": list(self.warnings),
+                "duration": self.length, "scenario_duration": float(self.scenario.duration), "mass": self.mass,
+                "model_mass": self.model_mass, "sensors": self.sensors, "seed": self.seed,
+                "statuses": self.status_counts(), **self.result_fields(), "warnings": list(self.warnings),
                 "run_status": self.run_status, "flags": [f.to_dict() for f in self.flags],
                 **({"bundle": self.controller.bundle_report(self)} if hasattr(self.controller, "bundle_report") else {})}
 

@@ -47,6 +47,7 @@ from .errors import ConfigError, DataError
 from .models import PlantModel, get_model
 from .native import compile_functions
 from .params import PlantParameters
+from .results import Result, StatusTable
 from .sensors import IDEAL, SensorModel
 from .valves import DelayLine, as_valve_array, check_grid, command_rows, open_fractions
 
@@ -202,8 +203,16 @@ def kernels(model_name: str, substeps: int, native: bool | None = None):
     return compile_functions([period, chunk], f"{model_name}_sim{substeps}", native=native)
 
 
+#: the status words of a :class:`SimResult`
+SIM_STATUS = StatusTable("simulation", {
+    "ok": (True, "the run reached its end"),
+    "diverged": (False, "a state became non-finite; the samples before it are kept"),
+    "interrupted": (False, "stopped by Ctrl-C or SIGTERM; the samples before it are kept"),
+})
+
+
 @dataclasses.dataclass
-class SimResult:
+class SimResult(Result):
     """A simulated run, sampled at the sampling period.
 
     t         : (N,) sample times [s]
@@ -214,7 +223,8 @@ class SimResult:
     valves    : (N, 4) valve commands at each sample time
     y_ref     : (N,) reference [m] (closed loop), else None
     ps        : supply pressure [Pa]
-    success   : False when the run diverged (non-finite state); ``message`` says where
+    success   : False when the run diverged (non-finite state); ``status`` a word of
+                :data:`SIM_STATUS`; ``message`` says where
     compute_s : (n_calls,) controller step times [s] (closed loop)
     statuses  : per-call controller status texts (closed loop)
     """
@@ -253,6 +263,19 @@ class SimResult:
         """Samples before the first diverged state (all of them for a run that succeeded)."""
         bad = ~np.isfinite(self.x).all(axis=1)
         return int(np.argmax(bad)) if bad.any() else int(self.t.size)
+
+    STATUS = SIM_STATUS
+
+    def to_dict(self) -> dict:
+        """The run's outcome and size as plain data (the samples are :meth:`log_columns`)."""
+        dt = float(self.t[1] - self.t[0]) if self.t.size > 1 else math.nan
+        return {**self.result_fields(), "model": self.model, "samples": int(self.t.size), "n_valid": self.n_valid,
+                "sampling_period_s": dt, "command_grid_s": float(self.grid), "closed_loop": self.y_ref is not None}
+
+    def format(self) -> str:
+        """One line: the model, the samples simulated and the outcome."""
+        what = f"{self.model or 'plant'}: {self.n_valid} of {self.t.size} samples"
+        return f"{what}, {self.status}" + (f": {self.message}" if self.message else "")
 
     def to_log(self, *, meta=None):
         """The run as a :class:`~pneumaopt.logs.Log` (validated, ready for ``write_log``)."""

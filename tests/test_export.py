@@ -216,7 +216,7 @@ def test_float_bundle_golden_vectors_and_report(tmp_path, plant, ctrl):
     assert f"typedef float pn_{res.name}_real;" in (tmp_path / "f" / f"pn_{res.name}.h").read_text()
     assert "expf(" in text or "sqrtf(" in text  # the plant-model pieces are single precision
     run = run_scenario(plant, str(tmp_path / "f"), PLANTS[plant], duration=0.5)
-    fl = run.summary()["bundle"]["float_vs_double"]
+    fl = run.to_dict()["bundle"]["float_vs_double"]
     assert fl["steps"] == len(run.result.statuses) and fl["differ"] >= 0 and fl["why"]
 
 
@@ -235,7 +235,7 @@ def test_tuned_config_metrics_reproduce_through_the_bundle(tmp_path):
     man = json.loads((tmp_path / "b" / "bundle.json").read_text())
     assert man["controller"]["provenance"]["source"] == "pneumaopt tune"
     run = run_scenario("qi2019", str(tmp_path / "b"), "multistep", duration=1.0)
-    check = run.summary()["bundle"]["provenance_metrics"]
+    check = run.to_dict()["bundle"]["provenance_metrics"]
     assert check == {"scenario": "multistep", "reproduced": True, "differences": {}}
     info = Unit(shared_library(tmp_path / "b", "smc3"), "smc3").info
     assert man["controller"]["config_sha256"] in info and "omega" in info

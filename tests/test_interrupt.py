@@ -81,7 +81,7 @@ def test_tune_nomad_ctrl_c_keeps_the_journal_and_writes_no_tuned_config(tmp_path
     assert all(r["status"] == "ok" for r in recs)            # the interrupt never became a failed point
     assert len(pd.read_csv(out / "history.csv")) == len(recs)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["success"] is False and summary["status"] == 2 and summary["message"].startswith("interrupted")
+    assert summary["success"] is False and summary["status"] == "interrupted" and summary["message"].startswith("interrupted")
     assert summary["evaluations"] == len(recs)
     assert not (out / "tuned.toml").exists()
     assert f"{len(recs)} finished evaluation(s)" in line
@@ -115,7 +115,7 @@ def test_tune_as_a_library_stops_on_sigterm_and_resumes_to_the_same_journal(tmp_
         tune(job, out, evaluator=_sigterm_at_third, progress=False, plot=False)
     assert info.value.signal == "SIGTERM" and "no tuned.toml" in info.value.saved
     assert len(journal_records(out / "journal.jsonl")) == 2   # the third never finished: not recorded
-    assert not (out / "tuned.toml").exists() and json.loads((out / "summary.json").read_text())["status"] == 2
+    assert not (out / "tuned.toml").exists() and json.loads((out / "summary.json").read_text())["status"] == "interrupted"
     assert signal.getsignal(signal.SIGTERM) is not interrupt._handler          # the handlers are restored
     again = tune(job, out, evaluator=_bowl, progress=False, plot=False)
     assert again.served == 2 and again.success and ref.success

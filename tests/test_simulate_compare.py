@@ -77,7 +77,7 @@ def test_simulate_json_is_one_object_on_stdout_and_equals_a_library_run():
     lib = _library_run(LIN, LIN, "sine1")
     _same_metrics(doc["metrics"], lib.metrics())
     assert doc["metrics"]["rise"] is None    # a sine has no step: NaN becomes null
-    assert sum(doc["status"].values()) == lib.compute_s.size
+    assert sum(doc["statuses"].values()) == lib.compute_s.size
     assert all(v > 0 for k, v in doc["timing"].items() if k in TIMING_KEYS)
 
 

@@ -7,7 +7,8 @@ convergence figure.
   (:class:`~pneumaopt.controllers.base.ControllerConfig`): ``[controller] name`` and the full
   ``settings`` (fixed and tuned), plus a ``[provenance]`` table: the job file and its hash, the
   plant, its parameters and their hash, the package version and git commit (when the package sits
-  in a git checkout), the versions of the dependencies, the backend, the seed, the UTC date, the
+  in a git checkout), the versions of the dependencies and the UTC date
+  (:func:`pneumaopt.provenance.provenance`), the backend, the seed, the
   number of evaluations, and the objective and constraint values with the metrics per scenario.
   ``pneumaopt simulate --plant PLANT --controller tuned.toml --scenario S [--mass M]`` runs it as
   is and gives the recorded metrics exactly (the simulation is deterministic and the settings are
@@ -18,23 +19,17 @@ convergence figure.
 """
 from __future__ import annotations
 
-import datetime as _dt
 import math
-import subprocess
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from pneumaopt import __version__, atomic
+from pneumaopt import atomic
 from pneumaopt.controllers.base import ControllerConfig, controller_class
+from pneumaopt.provenance import provenance
 
 from .job import Job
-
-#: the distributions whose versions are recorded in the provenance
-DEPENDENCIES = ("casadi", "numpy", "scipy", "pandas", "PyNomadBBO", "nlopt", "distributed")
-
 
 #: a tuned value within this fraction of its search range (unit coordinate, log scale where the
 #: parameter is searched so) from a bound counts as on the bound: 0.1 % is finer than any mesh or
@@ -78,31 +73,6 @@ def best_record(records: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | Non
     return best
 
 
-def git_commit() -> str:
-    """The git commit of the checkout the package runs from ("" if none), with "-dirty" when it has
-    uncommitted changes."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        if head.returncode != 0:
-            return ""
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10)
-        return head.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
-def versions() -> dict[str, str]:
-    out = {}
-    for name in DEPENDENCIES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
 def _clean(value):
     """TOML has no null: drop None entries of nested dicts."""
     if isinstance(value, dict):
@@ -116,23 +86,22 @@ def tuned_config(job: Job, best: Mapping[str, Any], *, evaluations: int, date: s
     """The best point of ``job`` as a controller config with provenance."""
     settings = controller_class(job.controller).settings_cls.from_dict(job.settings(best["x"]))
     hits = on_bounds(job, best["x"])
-    prov = {
-        "source": "pneumaopt tune",
+    prov = provenance(
+        "pneumaopt tune", date=date,
         # absolute: the tuned file is used from other folders; the hash identifies the job if it moves
-        "job": str(Path(job.path).resolve()), "job_sha256": job.text_hash,
-        "plant": job.plant, "plant_model": job.plant_model, "plant_sha256": job.plant_hash(),
-        "plant_parameters": dict(job.plant_params),
-        "pneumaopt": __version__, "git_commit": git_commit(), "versions": versions(),
-        "backend": job.backend, "seed": job.seed, "date": date or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "evaluations": int(evaluations), "best_index": int(best["index"]),
-        "free": list(job.names),
+        job=str(Path(job.path).resolve()), job_sha256=job.text_hash,
+        plant=job.plant, plant_model=job.plant_model, plant_sha256=job.plant_hash(),
+        plant_parameters=dict(job.plant_params),
+        backend=job.backend, seed=job.seed,
+        evaluations=int(evaluations), best_index=int(best["index"]),
+        free=list(job.names),
         **({"on_bound": [f"{h['name']} at its {h['side']} bound {h['bound']!r}" for h in hits],
             "bound_advice": bound_advice(hits)} if hits else {}),
-        "objective": {"metric": job.objective, "aggregate": job.aggregate, "value": best["objective"]},
-        "constraints": {c.label: best["constraints"][c.label] for c in job.constraints},
-        "scenarios": {sc.label: {"name": sc.name, "mass": sc.mass, "metrics": best["metrics"][sc.label]}
-                      for sc in job.scenarios},
-    }
+        objective={"metric": job.objective, "aggregate": job.aggregate, "value": best["objective"]},
+        constraints={c.label: best["constraints"][c.label] for c in job.constraints},
+        scenarios={sc.label: {"name": sc.name, "mass": sc.mass, "metrics": best["metrics"][sc.label]}
+                   for sc in job.scenarios},
+    )
     return ControllerConfig(job.controller, settings, _clean(prov), "tuned.toml")
 
 

@@ -23,6 +23,19 @@ from pneumaopt.errors import DataError
 from .evaluate import record_line
 
 
+def _parse(raw: bytes, last: bool) -> "tuple[dict[str, Any] | None, str]":
+    """One journal line as ``(record, "")``, or ``(None, what is wrong with it)``."""
+    if last:
+        return None, "no newline at the end (torn write)"
+    try:
+        rec = json.loads(raw.decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:  # json's own error, or bytes that are not UTF-8
+        return None, str(exc)
+    if not isinstance(rec, dict) or "index" not in rec or "key" not in rec:
+        return None, "not an evaluation record"
+    return rec, ""
+
+
 class Journal:
     """An append-only journal file; ``records`` holds what it contained when opened plus what was
     appended since, ``by_key`` the same by evaluation key."""
@@ -46,22 +59,17 @@ class Journal:
             last = i == len(lines) - 1
             if last and raw == b"":
                 break
-            try:
-                if last:
-                    raise ValueError("no newline at the end (torn write)")
-                rec = json.loads(raw.decode("utf-8"))
-                if not isinstance(rec, dict) or "index" not in rec or "key" not in rec:
-                    raise ValueError("not an evaluation record")
-            except (ValueError, UnicodeDecodeError) as exc:
+            rec, problem = _parse(raw, last)
+            if problem:
                 if i >= len(lines) - 2 and (last or lines[-1] == b""):
-                    self.repaired = f"cut a torn last line of {len(raw)} bytes ({exc})"
+                    self.repaired = f"cut a torn last line of {len(raw)} bytes ({problem})"
                     with open(self.path, "r+b") as fh:
                         fh.truncate(good)
                         fh.flush()
                         os.fsync(fh.fileno())
                     break
-                raise DataError(f"{self.path}, line {i + 1}: not a journal record ({exc}). The journal is damaged "
-                                f"before its last line; move it away to start the job afresh.") from None
+                raise DataError(f"{self.path}, line {i + 1}: not a journal record ({problem}). The journal is damaged "
+                                f"before its last line; move it away to start the job afresh.")
             self._add(rec)
             good += len(raw) + 1
         self._fh = open(self.path, "ab")

@@ -36,7 +36,7 @@ from typing import Any, Callable, Mapping
 
 from pneumaopt import atomic, interrupt
 from pneumaopt.errors import ConfigError
-from pneumaopt.results import jsonable
+from pneumaopt.results import Result, StatusTable, jsonable
 
 from .backends import get_backend
 from .export import (best_record, bound_advice, convergence_figure, on_bounds, tuned_config, write_history,
@@ -87,16 +87,23 @@ def problem_differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: 
     return out
 
 
+#: the status words of a :class:`TuneResult`
+TUNE_STATUS = StatusTable("tuning", {
+    "feasible": (True, "a feasible point was found and exported (tuned.toml)"),
+    "infeasible": (False, "no evaluated point met every constraint; nothing was exported"),
+    "interrupted": (False, "stopped by Ctrl-C or SIGTERM; the journal holds what was evaluated, no tuned.toml"),
+})
 #: ``TuneResult.status`` of a run stopped by Ctrl-C or SIGTERM
-STATUS_INTERRUPTED = 2
+STATUS_INTERRUPTED = "interrupted"
 
 
 @dataclasses.dataclass
-class TuneResult:
+class TuneResult(Result):
     """The outcome of a tuning job.
 
-    success     : a feasible point was found (``tuned.toml`` written); ``status`` 0 (found), 1 (none)
-                  or 2 (:data:`STATUS_INTERRUPTED`: stopped by Ctrl-C or SIGTERM, no ``tuned.toml``)
+    success     : a feasible point was found (``tuned.toml`` written); ``status`` a word of
+                  :data:`TUNE_STATUS`: ``feasible``, ``infeasible`` or ``interrupted``
+                  (:data:`STATUS_INTERRUPTED`: stopped by Ctrl-C or SIGTERM, no ``tuned.toml``)
     message     : why the backend stopped
     best        : the best feasible journal record (None if none)
     x           : its free parameters by name; ``objective`` its objective; ``constraints`` its values
@@ -108,7 +115,7 @@ class TuneResult:
     """
 
     success: bool
-    status: int
+    status: str
     message: str
     best: Mapping[str, Any] | None
     evaluations: int
@@ -121,6 +128,8 @@ class TuneResult:
     files: dict[str, str]
     repaired: str
     job: Job
+
+    STATUS = TUNE_STATUS
 
     @property
     def x(self):
@@ -140,8 +149,7 @@ class TuneResult:
         return [] if self.best is None else on_bounds(self.job, self.best["x"])
 
     def to_dict(self) -> dict[str, Any]:
-        return {"success": self.success, "status": self.status, "message": self.message,
-                "job": self.job.path, "controller": self.job.controller, "backend": self.job.backend,
+        return {**self.result_fields(), "job": self.job.path, "controller": self.job.controller, "backend": self.job.backend,
                 "seed": self.job.seed, "objective_metric": self.job.objective, "aggregate": self.job.aggregate,
                 "best": None if self.best is None else {
                     "index": self.best["index"], "x": self.best["x"], "objective": self.best["objective"],
@@ -305,7 +313,7 @@ def _finish(job: Job, out: Path, journal: Journal, problem: Problem, message: st
     except (TypeError, ValueError):
         pass
     start = next((r for r in records if r["key"] == start_key), None)
-    status = STATUS_INTERRUPTED if interrupted else (0 if best is not None else 1)
+    status = STATUS_INTERRUPTED if interrupted else ("feasible" if best is not None else "infeasible")
     res = TuneResult(success=best is not None and not interrupted, status=status,
                      message=message or "finished", best=best, evaluations=len(records),
                      evaluated=problem.evaluated, served=problem.served,

@@ -35,7 +35,7 @@ def run(args) -> int:
     if args.out:
         rep.write(out_path(Path(args.out) / "gap.json").parent)
     if args.json:
-        print(json.dumps(jsonable(rep.summary()), allow_nan=False))
+        print(json.dumps(jsonable(rep.to_dict()), allow_nan=False))
     else:
         print(rep.format())
     return 0

@@ -68,7 +68,7 @@ def run(args) -> int:
         title = f"{run.config.name} on {run.plant}, {run.scenario.label} ({run.span})"
         written["plot"] = str(plot_log(log, out_path(args.plot), title=title))
     if args.json:
-        doc = run.summary()
+        doc = run.to_dict()
         doc.update({"log": written.get("log"), "plot": written.get("plot")})
         print(json.dumps(jsonable(doc), allow_nan=False))
     else:

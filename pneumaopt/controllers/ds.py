@@ -119,9 +119,10 @@ def table2_schedule(direction: int, s_cells: int, r_cells: int, m: int) -> np.nd
     if direction == STOP:
         return out
     if direction not in (FORWARD, BACKWARD):
-        raise ValueError(f"direction must be +1 (forward), 0 (stop) or -1 (backward), got {direction!r}")
+        raise ConfigError(f"direction must be +1 (forward), 0 (stop) or -1 (backward), got {direction!r}.")
     if not (0 <= s_cells and 0 <= r_cells and s_cells + r_cells <= m):
-        raise ValueError(f"T_s + T_r = {s_cells} + {r_cells} cells does not fit in a period of {m} cells")
+        raise ConfigError(f"T_s + T_r = {s_cells} + {r_cells} cells does not fit in a period of {m} cells; "
+                          f"both must be >= 0 and their sum at most the period.")
     charge, vent, other = (0, 1, (2, 3)) if direction == FORWARD else (2, 3, (0, 1))
     out[: s_cells + r_cells, charge] = 1
     out[:s_cells, vent] = 1

@@ -50,6 +50,7 @@ import os
 import sys
 import time
 from functools import lru_cache
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -58,6 +59,7 @@ from .. import interrupt
 from ..errors import ConfigError
 from .dvmpc2 import DVMPC2Settings
 from ..models import get_model
+from ..results import Result, StatusTable, solver_succeeded
 from .base import Measurement, setting
 from ..valves import MODE_SETS, VALVE_TABLE, mode_and
 from .predictor import ModeMPC, SearchProblem, SearchResult, build_pred_step, evaluate_plan, searcher
@@ -82,15 +84,44 @@ class MIMPCSettings(DVMPC2Settings):
     time_limit: float = setting(60.0, "s", "choice", "wall-time limit of one solve", low=0, strict=True)
 
 
-@dataclasses.dataclass(frozen=True)
-class MinlpResult(SearchResult):
-    """A :class:`SearchResult` (``seq`` per slot, ``cost`` evaluated on the common yardstick) plus
-    ``status`` (the solver's return status), ``solve_s`` [s] and ``objective`` (the solver's own)."""
+#: the status words of a :class:`MinlpResult`
+MINLP_STATUS = StatusTable("MINLP solve", {
+    "solved": (True, "the solver converged with every constraint asked"),
+    "solved without lyapunov": (True, "the solver converged only once the Lyapunov constraint was dropped"),
+    "not solved": (False, "no solve converged: the last iterate rounded, or the applied mode kept"),
+})
 
-    status: str = ""
+
+@dataclasses.dataclass(frozen=True)
+class MinlpResult(SearchResult, Result):
+    """A :class:`SearchResult` (``seq`` per slot, ``cost`` evaluated on the common yardstick) plus
+    ``status`` (a word of :data:`MINLP_STATUS`), ``solver_status`` (the solvers' return statuses,
+    "; " between attempts), ``solve_s`` [s] and ``objective`` (the solver's own)."""
+
+    status: str = "solved"
+    solver_status: str = ""
     solve_s: float = 0.0
     objective: float = float("nan")
     slot: int = 1
+
+    STATUS: ClassVar[StatusTable] = MINLP_STATUS
+
+    @property
+    def success(self) -> bool:
+        return self.STATUS.success(self.status)
+
+    @property
+    def message(self) -> str:
+        return f"{self.STATUS[self.status]} ({self.solver_status or 'no solve'}, {self.solve_s:.3g} s)"
+
+    def to_dict(self) -> dict:
+        return {**self.result_fields(), "seq": list(self.seq), "cost": self.cost, "feasible": self.feasible,
+                "fallback": self.fallback, "solver_status": self.solver_status, "solve_s": self.solve_s,
+                "objective": self.objective, "slot": self.slot}
+
+    def format(self) -> str:
+        return f"modes {list(self.seq)}, cost {self.cost:.4g}, (38) {'holds' if self.feasible else 'violated'}: " \
+               f"{self.message}"
 
 
 @lru_cache(maxsize=None)
@@ -266,12 +297,13 @@ class MinlpSearch:
             interrupt.check()
             statuses.append(str(stats.get("return_status", "unknown")))
             last_w = np.array(sol["x"][:nm * n_slots]).reshape(n_slots, nm)
-            if stats.get("success", False):
+            if solver_succeeded(stats):
                 modes = sum_up_rounding(last_w) if self.relaxed else np.argmax(last_w, axis=1) + 1
                 objective = float(sol["f"])
                 fallback = pr.lyapunov and not with_lyapunov
                 break
-        if modes is None:
+        solved = modes is not None
+        if not solved:
             fallback = True
             if last_w is not None and np.isfinite(last_w).all():
                 # an unconverged point still rounds to a valid sequence (its cost is evaluated below)
@@ -281,12 +313,14 @@ class MinlpSearch:
                 modes = np.full(n_slots, pr.last_mode)
         solve_s = time.perf_counter() - t0
         cost, feasible = evaluate_plan(self.model_name, pr, np.repeat(modes, slot), p)
-        return MinlpResult(tuple(int(m) for m in modes), cost, feasible, 0, fallback, status="; ".join(statuses),
-                           solve_s=solve_s, objective=objective, slot=slot)
+        status = "not solved" if not solved else ("solved without lyapunov" if fallback else "solved")
+        return MinlpResult(tuple(int(m) for m in modes), cost, feasible, 0, fallback, status=status,
+                           solver_status="; ".join(statuses), solve_s=solve_s, objective=objective, slot=slot)
 
 
 class MIMPC(ModeMPC):
-    """MI-MPC reference controller (see module doc); ``last_result.status`` holds the solver status."""
+    """MI-MPC reference controller (see module doc); ``last_result`` is the last :class:`MinlpResult`
+    (``status`` its word, ``solver_status`` the solvers' return statuses)."""
 
     name = "mimpc"
     settings_cls = MIMPCSettings
@@ -299,6 +333,6 @@ class MIMPC(ModeMPC):
     def step(self, m: Measurement) -> int:
         s = self.settings
         mode = self._mpc_step(m, s.n_moves, s.n_delta, s.lambda1, s.lambda2, s.d, s.v_threshold, True)
-        if self.status != "hold" and np.isnan(self.last_result.objective):
+        if self.status != "hold" and not self.last_result.success:
             self.status = "solver-failed"  # no solve usable: the applied mode is kept
         return mode
