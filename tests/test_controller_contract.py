@@ -1,13 +1,13 @@
-"""The closed-loop contract every controller passes, on its paper's plant and on the other one."""
+"""The closed-loop contract every controller passes, on its paper's plant and on the other one
+(the checks are :mod:`pneumaopt.testing.controllers`, parametrized here over the registry)."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from pneumaopt.errors import ConfigError
-from pneumaopt.controllers.base import REGISTRY, ControllerConfig, controller_class, parse_controller_toml
+from pneumaopt.controllers.base import REGISTRY
 from pneumaopt.params import load_plant
-from pneumaopt.simulation import Simulator
+from pneumaopt.testing.controllers import (check_quarter_stroke_step, check_settings_round_trip,
+                                           check_unknown_setting_rejected)
 
 #: settings where the seed's defaults do not meet the contract, with the measured reason.
 #: * DVMPC's horizons are the NOMAD-tuned values of the 0.6 m qi2019 cylinder: one 32 ms block (61 ms
@@ -59,42 +59,15 @@ def _cases():
 
 @pytest.mark.parametrize("name, plant", list(_cases()))
 def test_quarter_stroke_step_ends_within_2_mm(name, plant):
-    params = load_plant(plant)
-    L = params.stroke
     base, extra = VARIANTS.get(name, (name, {}))
-    cls = controller_class(base)
-    ctrl = cls(params, cls.settings_cls.from_dict({**CONTRACT_SETTINGS.get((base, plant), {}), **extra}))
-    res = Simulator(params).run_closed_loop(ctrl, lambda t: np.full_like(t, 0.75 * L), 3.0, y0=0.5 * L)
-    assert res.success
-    err_mm = np.abs(res.y_ref - res.y)[-100:] * 1e3  # over the last 100 ms, not just the last sample
-    assert err_mm.max() < 2.0, f"{name} on {plant}: error up to {err_mm.max():.2f} mm at the end"
-    assert res.commands.dtype.kind in "iu" and np.isin(res.commands, (0, 1)).all()
-    assert res.commands.shape[1] == 4
-    assert len(res.statuses) == res.compute_s.size > 0
+    check_quarter_stroke_step(base, load_plant(plant), {**CONTRACT_SETTINGS.get((base, plant), {}), **extra})
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_settings_round_trip_through_toml(name):
-    cls = controller_class(name)
-    default = cls.settings_cls()
-    # a changed value of every setting survives the trip exactly
-    changed = {k: (v + 1 if isinstance(v, int) else v * 1.25 + 1e-3) for k, v in default.to_dict().items()}
-    variants = [default]
-    for key, value in changed.items():  # one setting at a time (cross-field rules may forbid some)
-        try:
-            variants.append(default.replace(**{key: value}))
-        except ConfigError:
-            pass
-    assert len(variants) > 1
-    for s in variants:
-        cfg = ControllerConfig(name, s, {"note": "round trip"})
-        back = parse_controller_toml(cfg.to_toml(), where="memory")
-        assert back.name == name and back.settings == s and back.provenance == {"note": "round trip"}
+    check_settings_round_trip(name)
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_unknown_setting_is_rejected_with_a_suggestion(name):
-    cls = controller_class(name)
-    key = cls.settings_cls.keys()[0]
-    with pytest.raises(ConfigError, match="Did you mean"):
-        cls.settings_cls.from_dict({key + "x": 1.0})
+    check_unknown_setting_rejected(name)

@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from pneumaopt.models import GAMMA, LAMINAR_RATIO, get_model
+from pneumaopt.models import REGISTRY as MODEL_REGISTRY, get_model
 from pneumaopt.params import load_plant
 from pneumaopt.simulation import Simulator
+from pneumaopt.testing import models as contract
 
 QI = load_plant("qi2019")
 LIN = load_plant("lin2021")
@@ -58,16 +59,30 @@ def test_lin2021_flows_are_eq_17(P):
     assert (m3, m4) == (m1, m2)
 
 
-@pytest.mark.parametrize("params", [QI, LIN], ids=["qi2019", "lin2021"])
-def test_mass_flow_signs(params):
-    ps, p0 = params.p_supply, params.p_atm
-    for P in np.linspace(0.4 * p0, 1.5 * ps, 97):
-        m1, m2, m3, m4 = _flows(params, P)
-        assert np.sign(m1) == np.sign(ps - P) and np.sign(m3) == np.sign(ps - P)
-        assert np.sign(m2) == np.sign(P - p0) and np.sign(m4) == np.sign(P - p0)
-    # laminar band: continuous through zero at equal pressures
-    eps = ps * (1 - LAMINAR_RATIO) / 10
-    assert abs(_flows(params, ps - eps)[0] + _flows(params, ps + eps)[0]) < 1e-3 * abs(_flows(params, ps - eps)[0])
+# ---- the model contract (pneumaopt.testing.models), over every registered plant model ---------------
+#: the clauses of the contract; a registered plant model must pass each
+MODEL_CONTRACT = {
+    "mass flow signs": contract.check_flow_signs,
+    "closed valves without friction conserve p*V^gamma": contract.check_closed_valves_conserve_p_v_gamma,
+    "a chamber on the supply approaches ps and never exceeds it": contract.check_supply_never_exceeded,
+    "a chamber with both valves open settles at the model's balance": contract.check_equilibrium,
+}
+
+
+@pytest.mark.parametrize("clause", list(MODEL_CONTRACT))
+@pytest.mark.parametrize("name", sorted(MODEL_REGISTRY))
+def test_model_contract(name, clause):
+    MODEL_CONTRACT[clause](contract.default_parameters(name))
+
+
+def test_frictionless_zeroes_exactly_the_friction_parameters():
+    for params in (QI, LIN):
+        free = params.frictionless()
+        changed = {k for k in params.keys() if getattr(free, k) != getattr(params, k)}
+        assert changed == {k for k in params.FRICTION_KEYS if getattr(params, k) != 0}
+        assert all(getattr(free, k) == 0.0 for k in params.FRICTION_KEYS)
+    assert QI.FRICTION_KEYS == ("fs_pos", "fs_neg", "fc_pos", "fc_neg", "cv_pos", "cv_neg")
+    assert LIN.FRICTION_KEYS == ("damping",)
 
 
 def test_friction_is_eq_19():
@@ -106,34 +121,6 @@ def test_lin2021_fixed_chamber_with_both_valves_open_settles_at_the_equilibrium(
     assert pb_end == pytest.approx(2.431e5, rel=1e-2)   # within 1 % of the paper's measurement
     assert np.ptp(res.x[-200:, 3]) < 1.0                # settled: < 1 Pa over the last 0.2 s
     assert np.all(res.x[:, 0] == res.x[0, 0])           # the piston is locked
-
-
-@pytest.mark.parametrize("params", [QI.replace(fs_pos=0, fs_neg=0, fc_pos=0, fc_neg=0, cv_pos=0, cv_neg=0),
-                                    LIN.replace(damping=0.0)], ids=["qi2019", "lin2021"])
-def test_closed_valves_without_friction_conserve_p_v_gamma(params):
-    sim = Simulator(params)
-    L = params.stroke
-    x0 = [0.4 * L, 0.0, 2.0e5, 1.2e5]
-    res = sim.run(np.full(500, 3), x0=x0)  # 0.5 s, all valves closed
-    y, pa, pb = res.x[:, 0], res.x[:, 2], res.x[:, 3]
-    assert np.ptp(y) > 0.05 * L and y.min() > 0 and y.max() < L  # it oscillates, never at a stop
-    va = params.area_a * y + params.v_dead_a
-    vb = params.area_b * (L - y) + params.v_dead_b
-    for inv in (pa * va ** GAMMA, pb * vb ** GAMMA):
-        # RK4 at h = 0.1 ms conserves the adiabatic invariant to its truncation error
-        assert np.max(np.abs(inv / inv[0] - 1)) < 1e-6
-
-
-@pytest.mark.parametrize("params", [QI, LIN], ids=["qi2019", "lin2021"])
-def test_chamber_on_the_supply_approaches_ps_and_never_exceeds_it(params):
-    cmd = np.zeros((3000, 4), dtype=int)
-    cmd[:, 0] = 1  # v1 alone: supply → A
-    res = Simulator(params).run(cmd, locked=True)
-    pa = res.x[:, 2]
-    assert np.all(pa <= params.p_supply)
-    assert np.all(np.diff(pa) >= 0)
-    assert pa[-1] == pytest.approx(params.p_supply, rel=1e-3)
-    assert np.all(res.x[:, 3] == params.p_atm)  # chamber B untouched
 
 
 def _at_rest_with_force(params, f_net):

@@ -29,6 +29,8 @@ class PlantParameters(FieldSet):
 
     KIND: ClassVar[str] = "parameter"
     MODEL: ClassVar[str] = ""
+    #: the friction parameters (zero in :meth:`frictionless`)
+    FRICTION_KEYS: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def owner(cls) -> str:
@@ -40,6 +42,10 @@ class PlantParameters(FieldSet):
                    if self.p_supply < 100 < self.p_atm < self.p_supply * 1e5 else "")  # type: ignore[attr-defined]
             raise ConfigError(f"p_supply ({self.p_supply:g} Pa) must exceed p_atm ({self.p_atm:g} Pa) "  # type: ignore[attr-defined]
                               f"for model '{self.MODEL}': both are absolute pressures.{bar}")
+
+    def frictionless(self) -> "PlantParameters":
+        """The same plant with every friction parameter (:attr:`FRICTION_KEYS`) zero."""
+        return self.replace(**{k: 0.0 for k in self.FRICTION_KEYS})
 
     def to_toml(self, *, uncertainty: Mapping[str, float] | None = None,
                 provenance: Mapping[str, Any] | None = None) -> str:

@@ -17,6 +17,7 @@ class Lin2021Parameters(PlantParameters):
     """Parameters of the lin2021 plant (SI units, absolute pressures)."""
 
     MODEL = "lin2021"
+    FRICTION_KEYS = ("damping",)
 
     area_a: float = param(4.53e-4, "m^2", "seed 000 Table 1 (A_1)", "cap-side piston area", low=0, strict=True)
     area_b: float = param(4.03e-4, "m^2", "seed 000 Table 1 (A_2)", "rod-side piston area", low=0, strict=True)

@@ -17,6 +17,7 @@ class Qi2019Parameters(PlantParameters):
     """Parameters of the qi2019 plant (SI units, absolute pressures)."""
 
     MODEL = "qi2019"
+    FRICTION_KEYS = ("fs_pos", "fs_neg", "fc_pos", "fc_neg", "cv_pos", "cv_neg")
 
     area_a: float = param(4.91e-4, "m^2", "seed 001 Table 1 (A_a)", "chamber A piston area", low=0, strict=True)
     area_b: float = param(4.91e-4, "m^2", "seed 001 Table 1 (A_b)", "chamber B piston area", low=0, strict=True)
