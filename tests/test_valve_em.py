@@ -9,9 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pneumaopt.errors import ConfigError
-from pneumaopt.models.valve_em import (ValveEMParameters, inductance, magnetic_force, mosfet_drop,
-                                       opening_fraction, pull_in_current, release_current,
-                                       simulate_valve, steady_current, valve_em_function, valve_timing)
+from pneumaopt.models.valve_em import valve_em_function
+from pneumaopt.params.valve_em import ValveEMParameters
+from pneumaopt.valve_dynamics import (inductance, magnetic_force, mosfet_drop, opening_fraction, pull_in_current,
+                                      release_current, simulate_valve, steady_current, valve_timing)
 
 P0 = ValveEMParameters()
 
