@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from pneumaopt import interrupt
-from pneumaopt.errors import DataError
+from pneumaopt.errors import DataError, ModelError
 from pneumaopt.native import compile_functions
 
 from .experiments import Experiment
@@ -219,7 +219,7 @@ class MultipleShooting:
     def set_held(self, key: str, value: float) -> None:
         """Move a held (not free) parameter to ``value`` [SI] between solves (a profile)."""
         if key in self.free:
-            raise ValueError(f"{key} is free in this problem")
+            raise ModelError(f"{key} is free in this problem; only a held parameter can be set between solves.")
         self.p0[self.keys.index(key)] = float(value)
         self._cache_v = self._cache_s = None
 
