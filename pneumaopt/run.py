@@ -202,8 +202,7 @@ class RunResult(Result):
     @property
     def status(self) -> str:
         """The run's status word: the simulation's when it stopped early (``diverged``,
-        ``interrupted``), else the
-        first of :attr:`flags` (``no motion``...), else ``ok``."""
+        ``interrupted``), else the first of :attr:`flags` (``no motion``...), else ``ok``."""
         if self.diverged:
             return self.result.status
         return self.flags[0].word if self.flags else "ok"
