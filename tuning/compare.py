@@ -36,6 +36,7 @@ from pneumaopt.compare import (TABLE2_EXTENDED, TABLE3_EXTENDED, TABLES, Compare
                                config_for, run_table2, run_table3)
 from pneumaopt.controllers.base import ControllerConfig, parse_controller_toml
 from pneumaopt.errors import ConfigError, suggest
+from pneumaopt.provenance import provenance
 from pneumaopt.run import require_controllers, sensor_model
 
 from .job import parse_job
@@ -175,4 +176,5 @@ def compare_tuned(table: str = "all", *, out=None, budget: int = 60, backend: st
         default = runner(controllers=ctrls, sensors=sensors, seed=seed, **kw)
         merged = _merge(tuned, default, entries, folder, budget, backend)
         tables[merged.name] = merged
-    return CompareResult(tables)
+    return CompareResult(tables, provenance("pneumaopt compare --tuned", table=table, budget=int(budget),
+                                            backend=backend, sensors=sensors, seed=int(seed)))
