@@ -85,11 +85,11 @@ def main(argv=None) -> int:
         "design": {"keys": list(res.keys), "duration_s": args.duration, "wall_s": walls,
                    "wall_s_median": float(np.median(walls)), "blocks": len(res.blocks), "success": res.success,
                    "margins": res.margins, "stderr_before": res.stderr_before, "stderr_after": res.stderr_after},
-        "earlier_fit": {"wall_s": fit1_s, "status": first.status,
+        "earlier_fit": {"wall_s": fit1_s, "status": first.status, "solver_status": first.solver_status,
                         "rel_error": {k: first.x[k] / getattr(T, k) - 1 for k in FRICTION},
                         "rel_stderr": {k: first.stderr[k] / abs(first.x[k]) for k in FRICTION},
                         "unidentified": first.unidentified},
-        "refit": {"wall_s": refit_s, "status": refit.status, "success": refit.success,
+        "refit": {"wall_s": refit_s, "status": refit.status, "solver_status": refit.solver_status, "success": refit.success,
                   "rel_error": {k: refit.x[k] / getattr(T, k) - 1 for k in FRICTION},
                   "rel_stderr": {k: refit.stderr[k] / abs(refit.x[k]) for k in FRICTION}},
     }

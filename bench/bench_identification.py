@@ -108,7 +108,7 @@ def main(argv=None) -> int:
     out = {"date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
            "machine": {"platform": platform.platform(), "python": platform.python_version()},
            "logs": [p.name for p in LOGS], "samples": sum(e.n for e in exps),
-           "multiple_shooting": {"wall_s": t_ms, "status": res.status, "iterations": res.nit,
+           "multiple_shooting": {"wall_s": t_ms, "status": res.status, "solver_status": res.solver_status, "iterations": res.nit,
                                  "timings": res.timings, "x": res.x, "rel_error": rel_errors(res.x, truth),
                                  "stderr": res.stderr, "validation": res.validation},
            "scipy_single_shooting": {"wall_s": t_sc, "simulations": nfev, "status": status, "x": x_sc,
