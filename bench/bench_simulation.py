@@ -107,13 +107,13 @@ def tiled_modes() -> np.ndarray:
 # ------------------------------------------------------------------------------------------------
 # the solve_ivp baseline: a plain Python right-hand side of the qi2019 model
 # ------------------------------------------------------------------------------------------------
-GAMMA, R_AIR = 1.4, 287.0  # seed 001 §2.2
+GAMMA, R_AIR = 1.4, 287.0  # Qi, Bone & Zhang 2019, §2.2
 CHOKE_RATIO = 0.53  # eqs. 16-17
 LAMINAR_RATIO = 0.999  # laminar band near equal pressures, as pneumaopt.models.base
 
 
 def make_qi2019_rhs(P):
-    """``rhs(t, x, u1, u2, u3, u4)`` of seed 001 eqs. 2-19 for the parameter set ``P``, in plain
+    """``rhs(t, x, u1, u2, u3, u4)`` of Qi, Bone & Zhang 2019, eqs. 2-19 for the parameter set ``P``, in plain
     Python floats: the same laws as :mod:`pneumaopt.models.qi2019` (signed flows, laminar band,
     Table 1 flows with their jump at the choke ratio, eq. 19 friction with its static band when
     ``v == 0`` exactly, dead volumes).  No event handling of any kind."""
@@ -162,7 +162,7 @@ def make_qi2019_rhs(P):
 
 
 def valve_intervals(valves: np.ndarray, g: float, tau_open: float, tau_close: float, T: float):
-    """Constant-valve intervals of DESIGN §3.3 timing.
+    """Constant-valve intervals of docs/design.md §3.3 timing.
 
     valves : (N, 4) commands on the grid of period ``g`` (row j on [j·g, (j+1)·g); off before 0,
              the last row holds to ``T``).  A valve is open at t when its command was on at both

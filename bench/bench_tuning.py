@@ -3,7 +3,7 @@
     python bench/bench_tuning.py [--quick] [--out DIR] [--only smc3,backends,workers,table2]
 
 * ``smc3``     — the shipped SMC3 job (data/job_smc3.toml) on one worker: wall time, best point,
-                 beside the paper's tuned values (seed 001 §4), and the Table 2 metrics of the
+                 beside the paper's tuned values (Qi, Bone & Zhang 2019, §4), and the Table 2 metrics of the
                  tuned and the paper's settings at 2.14, 3.36 and 0.95 kg.
 * ``backends`` — the SMC3 job at one equal budget under every backend: best feasible ITAE.
 * ``workers``  — the SMC3 job with 1 and 2 local worker processes: wall time.

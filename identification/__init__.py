@@ -1,4 +1,4 @@
-"""Fitting plant parameters from bench logs (DESIGN §8): ``identify`` and ``pneumaopt identify``.
+"""Fitting plant parameters from bench logs (docs/design.md §8): ``identify`` and ``pneumaopt identify``.
 
 The package imports :mod:`pneumaopt`, never ``tuning``.
 """

@@ -1,4 +1,4 @@
-"""``pneumaopt identify``: the command-line face of :func:`identification.identify` (DESIGN §10):
+"""``pneumaopt identify``: the command-line face of :func:`identification.identify` (docs/design.md §10):
 its arguments (:func:`add_arguments`) and what it does (:func:`run`), named in :data:`pneumaopt.cli.COMMANDS`.
 
 Writes the fitted plant TOML (``--out``), optionally a report folder (``--report DIR``, see
@@ -24,11 +24,11 @@ from .report import write_report
 def add_arguments(i) -> None:
     """The arguments of ``pneumaopt identify``."""
     i.description = ("Fit the free parameter groups of a plant from one or more bench logs "
-                     "(DESIGN §8); writes a fitted plant TOML usable anywhere a PLANT is.")
+                     "(docs/design.md §8); writes a fitted plant TOML usable anywhere a PLANT is.")
     i.add_argument("--plant", required=True, help="preset name or plant TOML fixing what is known (and bounds / "
                                                   "starting values of the free parameters)")
     i.add_argument("--log", action="append", required=True, metavar="CSV",
-                   help="a bench log (DESIGN §4); repeat for several experiments")
+                   help="a bench log (docs/design.md §4); repeat for several experiments")
     i.add_argument("--free", default="valve,friction",
                    help="comma-separated groups to fit: valve, friction, volumes, mass (default valve,friction)")
     i.add_argument("--locked", action="append", default=[], metavar="CSV",

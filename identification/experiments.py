@@ -1,11 +1,11 @@
-"""Experiments: a bench log prepared for fitting (DESIGN §4 logs, §8 identification).
+"""Experiments: a bench log prepared for fitting (docs/design.md §4 logs, §8 identification).
 
 An :class:`Experiment` is data: the log's commands and measurements plus what the fit needs to know
 about the run and never guesses silently:
 
 * **Pressure sensor low-pass.**  The fit models the sensors' first-order low-pass (the simulator's
   :class:`~pneumaopt.sensors.SensorModel`) as two extra states.  Its cut-off is read from the log's
-  metadata: ``# pressure_cutoff_hz: 95`` (0 = unfiltered), or ``# sensors: bench`` (the seed 001
+  metadata: ``# pressure_cutoff_hz: 95`` (0 = unfiltered), or ``# sensors: bench`` (the Qi, Bone & Zhang 2019
   bench, 95 Hz), ``# sensors: ideal`` (none).  A log without either is taken as unfiltered.
 * **Locked piston.**  ``# locked: true`` (as ``pneumaopt replay --locked`` writes), or
   ``identify --locked LOG``, marks a valve test with the piston held; the piston states are then
@@ -50,7 +50,7 @@ REST_HALF_WINDOW = 2
 REST_TOL_QUANTA = 1.0
 #: speed [m/s] beyond which the measured velocity shows the direction of motion (3 blend widths)
 DIRECTION_SPEED = 0.015
-#: cut-off of the seed 001 bench's pressure low-pass [Hz] (``# sensors: bench``)
+#: cut-off of the Qi, Bone & Zhang 2019 bench's pressure low-pass [Hz] (``# sensors: bench``)
 BENCH_CUTOFF_HZ = 95.0
 #: a plausible friction is at most this many times the plant file's largest static or Coulomb
 #: friction (a bench's seals are not 50 % stiffer than the plant believed before the fit; a fit of a

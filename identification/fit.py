@@ -1,4 +1,4 @@
-"""``identify``: fit the free parameter groups of a plant from bench logs (DESIGN §8).
+"""``identify``: fit the free parameter groups of a plant from bench logs (docs/design.md §8).
 
 Steps: (1) read the plant (with its optional ``[fit]`` table) and the logs; check that the logs can
 inform the free parameters; (2) equation-error starting values and the valve delays on the sample

@@ -3,13 +3,13 @@
 ``python -m identification.make_data [DIR]`` (default ``data/``) writes, deterministically:
 
 * ``truth_bench.toml`` — the truth: the qi2019 plant with its valve and friction values moved
-  10–30 % away from seed 001 Table 1 (:data:`TRUTH_CHANGES`);
+  10–30 % away from Qi, Bone & Zhang 2019, Table 1 (:data:`TRUTH_CHANGES`);
 * ``bench_valve_locked.csv`` — a locked-piston valve test at mid-stroke (10 s: modes 1, 2, 3 held
   for 5–300 ms), pressures only;
 * ``bench_openloop.csv`` — open-loop mode pulses with the piston free (10 s);
 * ``bench_closedloop.csv`` — SMC3 (default settings) tracking steps between 0.15 and 0.45 m (10 s).
 
-Every log is sampled at 1 kHz through the seed 001 bench sensors (``SensorModel.bench(seed)``:
+Every log is sampled at 1 kHz through the Qi, Bone & Zhang 2019 bench sensors (``SensorModel.bench(seed)``:
 0.01 mm encoder, 1 kPa noise, 95 Hz low-pass) and says so in its header comments, with
 ``# synthetic: yes`` and the truth's values.
 """
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     p = truth()
     atomic.write_text(out / "truth_bench.toml",
         "# synthetic truth of data/bench_*.csv (identification/make_data.py): qi2019 with the valve and\n"
-        "# friction values moved 10-30 % from seed 001 Table 1\n"
+        "# friction values moved 10-30 % from Qi, Bone & Zhang 2019, Table 1\n"
         + p.to_toml(provenance={"synthetic": "yes", "base": "qi2019 preset", "changed": sorted(TRUTH_CHANGES)}))
     for name, maker, seed in (("bench_valve_locked.csv", make_valve_log, 11),
                               ("bench_openloop.csv", make_openloop_log, 12),

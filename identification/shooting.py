@@ -4,7 +4,7 @@ uses 5 by default, the simulator 10 — valves opening by their open fractions, 
 low-pass riding along), with three changes that make the output differentiable in the parameters:
 
 * **Open fractions as functions of the delays.**  A valve is open at ``t`` when its command was on
-  at ``t − τ_open`` and at ``t − τ_close`` (DESIGN §3.3), i.e. on the union over command pulse pairs
+  at ``t − τ_open`` and at ``t − τ_close`` (docs/design.md §3.3), i.e. on the union over command pulse pairs
   ``(i, j)`` of ``[s_i + τ_open, e_i + τ_open) ∩ [s_j + τ_close, e_j + τ_close)``.  The share of a
   sub-step the valve is open is the sum of these intervals' overlaps with the sub-step — a
   piecewise-linear function of ``τ_open`` and ``τ_close``, equal to
@@ -26,7 +26,7 @@ low-pass riding along), with three changes that make the output differentiable i
   blended by ``(1 + tanh(v / v_eps))/2``, ``v_eps`` = 5 mm/s by default
   (:class:`~identification.problem.FitOptions`); the blend is stiff near ``v = 0`` (slope
   ``(fs_pos + fs_neg) / (2 v_eps)``), and 5 mm/s keeps RK4 at the fit's ``h = 0.2 ms`` inside its
-  stability region for the masses of both seeds (``h·slope/M`` ≈ 1 for qi2019 at 2.14 kg).  The
+  stability region for the masses of both papers (``h·slope/M`` ≈ 1 for qi2019 at 2.14 kg).  The
   blend everywhere gave a breakaway friction of only ``(fs_pos − fs_neg)/2`` at ``v = 0``: the
   piston then left every rest too fast (10 mm/s too fast after 20 ms on the shipped logs), which
   biased Coulomb friction by 12 % and drove a viscous coefficient to zero.
@@ -199,7 +199,7 @@ def pulse_data(commands: np.ndarray, substeps: int, to_range: tuple[float, float
     """The per-sample pulse data ``D`` (nD × N) for delays within the given ranges [s].
 
     A valve is open at ``t`` when its command was on at ``t − τ_open`` and at ``t − τ_close``
-    (DESIGN §3.3): the open set is the union over pulse pairs ``(i, j)`` of
+    (docs/design.md §3.3): the open set is the union over pulse pairs ``(i, j)`` of
     ``[s_i + τ_open, e_i + τ_open) ∩ [s_j + τ_close, e_j + τ_close)`` (``i ≠ j`` happens when a gap
     is shorter than ``|τ_open − τ_close|``).  Each slot holds one pair ``(s_i, e_i, s_j, e_j)``
     relative to the sample start, in sub-steps; its share of a sub-step is piecewise linear in the

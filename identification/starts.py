@@ -11,9 +11,9 @@ one of c_fill, c_dis, c_choked; lin2021's carries cs_rho), so for given delays t
 a linear least-squares fit of ``m_a, m_b`` to the valves' open fractions times the flow laws
 evaluated with unit coefficients (the model's own ``flows`` function).  The delays are searched on
 the sample grid — every pair of whole-sample delays up to :data:`MAX_DELAY_SAMPLES` — and the pair
-with the smallest residual wins.  DESIGN §3.3's rule (open at ``t`` when the command was on at both
+with the smallest residual wins.  docs/design.md §3.3's rule (open at ``t`` when the command was on at both
 ``t − τ_open`` and ``t − τ_close``) is symmetric in the two delays — swapping them gives the same
-valve — so the pair is ordered ``τ_open ≥ τ_close`` (as on both seeds' valves) here and in the
+valve — so the pair is ordered ``τ_open ≥ τ_close`` (as on both papers' valves) here and in the
 refinement's bounds.
 
 Friction.  While the piston moves, the force balance ``F_f = p_a·A_a − p_b·A_b + F_ext − M·a``

@@ -1,4 +1,4 @@
-"""The ``pneumaopt`` command line (DESIGN §10).
+"""The ``pneumaopt`` command line (docs/design.md §10).
 
 Each command is a module defining ``add_arguments(parser)`` and ``run(args) -> int``, named in
 :data:`COMMANDS`; only the module of the command being run is imported (the core package never
@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("pneumaopt.commands.plot", "plot a log: position and reference, pressures, valve raster"),
     "simulate": ("pneumaopt.commands.simulate", "run a controller closed loop through a scenario"),
     "compare": ("pneumaopt.commands.compare",
-                "the seeds' comparison tables in simulation, beside the papers' numbers"),
+                "the papers' comparison tables in simulation, beside the papers' numbers"),
     "gap": ("pneumaopt.commands.gap", "how far DVMPC2's search is from the MINLP optimum (Bonmin)"),
     "import": ("pneumaopt.commands.import_log", "convert a bench export (another CSV layout) into a log"),
     "identify": ("identification.cli", "fit plant parameters from CSV logs"),

@@ -1,4 +1,4 @@
-"""The seeds' comparison tables reproduced in simulation: the report behind ``pneumaopt compare``
+"""The papers' comparison tables reproduced in simulation: the report behind ``pneumaopt compare``
 (:func:`run_table2`, :func:`run_table3`, :func:`compare`).  Each run is a closed-loop run of a named
 scenario (:func:`pneumaopt.run.run_scenario`); the papers' numbers are :mod:`pneumaopt.published`.
 
@@ -7,31 +7,31 @@ The tables
 The paper values (:data:`~pneumaopt.published.TABLE2_PAPER`, :data:`~pneumaopt.published.TABLE3_PAPER`,
 :data:`~pneumaopt.published.SINE_PAPER`) are data with their source in :mod:`pneumaopt.published`:
 mostly the papers' experiments, the 0.2 Hz sine a simulation.  Our numbers are
-simulations of the preset plants with each controller's default settings (the seeds' values), so
-they are expected to agree in order of magnitude and, where the seeds say so, in ordering — not in
-value.  The orderings the seeds claim are checked and reported as "holds" / "does not hold" with the
+simulations of the preset plants with each controller's default settings (the papers' values), so
+they are expected to agree in order of magnitude and, where the papers say so, in ordering — not in
+value.  The orderings the papers claim are checked and reported as "holds" / "does not hold" with the
 numbers (:class:`Ordering`); nothing is asserted.
 
-Decisions where the seeds and DESIGN are silent:
+Decisions where the papers and docs/design.md are silent:
 
 * Table 3 compares the step metrics (rise time, overshoot %, SSE) on ``step30``; the sines
-  (``sine02``, ``sine1``) add RMSE and the maximum and mean |e|.  Seed 000 ran its 0.2 Hz sine with
+  (``sine02``, ``sine1``) add RMSE and the maximum and mean |e|.  Lin et al. 2021 ran its 0.2 Hz sine with
   σ = 150 (§3.4) and its 1 Hz experiment with the §5.2 settings (σ = 28, ε = 4.5, k = 55,
   e_min = 2 mm; and a wave of 0.2 Hz then 1 Hz, not our 1 Hz sine).  With ``paper_settings=True``
   (the default) :func:`run_table3` therefore adds one SMC-DS row per sine with those settings
   (:data:`SINE_PAPER_SETTINGS`), labelled in the ``settings`` column; the rows with default
   settings stay.  The paper's sine numbers are shown beside every SMC-DS row of that sine, with the
   settings they were obtained with in ``paper_note``.
-* The orderings of seed 001 are checked at each mass separately (the paper's Table 2 has them at
-  every mass); those of seed 000 on ``step30``.  An ordering whose controllers were not run (a
+* The orderings of Qi, Bone & Zhang 2019 are checked at each mass separately (the paper's Table 2 has them at
+  every mass); those of Lin et al. 2021 on ``step30``.  An ordering whose controllers were not run (a
   reduced table) is left out; one whose metric is undefined (NaN) is reported as "not evaluated".
 * The figures overlay the controllers on the nominal case (the plant's own mass; default settings).
 * The CSV tables have one row per run: ``controller``, ``scenario``, ``mass_kg`` (simulated),
-  ``model_mass_kg`` (the controller's model), our metric under its key of DESIGN §6 and the paper's
+  ``model_mass_kg`` (the controller's model), our metric under its key of docs/design.md §6 and the paper's
   beside it as ``<key>_paper`` (NaN where the paper has none), the tracking errors, the timing
   (``step_us_median``, ``step_us_p99``, ``step_us_max``, ``steps``, ``throughput``, ``wall_s``), the
   step statuses (``"ok=3900;hold=80"``), ``success``, ``message`` and the run's ``log`` file.
-* A run's log samples the valve commands at each row's time (DESIGN §4); the DS and PWM controllers
+* A run's log samples the valve commands at each row's time (docs/design.md §4); the DS and PWM controllers
   switch on a 0.1 ms grid inside the 1 ms rows, so SPS is computed from the command grid
   (:meth:`SimResult.metrics`), not from the log's rows.
 """
@@ -111,7 +111,7 @@ def _label(name: str) -> str:
 class Ordering:
     """A claim of a seed that one controller beats another on a metric, checked on our runs.
 
-    claim  : the claim in words; ``source`` where the seed makes it
+    claim  : the claim in words; ``source`` where the paper makes it
     metric : the metric key; ``better``/``worse``: the controllers; ``case``: where it was checked
     values : (better's value, worse's value); ``holds``: None when a value is undefined
     """
@@ -203,7 +203,7 @@ class TableResult(Result):
         lines = [self.title, f"paper: {self.source}",
                  f"sim:   this simulation, sensors {self.sensors}, "
                  f"{'each controller' + chr(39) + 's default settings' if set(self.rows.get('settings', ['defaults'])) <= {'defaults'} else 'the settings named in each row'}"
-                 f", controller model at the nominal mass", "", body, "", "Orderings claimed by the seed (checked on the simulation):"]
+                 f", controller model at the nominal mass", "", body, "", "Orderings claimed by the paper (checked on the simulation):"]
         lines += [f"  {o.text()}" for o in self.orderings] or ["  (none: their controllers were not all run)"]
         lines += ["", "Compute time per controller step and closed-loop throughput:", _format_timing(self.timing)]
         if self.files:
@@ -403,7 +403,7 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
                plant="qi2019", scenario: str = "multistep", sensors: str = "ideal", seed: int = 0,
                out=None, native: bool | None = None, configs: "Mapping[str, ControllerConfig] | None" = None,
                settings_label: str = "defaults") -> TableResult:
-    """Seed 001 Table 2 in simulation: each controller at each mass on ``multistep``.
+    """Qi, Bone & Zhang 2019, Table 2 in simulation: each controller at each mass on ``multistep``.
 
     The controllers are built from the nominal plant (``plant`` as loaded, 2.14 kg for the preset);
     the simulator runs the plant at each of ``masses`` [kg] — the mass-mismatch experiment.  With
@@ -441,7 +441,7 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
         records.append(rec)
     rows = pd.DataFrame.from_records(records)
     orderings = []
-    src = "seed 001 §5.2 and Table 2"
+    src = "Qi, Bone & Zhang 2019, §5.2 and Table 2"
     for mass in masses:
         by = {label: r for label, r in zip(labels, runs) if r.mass == mass}
         case = f"{mass:g} kg"
@@ -472,8 +472,8 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
         for r, label in zip(runs, labels):
             r.label = _label(label)
         files["figure"] = _figure([(f"{scenario}, {nominal[0].mass:g} kg (nominal)", nominal)],
-                                  folder / f"{name}.png", f"Seed 001 Table 2 in simulation ({params.MODEL})")
-    title = f"Seed 001 Table 2 in simulation: {params.MODEL}, scenario {scenario}, masses " \
+                                  folder / f"{name}.png", f"Qi, Bone & Zhang 2019, Table 2 in simulation ({params.MODEL})")
+    title = f"Qi, Bone & Zhang 2019, Table 2 in simulation: {params.MODEL}, scenario {scenario}, masses " \
             f"{', '.join(f'{m:g}' for m in masses)} kg"
     return TableResult(name, title, TABLE2_SOURCE, rows, runs, orderings, _timing_frame(runs), files, sensors)
 
@@ -482,10 +482,10 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
                paper_settings: bool = True, plant="lin2021", sensors: str = "ideal", seed: int = 0, out=None,
                native: bool | None = None, configs: "Mapping[str, ControllerConfig] | None" = None,
                settings_label: str = "defaults") -> TableResult:
-    """Seed 000 Table 3 in simulation: each controller on ``step30`` (rise time, overshoot %, SSE)
+    """Lin et al. 2021, Table 3 in simulation: each controller on ``step30`` (rise time, overshoot %, SSE)
     and on the sines (RMSE, max and mean |e|), on the nominal plant (1.2 kg for the preset).
 
-    ``paper_settings``: add SMC-DS rows with the settings seed 000 used for its sines (module docs).
+    ``paper_settings``: add SMC-DS rows with the settings Lin et al. 2021 used for its sines (module docs).
     With ``out`` writes ``table3_lin2021.csv``, ``table3_lin2021.png`` and the run logs under
     ``logs/table3_lin2021/``.
     """
@@ -520,12 +520,12 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
         for m in ERROR_KEYS:
             rec[m] = cols[m]
             rec[f"{m}_paper"] = sine_paper.get(m, math.nan)
-        rec["paper_note"] = sine_paper.get("note", "") or ("seed 000 Table 3, experiment" if step_paper else "")
+        rec["paper_note"] = sine_paper.get("note", "") or ("Lin et al. 2021, Table 3, experiment" if step_paper else "")
         rec.update({k: v for k, v in cols.items() if k not in rec})
         records.append(rec)
     rows = pd.DataFrame.from_records(records)
     orderings = []
-    src = "seed 000 Table 3 and §5.1"
+    src = "Lin et al. 2021, Table 3 and §5.1"
     step = {cfg.name: run for (_, scn, label, cfg), run in zip(cases, runs)
             if scn == "step30" and label == settings_label}
     for better, worse in (("smc-ds", "pid-pwm"), ("pid-ds", "pid-pwm"), ("smc-ds", "pid-ds"), ("smc-ds", "mbc7")):
@@ -533,8 +533,8 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
             orderings.append(_ordering(f"{_label(better)} overshoots less than {_label(worse)}", src, "os_pct",
                                        better, worse, "step30", step[better].metrics()["os_pct"],
                                        step[worse].metrics()["os_pct"]))
-    if "smc-ds" in step and "mbc7" in step:  # Lin et al. 2021 §5.1: DS needs more switching than MBC7
-        orderings.append(_ordering("MBC7 switches less than SMC-DS", "Lin et al. 2021 §5.1", "sps", "mbc7", "smc-ds",
+    if "smc-ds" in step and "mbc7" in step:  # Lin et al. 2021, §5.1: DS needs more switching than MBC7
+        orderings.append(_ordering("MBC7 switches less than SMC-DS", "Lin et al. 2021, §5.1", "sps", "mbc7", "smc-ds",
                                    "step30", step["mbc7"].metrics()["sps"], step["smc-ds"].metrics()["sps"]))
     name = "table3_lin2021"
     files: dict[str, Path] = {}
@@ -547,8 +547,8 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
         for scn in scenarios:
             mine = [run for (_, s, label, _), run in zip(cases, runs) if s == scn and label == settings_label]
             panels.append((f"{scn}, {params.mass:g} kg (nominal), default settings", mine))
-        files["figure"] = _figure(panels, folder / f"{name}.png", f"Seed 000 Table 3 in simulation ({params.MODEL})")
-    title = f"Seed 000 Table 3 in simulation: {params.MODEL}, scenarios {', '.join(scenarios)}, mass {params.mass:g} kg"
+        files["figure"] = _figure(panels, folder / f"{name}.png", f"Lin et al. 2021, Table 3 in simulation ({params.MODEL})")
+    title = f"Lin et al. 2021, Table 3 in simulation: {params.MODEL}, scenarios {', '.join(scenarios)}, mass {params.mass:g} kg"
     return TableResult(name, title, TABLE3_SOURCE, rows, runs, orderings, _timing_frame(runs), files, sensors)
 
 
@@ -593,7 +593,7 @@ class CompareResult(Result):
 
 def compare(table: str = "all", *, out=None, sensors: str = "ideal", seed: int = 0,
             native: bool | None = None) -> CompareResult:
-    """Run the comparison tables ``table`` (``"qi2019"``: seed 001 Table 2; ``"lin2021"``: seed 000
+    """Run the comparison tables ``table`` (``"qi2019"``: Qi, Bone & Zhang 2019, Table 2; ``"lin2021"``: Lin et al. 2021
     Table 3; ``"all"``: both).  Every controller needed is checked before anything runs."""
     if table not in TABLES:
         raise ConfigError(f"unknown table {table!r}; expected one of {', '.join(TABLES)}." + suggest(str(table), TABLES))

@@ -23,7 +23,7 @@ class ConfigError(DataError):
 
 
 class LogError(DataError):
-    """A CSV log that breaks a rule of the log format (DESIGN §4).
+    """A CSV log that breaks a rule of the log format (docs/design.md §4).
 
     Attributes name the place: ``path``, ``line`` (1-based line of the file, or ``None``),
     ``column`` (the column name, or ``None``), ``value`` (the offending text), ``rule`` and ``fix``.

@@ -1,6 +1,6 @@
 """CSV logs of one run each: the :class:`Log` data object, a strict reader and a lossless writer.
 
-The format (DESIGN §4)
+The format (docs/design.md §4)
 ----------------------
 One run per file, UTF-8 text (a UTF-8 byte-order mark is accepted), a header row, fields separated by
 ``,``, ``.`` as the decimal separator, SI units.  Lines whose first non-blank character is ``#`` are
@@ -129,7 +129,7 @@ def _fmt(x: float) -> str:
 
 
 def _check_values(cols: Mapping[str, np.ndarray], src) -> None:
-    """Check float columns (all of the same length >= MIN_ROWS) against the rules of DESIGN §4.
+    """Check float columns (all of the same length >= MIN_ROWS) against the rules of docs/design.md §4.
 
     cols : column name -> float64 array; ``t`` present, ``mode`` and/or all of ``v1..v4`` present.
     """
@@ -305,7 +305,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True, eq=False, repr=False)
 class Log:
-    """One run: commands and measurements on a uniform time grid (DESIGN §4).
+    """One run: commands and measurements on a uniform time grid (docs/design.md §4).
 
     t      : float ndarray (N,) — sample times [s], strictly increasing, uniform within 1 %
     valves : int8 ndarray (N, 4) — valve commands v1..v4 in {0, 1} applied from ``t[k]`` to
@@ -624,7 +624,7 @@ def _parse_meta(content: str, meta: dict[str, str]) -> None:
 
 
 def read_log(path, *, stroke: float | None = None, require: tuple[str, ...] = ("y",)) -> Log:
-    """Read and validate a CSV log (DESIGN §4).
+    """Read and validate a CSV log (docs/design.md §4).
 
     path    : str or Path — the CSV file
     stroke  : float or None — the plant's stroke L [m]; if given, ``y`` and ``y_ref`` must lie in
@@ -1050,7 +1050,7 @@ def format_log(log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[str, 
 
 def write_log(path, log_or_columns: "Log | Mapping[str, Any]", *, meta: Mapping[str, Any] | None = None,
               comments: Iterable[str] = ()) -> Path:
-    """Write a log as CSV (DESIGN §4) so that :func:`read_log` gives it back bit-identical.
+    """Write a log as CSV (docs/design.md §4) so that :func:`read_log` gives it back bit-identical.
 
     path           : str or Path — the file to write (its directory must exist); overwritten
     log_or_columns : a :class:`Log`, or a mapping column name -> 1-D array_like as accepted by

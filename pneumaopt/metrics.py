@@ -1,8 +1,8 @@
-"""Performance metrics of a sampled run (DESIGN §6).
+"""Performance metrics of a sampled run (docs/design.md §6).
 
 Inputs are SI: sample times ``t`` [s] (uniform), reference ``y_ref`` [m], measured position ``y`` [m]
 and valve commands ``valves`` (N×4, 0/1, columns v1..v4; row k's command is applied from ``t[k]`` to
-the next sample).  The metrics are reported in the units of the seeds (mm, s·mm): the conversion
+the next sample).  The metrics are reported in the units of the papers (mm, s·mm): the conversion
 from m to mm happens here, at the boundary, and nowhere else.
 
 ===============  ========  ==============================================================================
@@ -19,10 +19,10 @@ key              unit      definition (e = y_ref − y in mm, Ts the sample peri
 ``sps``          1/s       valve command toggles summed over the four valves / (4·N·Ts)
 ===============  ========  ==============================================================================
 
-The ITAE unit is written "s·mm" as in seed 001 Table 2 and DESIGN §6; dimensionally the sum is
+The ITAE unit is written "s·mm" as in Qi, Bone & Zhang 2019, Table 2 and docs/design.md §6; dimensionally the sum is
 ∫ t·|e| dt, i.e. s²·mm.
 
-Decisions where DESIGN §6 is silent
+Decisions where docs/design.md §6 is silent
 -----------------------------------
 *Segments* (:func:`segments`).  A segment starts at the first sample and at every sample where the
 reference changes value (exact comparison).  A reference counts as *piecewise constant* when every
@@ -33,7 +33,7 @@ for a few samples near its peaks) the whole run is one segment and it has no ste
 last 200 ms of the run.
 
 *Step segments.*  A segment after a reference change is a step segment; its step goes from the
-previous reference value to the new one (seed 001 Fig. 3: "step heights 200, −200, 100, 10 mm").
+previous reference value to the new one (Qi, Bone & Zhang 2019, Fig. 3: "step heights 200, −200, 100, 10 mm").
 The first segment has no earlier reference: its step goes from the first measured position
 ``y[0]`` to ``y_ref[0]`` and counts as a step only if that distance exceeds
 :data:`FIRST_STEP_MIN` (0.1 mm — ``y[0]`` is a measurement, not an exact value).  ``os``,
@@ -52,8 +52,8 @@ gives the per-segment values.
 segment is shorter).
 
 *Switching (SPS).*  The duration of N samples at period Ts is N·Ts (row k's command lasts from
-``t[k]`` to ``t[k] + Ts``).  Before the first sample all valves are closed (DESIGN §3.3), so a first
-command that opens a valve counts as a toggle of that valve.  This is seed 001 eqs. (39)–(40) read
+``t[k]`` to ``t[k] + Ts``).  Before the first sample all valves are closed (docs/design.md §3.3), so a first
+command that opens a valve counts as a toggle of that valve.  This is Qi, Bone & Zhang 2019, eqs. (39)–(40) read
 literally: their sum runs over k = 1..n and compares u((k−1)·Ts) with u(k·Ts), which needs n + 1
 values for n data points — u(0) is the state before the first data point, i.e. mode 3 (all
 closed).  For a mode sequence (1 = v1+v4, 2 = v2+v3, 3 = all closed) the valve toggles are
@@ -61,7 +61,7 @@ exactly S_k of eq. (40): 2 between a drive mode and mode 3, 4 between modes 1 an
 :func:`sps_from_modes` implements the equations as printed, as an independent check.
 
 *Sampling.*  ``t`` must be strictly increasing and uniform within 1 % of its mean period (the log
-rule of DESIGN §4); Ts is the mean period (t[-1] − t[0]) / (N − 1).
+rule of docs/design.md §4); Ts is the mean period (t[-1] − t[0]) / (N − 1).
 """
 from __future__ import annotations
 
@@ -89,7 +89,7 @@ MIN_HOLD = 0.05
 #: smallest distance between ``y[0]`` and ``y_ref[0]`` that makes the first segment a step [m]
 FIRST_STEP_MIN = 1e-4
 
-#: largest deviation of a sampling interval from the mean period, as a fraction of it (DESIGN §4)
+#: largest deviation of a sampling interval from the mean period, as a fraction of it (docs/design.md §4)
 JITTER = 0.01
 
 _MM = 1000.0  # m -> mm, the one conversion of this module
@@ -293,7 +293,7 @@ def sps(t, valves) -> float:
 
 
 def sps_from_modes(modes, Ts: float, initial: int = 3) -> float:
-    """SPS [1/s] of a mode sequence, by seed 001 eqs. (39)–(40) as printed.
+    """SPS [1/s] of a mode sequence, by Qi, Bone & Zhang 2019, eqs. (39)–(40) as printed.
 
     modes   : the commanded modes u(k·Ts), k = 1..n (1 = extend, 2 = retract, 3 = all closed)
     Ts      : sample period [s]

@@ -13,7 +13,7 @@ import types
 from typing import Any, Mapping
 
 #: source of :data:`TABLE2_PAPER`
-TABLE2_SOURCE = ("seed 001 (Qi, Bone & Zhang 2019) Table 2 'Experimental results': bench experiments on the "
+TABLE2_SOURCE = ("Qi, Bone & Zhang 2019, Table 2 'Experimental results': bench experiments on the "
                  "rodless cylinder, averages of five runs, multistep reference (Fig. 3), controllers tuned at "
                  "the nominal 2.14 kg")
 
@@ -34,7 +34,7 @@ TABLE2_PAPER: Mapping[tuple[str, float], Mapping[str, float]] = types.MappingPro
 TABLE2_METRICS = ("sps", "rmse", "itae", "sse", "os")
 
 #: source of :data:`TABLE3_PAPER`
-TABLE3_SOURCE = ("seed 000 (Lin et al. 2021) Table 3: bench experiments on the single-rod cylinder, averages "
+TABLE3_SOURCE = ("Lin et al. 2021, Table 3: bench experiments on the single-rod cylinder, averages "
                  "of 20 step tests (Fig. 10), total mass 1.2 kg, settings of §5.1")
 
 #: Lin et al. (2021) Table 3 (step30): controller -> rise time [s], overshoot [%], SSE [mm]
@@ -50,9 +50,9 @@ TABLE3_METRICS = ("rise", "os_pct", "sse")
 #: Lin et al.'s (2021) sine numbers: (controller, scenario) -> values [mm] and where they come from
 SINE_PAPER: Mapping[tuple[str, str], Mapping[str, Any]] = types.MappingProxyType({
     ("smc-ds", "sine02"): {"max_abs_e": 2.54, "mean_abs_e": 0.97,
-                           "note": "seed 000 §3.4, simulation (Fig. 7), sigma = 150"},
+                           "note": "Lin et al. 2021, §3.4, simulation (Fig. 7), sigma = 150"},
     ("smc-ds", "sine1"): {"mean_abs_e": 1.68,
-                          "note": "seed 000 §5.2, experiment (Fig. 12), 0.2 Hz then 1 Hz wave, §5.2 settings"},
+                          "note": "Lin et al. 2021, §5.2, experiment (Fig. 12), 0.2 Hz then 1 Hz wave, §5.2 settings"},
 })
 
 #: the SMC-DS settings Lin et al. (2021) used for its sines (§3.4: sigma = 150; §5.2)

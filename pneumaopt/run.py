@@ -7,8 +7,8 @@ One run (:func:`run_scenario`)
 ------------------------------
 The controller is built from the plant parameters **as loaded** (the nominal plant); the simulator
 runs the plant with the scenario's mass override applied (:meth:`Scenario.plant`).  This is the
-mass-mismatch experiment of seed 001 Table 2 and seed 000 §5.3: the controllers keep the model and
-settings of the nominal mass (DESIGN §7).  Both masses are recorded (:attr:`RunResult.mass`, the
+mass-mismatch experiment of Qi, Bone & Zhang 2019, Table 2 and Lin et al. 2021, §5.3: the controllers keep the model and
+settings of the nominal mass (docs/design.md §7).  Both masses are recorded (:attr:`RunResult.mass`, the
 simulated plant's; :attr:`RunResult.model_mass`, the one in the controller's model).  The run starts
 at rest at the scenario's start position with both chambers at P0 and lasts the scenario's
 duration; a scenario that leaves the plant's stroke is a :class:`~pneumaopt.errors.ConfigError`.
@@ -19,7 +19,7 @@ divided by the wall time of the whole closed loop (plant integration, sensors an
 [simulated s per wall s].  Both depend on the machine; they are reported, never compared.
 
 The tracking errors ``max_abs_e`` and ``mean_abs_e`` [mm] are the largest and the mean of
-``|y_ref − y|`` over the whole run (the measured position, as for every metric); seed 000 §3.4
+``|y_ref − y|`` over the whole run (the measured position, as for every metric); Lin et al. 2021, §3.4
 quotes them ("maximum error", "average error") for its 0.2 Hz sine.
 
 A run that diverges keeps what was computed: :meth:`RunResult.log` holds the samples before the
@@ -55,13 +55,13 @@ __all__ = ["SENSORS", "ERROR_KEYS", "ERROR_UNITS", "RUN_STATUS", "RunResult", "s
 #: the sensor models by name (``--sensors``)
 SENSORS = ("ideal", "bench")
 
-#: the tracking-error keys added to the metrics of DESIGN §6 [mm]
+#: the tracking-error keys added to the metrics of docs/design.md §6 [mm]
 ERROR_KEYS = ("max_abs_e", "mean_abs_e")
 ERROR_UNITS = {"max_abs_e": "mm", "mean_abs_e": "mm"}
 
 
 def sensor_model(name: str, seed: int = 0) -> SensorModel:
-    """The sensor model called ``name`` (``"ideal"`` or ``"bench"``, seed 001 §5.1) with noise seed ``seed``."""
+    """The sensor model called ``name`` (``"ideal"`` or ``"bench"``, Qi, Bone & Zhang 2019, §5.1) with noise seed ``seed``."""
     if name == "ideal":
         return IDEAL
     if name == "bench":
@@ -243,7 +243,7 @@ class RunResult(Result):
         return self.result.n_valid
 
     def metrics(self) -> dict[str, float]:
-        """The metrics of DESIGN §6 (:meth:`SimResult.metrics`); all NaN for a diverged run (a
+        """The metrics of docs/design.md §6 (:meth:`SimResult.metrics`); all NaN for a diverged run (a
         flagged run has its metrics: they are what happened)."""
         if self.diverged:
             return {k: math.nan for k in METRIC_KEYS}
@@ -285,7 +285,7 @@ class RunResult(Result):
         return meta
 
     def log(self):
-        """The run as a :class:`~pneumaopt.logs.Log` (DESIGN §4 columns, plus ``mode`` when every
+        """The run as a :class:`~pneumaopt.logs.Log` (docs/design.md §4 columns, plus ``mode`` when every
         command is a mode), truncated before the first non-finite sample; ``None`` if there is none."""
         from .logs import Log
         from .valves import valves_to_modes

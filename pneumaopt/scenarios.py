@@ -1,4 +1,4 @@
-"""Named test scenarios: reference trajectories, start positions and mass variants (DESIGN §7).
+"""Named test scenarios: reference trajectories, start positions and mass variants (docs/design.md §7).
 
 A :class:`Scenario` is data: a name, a duration, a start position, the reference as data
 (:class:`Steps` or :class:`Sine`) and an optional mass override.  It never simulates; it answers
@@ -11,18 +11,18 @@ chamber-A end (``0 <= y <= stroke``); "mid" means ``stroke / 2``.
 name           plant    duration    reference
 =============  =======  ==========  ==============================================================
 ``multistep``  qi2019   4 s         start 0.2 m; 0.4 m from 0 s, 0.2 m from 1 s, 0.3 m from 2 s,
-                                    0.31 m from 3 s (seed 001 Fig. 3)
-``step30``     lin2021  2 s         start mid; mid + 30 mm from 0 s (seed 000 Figs. 6, 10)
+                                    0.31 m from 3 s (Qi, Bone & Zhang 2019, Fig. 3)
+``step30``     lin2021  2 s         start mid; mid + 30 mm from 0 s (Lin et al. 2021, Figs. 6, 10)
 ``randsteps``  lin2021  12 s        start mid; a new reference every 1.5 s, drawn in
-                                    [−25, +35] mm about mid (seed 000 Fig. 11)
-``sine02``     lin2021  10 s        start mid; mid + 30 mm · sin(2π · 0.2 Hz · t) (seed 000 Fig. 7)
-``sine1``      lin2021  5 s         start mid; mid + 30 mm · sin(2π · 1 Hz · t) (seed 000 Fig. 12)
+                                    [−25, +35] mm about mid (Lin et al. 2021, Fig. 11)
+``sine02``     lin2021  10 s        start mid; mid + 30 mm · sin(2π · 0.2 Hz · t) (Lin et al. 2021, Fig. 7)
+``sine1``      lin2021  5 s         start mid; mid + 30 mm · sin(2π · 1 Hz · t) (Lin et al. 2021, Fig. 12)
 =============  =======  ==========  ==============================================================
 
-The "plant" column is the plant the seed ran the scenario on; any plant whose stroke contains the
+The "plant" column is the plant the paper ran the scenario on; any plant whose stroke contains the
 reference may run it (:meth:`Scenario.check`).
 
-Decisions where DESIGN §7 is silent
+Decisions where docs/design.md §7 is silent
 -----------------------------------
 * The sines start at rest at mid-stroke with zero phase: ``y_ref = mid + 0.03·sin(2π f t)``, so the
   reference starts where the piston is, moving in +y.
@@ -36,8 +36,8 @@ Decisions where DESIGN §7 is silent
 * :meth:`Scenario.times` gives ``k·Ts`` for the integers ``k`` with ``k·Ts < duration`` (counted in
   integer arithmetic, each time computed as a product: no accumulated drift).
 * Mass variants (:data:`MASS_VARIANTS`) are recorded as data; ``with_mass`` accepts any mass > 0.
-  The lin2021 preset's nominal mass is 1.2 kg (seed 000 §5.1); its payload tests use 1.25, 3.25
-  and 5.25 kg (seed 000 §5.3).
+  The lin2021 preset's nominal mass is 1.2 kg (Lin et al. 2021, §5.1); its payload tests use 1.25, 3.25
+  and 5.25 kg (Lin et al. 2021, §5.3).
 """
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ MID = "mid"
 #: the numpy seed of ``randsteps`` (``numpy.random.default_rng(RANDSTEPS_SEED)``)
 RANDSTEPS_SEED = 2021
 
-#: the masses [kg] each seed tests: nominal first (seed 001 Table 2; seed 000 §5.3)
+#: the masses [kg] each seed tests: nominal first (Qi, Bone & Zhang 2019, Table 2; Lin et al. 2021, §5.3)
 MASS_VARIANTS: Mapping[str, tuple[float, ...]] = types.MappingProxyType(
     {"qi2019": (2.14, 3.36, 0.95), "lin2021": (1.25, 3.25, 5.25)})
 
@@ -185,7 +185,7 @@ class Scenario:
     description : one line: what it is and where it comes from
     signal      : the reference, :class:`Steps` or :class:`Sine`
     mass        : moving-mass override [kg] applied by :meth:`plant`, or ``None`` (plant's own)
-    model       : the plant the seed ran it on (information; any plant with room may run it)
+    model       : the plant the paper ran it on (information; any plant with room may run it)
     """
 
     name: str
@@ -314,21 +314,21 @@ _RANDSTEPS_VALUES = random_steps(RANDSTEPS_SEED, int(_RANDSTEPS_DURATION / _RAND
 
 _ALL = (
     Scenario("multistep", 4.0, 0.2,
-             "seed 001 Fig. 3 (qi2019): steps of +200, -200, +100, +10 mm from y = 0.2 m",
+             "Qi, Bone & Zhang 2019, Fig. 3 (qi2019): steps of +200, -200, +100, +10 mm from y = 0.2 m",
              Steps(((0.0, 0.4), (1.0, 0.2), (2.0, 0.3), (3.0, 0.31))), model="qi2019"),
     Scenario("step30", 2.0, MID,
-             "seed 000 Figs. 6, 10 (lin2021): a 30 mm step from mid-stroke",
+             "Lin et al. 2021, Figs. 6, 10 (lin2021): a 30 mm step from mid-stroke",
              Steps(((0.0, 0.03),), origin=MID), model="lin2021"),
     Scenario("randsteps", _RANDSTEPS_DURATION, MID,
-             f"seed 000 Fig. 11 (lin2021): a new reference every 1.5 s in [-25, +35] mm about mid-stroke "
+             f"Lin et al. 2021, Fig. 11 (lin2021): a new reference every 1.5 s in [-25, +35] mm about mid-stroke "
              f"(numpy seed {RANDSTEPS_SEED})",
              Steps(tuple((k * _RANDSTEPS_PERIOD, v) for k, v in enumerate(_RANDSTEPS_VALUES)), origin=MID),
              model="lin2021"),
     Scenario("sine02", 10.0, MID,
-             "seed 000 Fig. 7 (lin2021): +-30 mm sine about mid-stroke at 0.2 Hz",
+             "Lin et al. 2021, Fig. 7 (lin2021): +-30 mm sine about mid-stroke at 0.2 Hz",
              Sine(0.03, 0.2), model="lin2021"),
     Scenario("sine1", 5.0, MID,
-             "seed 000 Fig. 12 (lin2021): +-30 mm sine about mid-stroke at 1 Hz",
+             "Lin et al. 2021, Fig. 12 (lin2021): +-30 mm sine about mid-stroke at 1 Hz",
              Sine(0.03, 1.0), model="lin2021"),
 )
 

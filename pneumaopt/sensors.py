@@ -1,4 +1,4 @@
-"""Sensor models applied to simulated runs (seed 001 §5.1 bench: 0.01 mm encoder, pressure
+"""Sensor models applied to simulated runs (Qi, Bone & Zhang 2019, §5.1 bench: 0.01 mm encoder, pressure
 sensors behind 95 Hz low-pass filters).
 
 The low-pass filter is a first-order analog filter integrated together with the plant (its states
@@ -42,7 +42,7 @@ class SensorModel:
 
     @classmethod
     def bench(cls, seed: int = 0) -> "SensorModel":
-        """The seed 001 bench: 0.01 mm encoder, 1 kPa pressure noise, 95 Hz low-pass."""
+        """The Qi, Bone & Zhang 2019 bench: 0.01 mm encoder, 1 kPa pressure noise, 95 Hz low-pass."""
         return cls(encoder_resolution=1e-5, pressure_noise=1e3, pressure_cutoff=95.0, seed=seed)
 
     @property

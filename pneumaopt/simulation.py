@@ -248,7 +248,7 @@ class SimResult(Result):
     model: str = ""
 
     def log_columns(self, *, include_true_velocity: bool = True) -> dict:
-        """The run as log columns (DESIGN §4): t, v1..v4, y, v, pa, pb, ps, y_ref."""
+        """The run as log columns (docs/design.md §4): t, v1..v4, y, v, pa, pb, ps, y_ref."""
         cols = {"t": self.t, "v1": self.valves[:, 0], "v2": self.valves[:, 1], "v3": self.valves[:, 2],
                 "v4": self.valves[:, 3], "y": self.y}
         if include_true_velocity:
@@ -283,7 +283,7 @@ class SimResult(Result):
         return Log.from_columns(self.log_columns(), meta=meta)
 
     def metrics(self) -> dict[str, float]:
-        """The metrics of DESIGN §6 on the measured position; SPS counts every toggle of the
+        """The metrics of docs/design.md §6 on the measured position; SPS counts every toggle of the
         command grid (edges inside a sampling period included)."""
         from .metrics import compute_metrics, sps
         if self.y_ref is None:

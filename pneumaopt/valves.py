@@ -1,4 +1,4 @@
-"""Valve commands and timing (DESIGN §3.3).
+"""Valve commands and timing (docs/design.md §3.3).
 
 Commands are given on a uniform *command grid* of period ``g`` (the sampling period ``Ts`` for
 mode controllers, a finer edge grid of at most 0.1 ms for PWM-type controllers): row ``j`` holds the
@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import DataError
 
-#: mode -> valve commands (v1, v2, v3, v4).  Modes 1..3 are seed 001's eq. 1 (1 extend +y, 2 retract,
+#: mode -> valve commands (v1, v2, v3, v4).  Modes 1..3 are Qi, Bone & Zhang's (2019) eq. 1 (1 extend +y, 2 retract,
 #: 3 all closed); 4..7 are the single-valve modes of the seven-mode set (Hodgson et al.'s SC7/MBC7):
 #: 4 = v1 alone (fill A), 5 = v4 alone (vent B), 6 = v2 alone (vent A), 7 = v3 alone (fill B).  The two
 #: patterns that fill or vent both chambers are not modes.  This is the one valve table of the package.
@@ -34,7 +34,7 @@ MODE_VALVES: dict[int, tuple[int, int, int, int]] = {
     6: (0, 1, 0, 0),
     7: (0, 0, 1, 0),
 }
-#: the mode sets by size: ``modes = 3`` (seed 001) or ``modes = 7`` (the three plus the single-valve modes)
+#: the mode sets by size: ``modes = 3`` (Qi, Bone & Zhang 2019) or ``modes = 7`` (the three plus the single-valve modes)
 MODE_SETS: dict[int, tuple[int, ...]] = {3: (1, 2, 3), 7: (1, 2, 3, 4, 5, 6, 7)}
 #: valve openings of the modes as a float table indexed by mode (row 0, unused, is all closed)
 VALVE_TABLE = np.zeros((8, 4))
@@ -60,7 +60,7 @@ def mode_set(n, where: str = "setting 'modes'") -> tuple[int, ...]:
 
 
 def mode_switches(a: int, b: int) -> int:
-    """Valve toggles between modes ``a`` and ``b`` (seed 001 eq. 32 for the three modes: 0, 2 or 4)."""
+    """Valve toggles between modes ``a`` and ``b`` (Qi, Bone & Zhang 2019, eq. 32 for the three modes: 0, 2 or 4)."""
     return int(np.abs(_VALVE_TABLE[a] - _VALVE_TABLE[b]).sum())
 
 

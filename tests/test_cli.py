@@ -1,4 +1,4 @@
-"""Tests of the command line (pneumaopt.cli, DESIGN §10): replay, plot, plant files, bad input.
+"""Tests of the command line (pneumaopt.cli, docs/design.md §10): replay, plot, plant files, bad input.
 
 The CLI is called in-process (``main(argv)``) for speed; one test runs it as a subprocess to check
 the exit status and stderr a shell sees.

@@ -9,12 +9,12 @@ from pneumaopt.params import load_plant
 from pneumaopt.testing.controllers import (check_quarter_stroke_step, check_settings_round_trip,
                                            check_unknown_setting_rejected)
 
-#: settings where the seed's defaults do not meet the contract, with the measured reason.
+#: settings where the paper's defaults do not meet the contract, with the measured reason.
 #: * DVMPC's horizons are the NOMAD-tuned values of the 0.6 m qi2019 cylinder: one 32 ms block (61 ms
 #:   for DVMPC1) of a full mode moves the 0.1 m lin2021 piston by ~17 mm, so with the defaults DVMPC2
 #:   ends 4.6 mm and DVMPC1 7 mm short on lin2021 (no sequence of such blocks gets closer); shorter
 #:   blocks, scaled to the smaller, faster cylinder, restore it.
-#: * The PID gains of seed 000 (kp 0.22 on the error in mm) were tuned on a bench several times slower
+#: * The PID gains of Lin et al. 2021 (kp 0.22 on the error in mm) were tuned on a bench several times slower
 #:   than the lin2021 model: in the model they saturate the PWM duty beyond 4.5 mm (DS beyond 2 mm)
 #:   while the piston travels 5-16 mm per 20 ms period, a limit cycle of -23.6..+17.3 mm (PID-PWM) and
 #:   -6.7..+3.2 mm (PID-DS) on lin2021 and -7.2..+10.3 mm (PID-PWM) on qi2019.  Gains scaled to the

@@ -1,4 +1,4 @@
-"""Seed 000's period controllers: the differential-switching modulator (Table 2, eqs. 26–30), SMC-DS,
+"""Lin et al.'s (2021) period controllers: the differential-switching modulator (Table 2, eqs. 26–30), SMC-DS,
 PID-DS and PID-PWM — their timing rules, the closed-loop contract on both plants, settings, and the
 Table-3 comparison and step() timings (reported, not asserted)."""
 from __future__ import annotations
@@ -332,7 +332,7 @@ def table3_runs():
 
 
 def test_table3_comparison(table3_runs):
-    """Report rise / overshoot / SSE of lin2021 step30 and the sines' RMSE next to seed 000 Table 3;
+    """Report rise / overshoot / SSE of lin2021 step30 and the sines' RMSE next to Lin et al. 2021, Table 3;
     the ordering SMC-DS < PID-DS < PID-PWM in overshoot holds (the magnitudes do not: see the report)."""
     print("\ncontroller  rise [s] (paper)   os [%] (paper)   sse [mm] (paper)   sine02 rmse [mm]  sine1 rmse [mm]")
     os_pct = {}

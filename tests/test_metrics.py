@@ -1,4 +1,4 @@
-"""Tests of pneumaopt.metrics against hand computations, analytic responses and seed 001 eqs. (39)–(40)."""
+"""Tests of pneumaopt.metrics against hand computations, analytic responses and Qi, Bone & Zhang 2019, eqs. (39)–(40)."""
 from __future__ import annotations
 
 import math
@@ -12,7 +12,7 @@ from pneumaopt.errors import DataError
 from pneumaopt.metrics import (METRIC_KEYS, compute_metrics, segment_metrics, segments, sps,
                                sps_from_modes)
 
-# valve pattern of each mode (DESIGN §2), written out here rather than taken from the code under test
+# valve pattern of each mode (docs/design.md §2), written out here rather than taken from the code under test
 MODE_VALVES = {1: (1, 0, 0, 1), 2: (0, 1, 1, 0), 3: (0, 0, 0, 0)}
 
 

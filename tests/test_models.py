@@ -1,4 +1,4 @@
-"""The symbolic plant models against the seeds' formulas, and physical invariants of the simulator."""
+"""The symbolic plant models against the papers' formulas, and physical invariants of the simulator."""
 from __future__ import annotations
 
 import numpy as np
@@ -20,16 +20,16 @@ def _flows(params, p_chamber):
     return [float(v) for v in out]
 
 
-# ---- flow laws against the seeds' equations ----------------------------------------------------
-def _qi_fill(P, q=QI):  # seed 001 eq. 16
+# ---- flow laws against the papers' equations ----------------------------------------------------
+def _qi_fill(P, q=QI):  # Qi, Bone & Zhang 2019, eq. 16
     return q.c_choked * q.p_supply if q.p_supply > P / 0.53 else q.c_fill * np.sqrt(q.p_supply - P)
 
 
-def _qi_dis(P, q=QI):  # seed 001 eq. 17
+def _qi_dis(P, q=QI):  # Qi, Bone & Zhang 2019, eq. 17
     return q.c_choked * P if P > q.p_atm / 0.53 else q.c_dis * (P - q.p_atm)
 
 
-def _iso(p_up, p_down, q=LIN):  # seed 000 eq. 17 with T0/T = 1
+def _iso(p_up, p_down, q=LIN):  # Lin et al. 2021, eq. 17 with T0/T = 1
     r = p_down / p_up
     if r <= q.b_crit:
         return q.cs_rho * p_up
@@ -105,7 +105,7 @@ def test_friction_is_eq_19():
 
 # ---- invariants of the simulated plant ----------------------------------------------------------
 def test_lin2021_fixed_chamber_with_both_valves_open_settles_at_the_equilibrium():
-    """Seed 000 §5.2: chamber B with its charging and discharging valves open: P_b = 2.431e5 Pa."""
+    """Lin et al. 2021, §5.2: chamber B with its charging and discharging valves open: P_b = 2.431e5 Pa."""
     sim = Simulator(LIN)
     cmd = np.zeros((2000, 4), dtype=int)
     cmd[:, 2] = cmd[:, 3] = 1  # v3 (supply→B) and v4 (B→exhaust)

@@ -17,7 +17,7 @@ from pneumaopt.params.base import parse_plant_toml
 
 def test_presets_are_the_cited_values():
     q = load_plant("qi2019")
-    # seed 001 Table 1 exactly as printed
+    # Qi, Bone & Zhang 2019, Table 1 exactly as printed
     assert (q.area_a, q.area_b, q.stroke, q.mass, q.temperature) == (4.91e-4, 4.91e-4, 0.6, 2.14, 293.0)
     assert (q.p_supply, q.p_atm, q.tau_open, q.tau_close) == (6e5, 1e5, 0.004, 0.001)
     assert (q.c_fill, q.c_dis, q.c_choked) == (1.7e-6, 6.1e-9, 2.65e-8)

@@ -1,4 +1,4 @@
-"""Tests of pneumaopt.scenarios: the references of DESIGN §7 at their documented times."""
+"""Tests of pneumaopt.scenarios: the references of docs/design.md §7 at their documented times."""
 from __future__ import annotations
 
 import math

@@ -29,7 +29,7 @@ P = QI.to_vector()
 
 
 def test_the_seven_modes_and_their_algebra():
-    # DESIGN: v1 alone, v4 alone, v2 alone, v3 alone; no pattern fills or vents both chambers
+    # docs/design.md: v1 alone, v4 alone, v2 alone, v3 alone; no pattern fills or vents both chambers
     assert MODE_VALVES[4] == (1, 0, 0, 0) and MODE_VALVES[5] == (0, 0, 0, 1)
     assert MODE_VALVES[6] == (0, 1, 0, 0) and MODE_VALVES[7] == (0, 0, 1, 0)
     assert len(set(MODE_VALVES.values())) == 7 and MODE_SETS[3] == (1, 2, 3)

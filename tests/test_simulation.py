@@ -73,7 +73,7 @@ def test_open_fractions_general_path_matches_the_aligned_path():
     frac = open_fractions(grid, 1e-3, 4.05e-3, 1.02e-3, 1e-4, 0, 3100)
     assert np.all((frac >= 0) & (frac <= 1))
     assert np.any((frac > 0) & (frac < 1))
-    # oracle: the definition of DESIGN §3.3 evaluated on a 1000× finer time grid (midpoints)
+    # oracle: the definition of docs/design.md §3.3 evaluated on a 1000× finer time grid (midpoints)
     t = (np.arange(3100 * 1000) + 0.5) * 1e-7
     for i in range(4):
         def cmd_at(tt):

@@ -1,4 +1,4 @@
-"""The electromechanical valve model of seed 000 (eqs. 1-16) with its documented assumptions."""
+"""The electromechanical valve model of Lin et al. 2021 (eqs. 1-16) with its documented assumptions."""
 from __future__ import annotations
 
 import math
@@ -199,7 +199,7 @@ def test_every_field_has_unit_and_source():
     for key in ValveEMParameters.keys():
         meta = ValveEMParameters.meta(key)
         assert meta["unit"] and meta["doc"]
-        assert meta["source"].startswith(("seed 000 Table 1", "assumption: ")), key
+        assert meta["source"].startswith(("Lin et al. 2021, Table 1", "assumption: ")), key
 
 
 def test_bad_run_arguments_are_errors():

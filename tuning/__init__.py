@@ -1,4 +1,4 @@
-"""Constrained blackbox tuning of the controllers on closed-loop simulations (DESIGN §9).
+"""Constrained blackbox tuning of the controllers on closed-loop simulations (docs/design.md §9).
 
 A job file (:mod:`tuning.job`) says what to tune; :func:`tune` runs it with a backend
 (:mod:`tuning.backends`: ``nomad``, ``nlopt:*``, ``random``) on local workers or a Dask cluster

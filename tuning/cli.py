@@ -29,7 +29,7 @@ def default_out(job_path: "str | Path") -> Path:
 def add_arguments(t) -> None:
     """The arguments of ``pneumaopt tune``."""
     t.description = ("Tune a controller by blackbox optimisation of closed-loop simulations "
-                     "(DESIGN §9). Re-running on an existing --out folder resumes the job.")
+                     "(docs/design.md §9). Re-running on an existing --out folder resumes the job.")
     t.add_argument("job", metavar="JOB.toml", help="tuning job file")
     t.add_argument("--out", default=None, metavar="DIR",
                    help="output folder (default: JOB.out in the current folder)")

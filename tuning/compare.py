@@ -3,7 +3,7 @@ report the table with the tuned settings, the default settings and the papers' n
 
 The jobs (one per table, the same for every controller of it; only the free settings differ):
 
-* **qi2019 (Table 2)** — Qi, Bone & Zhang 2019 §4: minimise the ITAE of the ``multistep`` run on the
+* **qi2019 (Table 2)** — Qi, Bone & Zhang 2019, §4: minimise the ITAE of the ``multistep`` run on the
   nominal plant (2.14 kg) subject to SPS ≤ 15 1/s.  Controllers: SMC3, SMC7, MBC7, DVMPC1, DVMPC2 and
   DVMPC2 over seven modes.
 * **lin2021 (Table 3)** — Lin et al. 2021 tune by hand and report rise time, overshoot and steady-state

@@ -5,7 +5,7 @@ job.  Each (point, scenario) pair is a :func:`task`: a dict of plain data (plant
 parameters, controller name and full settings, scenario name and mass) that crosses process and
 machine boundaries as it is; :func:`simulate_task` rebuilds the plant, the controller and the
 simulator from it in whatever process runs it (CasADi objects never cross processes) and returns
-the metrics of DESIGN §6.  It is the default evaluator; any picklable top-level function taking a
+the metrics of docs/design.md §6.  It is the default evaluator; any picklable top-level function taking a
 task and returning a metrics dict may replace it (for tests of the machinery).
 
 A task fails — and the whole evaluation with it — when the simulation diverges, raises, takes

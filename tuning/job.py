@@ -1,4 +1,4 @@
-"""Tuning jobs: the job file (TOML, DESIGN §9) as validated, frozen data.
+"""Tuning jobs: the job file (TOML, docs/design.md §9) as validated, frozen data.
 
 A :class:`Job` describes one tuning problem and never solves it: the plant, the controller and its
 fixed settings, the free parameters (:class:`Free`) with their bounds, type and scale, the

@@ -8,17 +8,17 @@ from . import noise_seed
 
 
 def add_arguments(c) -> None:
-    c.description = ("Runs seed 001 Table 2 (SMC3, DVMPC1, DVMPC2 on qi2019, multistep, masses "
-                     "2.14 / 3.36 / 0.95 kg with the controllers' model at 2.14 kg) and/or seed 000 "
+    c.description = ("Runs Qi, Bone & Zhang 2019, Table 2 (SMC3, DVMPC1, DVMPC2 on qi2019, multistep, masses "
+                     "2.14 / 3.36 / 0.95 kg with the controllers' model at 2.14 kg) and/or Lin et al. 2021 "
                      "Table 3 (SMC-DS, PID-DS, PID-PWM on lin2021: step30, sine02, sine1) with each "
                      "controller's default settings, prints them beside the papers' numbers, checks "
-                     "the orderings the seeds claim and reports compute times.")
+                     "the orderings the papers claim and reports compute times.")
     c.add_argument("--table", choices=("qi2019", "lin2021", "all"), default="all",
-                   help="qi2019: seed 001 Table 2; lin2021: seed 000 Table 3; all (default): both")
+                   help="qi2019: Qi, Bone & Zhang 2019, Table 2; lin2021: Lin et al. 2021, Table 3; all (default): both")
     c.add_argument("--out", default=None, metavar="DIR", help="directory for table2_qi2019.csv, table3_lin2021.csv, the figures "
                                                "and every run's log (created if missing; default: write nothing)")
     c.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
-                   help="sensor model: ideal, or the seed 001 bench")
+                   help="sensor model: ideal, or the Qi, Bone & Zhang 2019 bench")
     c.add_argument("--seed", type=int, default=None, metavar="N",
                    help="seed of the sensor noise (with --sensors bench only; default 0)")
     c.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")

@@ -48,13 +48,13 @@ def add_arguments(r) -> None:
                      "mid-stroke) with both chambers at P0 and writes a log (t, mode, v1..v4, y, v, pa, pb) "
                      "at the command file's sampling times; its '# y0_m:' line says where it started.")
     r.add_argument("--plant", required=True, help="preset name (qi2019, lin2021) or plant TOML file")
-    r.add_argument("--commands", required=True, help="CSV with t and mode or v1..v4 (DESIGN §4)")
+    r.add_argument("--commands", required=True, help="CSV with t and mode or v1..v4 (docs/design.md §4)")
     r.add_argument("--y0", type=float, default=None, help="initial position [m] from the chamber-A end "
                                                           "(default: the command file's '# y0_m:' line, else "
                                                           "mid-stroke)")
     r.add_argument("--locked", action="store_true", help="hold the piston at --y0 (valve tests)")
     r.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
-                   help="sensor model: ideal, or the seed 001 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
+                   help="sensor model: ideal, or the Qi, Bone & Zhang 2019 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
                         "low-pass)")
     r.add_argument("--seed", type=int, default=None, help="seed of the sensor noise (with --sensors bench only; "
                                                           "default 0)")

@@ -13,7 +13,7 @@ def add_arguments(s) -> None:
     s.description = ("Closed-loop simulation of a controller on a plant through a named scenario "
                      "(its start position and duration). The controller is built from the plant as "
                      "given; --mass changes only the simulated plant's mass (the controller keeps "
-                     "its model: the mass-mismatch test). Prints the metrics (DESIGN §6), the "
+                     "its model: the mass-mismatch test). Prints the metrics (docs/design.md §6), the "
                      "per-step compute time and the controller's step statuses.")
     s.add_argument("--plant", required=True, help="preset name (qi2019, lin2021) or plant TOML file")
     from ..controllers.base import REGISTRY
@@ -22,17 +22,17 @@ def add_arguments(s) -> None:
                         "reference), a config TOML ([controller] name = ... and a settings table) or an export "
                         "folder (pneumaopt export: the compiled C bundle runs in the loop)")
     s.add_argument("--scenario", default="multistep", metavar="NAME",
-                   help="multistep (default), step30, randsteps, sine02 or sine1 (DESIGN §7)")
+                   help="multistep (default), step30, randsteps, sine02 or sine1 (docs/design.md §7)")
     s.add_argument("--duration", type=float, default=None, metavar="S",
                    help="run only the first S seconds of the scenario (e.g. the slow mimpc reference)")
     s.add_argument("--mass", type=float, default=None, metavar="KG", help="moving mass of the simulated plant [kg] "
                                                             "(default: the plant's)")
     s.add_argument("--sensors", choices=("ideal", "bench"), default="ideal",
-                   help="sensor model: ideal, or the seed 001 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
+                   help="sensor model: ideal, or the Qi, Bone & Zhang 2019 bench (0.01 mm encoder, 1 kPa noise, 95 Hz "
                         "low-pass)")
     s.add_argument("--seed", type=int, default=None, metavar="N",
                    help="seed of the sensor noise (with --sensors bench only; default 0)")
-    s.add_argument("--out", default=None, metavar="CSV", help="write the run's log (CSV, DESIGN §4)")
+    s.add_argument("--out", default=None, metavar="CSV", help="write the run's log (CSV, docs/design.md §4)")
     s.add_argument("--plot", default=None, metavar="FIG", help="write a figure of the run (.png, .pdf or .svg)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout and nothing else")
 

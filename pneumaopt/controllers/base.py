@@ -13,7 +13,7 @@ After each step, ``status`` holds a short text (``"ok"``, or e.g. ``"fallback"``
 by the simulator together with the compute time of ``step``.
 
 Settings are frozen dataclasses whose fields are declared with :func:`setting` (unit, source in the
-seeds, bounds); unknown keys are rejected with a suggestion, and they round-trip through TOML.
+papers, bounds); unknown keys are rejected with a suggestion, and they round-trip through TOML.
 """
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ class Controller(Protocol):
 # ---- settings ------------------------------------------------------------------------------------
 def setting(default, unit: str, source: str, doc: str, *, low: float | None = None,
             high: float | None = None, strict: bool = False, integer: bool = False):
-    """Declare one controller setting: its default (the seed's value), unit, source, meaning and
+    """Declare one controller setting: its default (the paper's value), unit, source, meaning and
     valid range (see :func:`pneumaopt.fieldset.number`)."""
     return number(default, unit, source, doc, low=low, high=high, strict=strict, integer=integer)
 
@@ -85,7 +85,7 @@ class Settings(FieldSet):
 
 # ---- velocity estimation ---------------------------------------------------------------------------
 class BackwardDifference:
-    """Velocity from the measured position by the backward difference of seed 001 Algorithm 1,
+    """Velocity from the measured position by the backward difference of Qi, Bone & Zhang 2019, Algorithm 1,
     step 1: ``v̂(t_k) = (y(t_k) − y(t_k − T)) / T`` with ``T`` the controller period.  With the 0.01 mm
     encoder at 1 kHz its resolution is 10 mm/s.  The first call (no previous sample) gives 0."""
 

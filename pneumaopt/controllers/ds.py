@@ -1,8 +1,8 @@
-"""Differential switching (DS): the valve modulator of seed 000 §3.1–3.2, shared by SMC-DS and PID-DS.
+"""Differential switching (DS): the valve modulator of Lin et al. 2021, §3.1–3.2, shared by SMC-DS and PID-DS.
 
 A DS controller decides once per period ``T_t`` a signed pressure variation ``u = ΔP`` [Pa]; this
 module turns it into the (m, 4) valve schedule of that period on the 0.1 ms edge grid
-(``m = T_t / 0.1 ms``), exactly as seed 000 Table 2.  Every valve that is open starts at the
+(``m = T_t / 0.1 ms``), exactly as Lin et al. 2021, Table 2.  Every valve that is open starts at the
 beginning of the period:
 
 ============  ===============  ====  ================
@@ -17,18 +17,18 @@ v4 B→exhaust  T_t              0     T_s
 Forward charges chamber A for the differential time ``T_r`` after both of its valves were open for
 the synchronised time ``T_s``, while both valves of chamber B stay open (its pressure tends to the
 fixed-volume balance pressure ``P_b``, 2.42e5 Pa on lin2021); backward is the mirror image; stop
-closes everything.  Command semantics are those of DESIGN §3.3: a valve opens ``τ_open`` after its
+closes everything.  Command semantics are those of docs/design.md §3.3: a valve opens ``τ_open`` after its
 command rises and closes ``τ_close`` after it falls.  Since the two valves of a chamber share their
 delays, the charging valve stays open exactly ``T_r`` longer than the discharging one.
 
-Timing (seed 000 eqs. 26–30)
+Timing (Lin et al. 2021, eqs. 26–30)
 ----------------------------
 * ``T_o1 = τ_open`` and ``T_o2 = τ_close`` of the plant (the minimum opening and closing times of
-  eq. 26).  ``T_s`` is the controller's ``t_sync`` setting (seed 000 §5.1: 7 ms), or
+  eq. 26).  ``T_s`` is the controller's ``t_sync`` setting (Lin et al. 2021, §5.1: 7 ms), or
   ``T_o1 + T_o2`` (eq. 27) when ``t_sync = 0``.  It must satisfy (26): ``T_o1 + T_o2 ≤ T_s ≤ T_t``;
   a value outside is a :class:`~pneumaopt.errors.ConfigError` when the controller is built for the
   plant.
-* ``T_r = |ΔP| / Ṗ`` (eq. 29) with ``Ṗ = γ·R·T/V · ṁ(P_s, P)`` (eq. 28): eq. (30) read as DESIGN §5
+* ``T_r = |ΔP| / Ṗ`` (eq. 29) with ``Ṗ = γ·R·T/V · ṁ(P_s, P)`` (eq. 28): eq. (30) read as docs/design.md §5
   says, the fixed-volume pressure rate *at the chamber's present state* — ``V`` the present volume of
   the chamber being charged (``A_a·y + V0a`` forward, ``A_b·(L − y) + V0b`` backward, from the
   measured position), ``P`` its measured pressure, ``P_s`` the measured supply pressure and ``ṁ`` the
@@ -52,7 +52,7 @@ Timing (seed 000 eqs. 26–30)
     excess must be undone by an opposite pulse, itself at least a minimum increment — a limit
     cycle of a few mm about the target that never enters a 1 mm band reliably;
   - always stopping under-delivers and creates a second, state-dependent dead band: at rest near
-    the target the sliding-mode law of seed 000 (σ 35, ε 5, k 50) asks for ``m_p·(ε + k·σ·e)/A_1``,
+    the target the sliding-mode law of Lin et al. 2021 (σ 35, ε 5, k 50) asks for ``m_p·(ε + k·σ·e)/A_1``,
     which reaches 25 kPa only beyond ``e ≈ 2.4 mm`` — the piston would stay there, although seed
     000 §3.4 gives ``e_min`` (1 mm) the role of the accuracy limit.
 
@@ -77,10 +77,10 @@ from ..errors import ConfigError
 from ..models import GAMMA, R_AIR, get_model
 from ..native import compile_functions
 
-#: the sampling period the controller periods must be a whole multiple of [s] (DESIGN §3.1 Ts,
-#: seed 000 §4.3: the 1 ms acquisition loop)
+#: the sampling period the controller periods must be a whole multiple of [s] (docs/design.md §3.1 Ts,
+#: Lin et al. 2021, §4.3: the 1 ms acquisition loop)
 SAMPLE_PERIOD = 1e-3
-#: the edge grid of the valve schedules [s] (DESIGN §3.3: at most 0.1 ms)
+#: the edge grid of the valve schedules [s] (docs/design.md §3.3: at most 0.1 ms)
 EDGE_GRID = 1e-4
 
 #: directions of Table 2
@@ -105,7 +105,7 @@ def check_period(period: float, controller: str) -> None:
 
 
 def table2_schedule(direction: int, s_cells: int, r_cells: int, m: int) -> np.ndarray:
-    """The valve schedule of one period by seed 000 Table 2 (every open valve starts at the period
+    """The valve schedule of one period by Lin et al. 2021, Table 2 (every open valve starts at the period
     start).
 
     direction : :data:`FORWARD` (+1), :data:`STOP` (0) or :data:`BACKWARD` (−1)
@@ -140,10 +140,10 @@ class PlantTerms:
     f_ext          : external force along +y [N]
     b_pos, b_neg   : viscous coefficient B_p [N·s/m] for ẏ ≥ 0 and ẏ < 0
 
-    ``B_p``: lin2021's ``damping`` (seed 000 eq. 23) for both directions.  qi2019 has no ``B_p``: its
-    friction (seed 001 eq. 19) is Stribeck + Coulomb + viscous; the friction-free force balance of
-    seed 000 eq. (39) keeps its viscous part only, ``C_v,p`` for ẏ ≥ 0 and ``C_v,n`` for ẏ < 0 (the
-    Coulomb and Stribeck terms, 78–81 N, are left to the feedback, as seed 000 leaves stiction).
+    ``B_p``: lin2021's ``damping`` (Lin et al. 2021, eq. 23) for both directions.  qi2019 has no ``B_p``: its
+    friction (Qi, Bone & Zhang 2019, eq. 19) is Stribeck + Coulomb + viscous; the friction-free force balance of
+    Lin et al. 2021, eq. (39) keeps its viscous part only, ``C_v,p`` for ẏ ≥ 0 and ``C_v,n`` for ẏ < 0 (the
+    Coulomb and Stribeck terms, 78–81 N, are left to the feedback, as Lin et al. 2021 leaves stiction).
     """
 
     area_a: float
@@ -165,7 +165,7 @@ class PlantTerms:
                    b_pos, b_neg)
 
     def gamma(self, v: float, pa: float, pb: float) -> float:
-        """Γ of seed 000 eq. (39) [m/s²]: the friction-free acceleration at velocity ``v`` [m/s] and
+        """Γ of Lin et al. 2021, eq. (39) [m/s²]: the friction-free acceleration at velocity ``v`` [m/s] and
         pressures ``pa``, ``pb`` [Pa abs], ``(−B_p·v + A_1·P_1 − A_2·P_2 + F_ex) / m_p``.  Eq. (39) as
         printed drops the external force ``F_ex`` of eq. (23); it is included here (on lin2021
         ``F_ex = −P0·(A_1 − A_2) = −5 N`` is 4.2 m/s², of the order of the reaching gain ε = 5 m/s²)."""
@@ -185,7 +185,7 @@ def check_plant(params, controller: str) -> None:
 @lru_cache(maxsize=None)
 def rates_function(model_name: str) -> ca.Function:
     """``ds_rates(x, ps, p) -> (rate_a, rate_b)``: the fixed-volume pressure rates [Pa/s] of chambers A
-    and B charged through v1 and v3, ``γ·R·T/V · ṁ(P_s, P)`` (seed 000 eq. 28), at state
+    and B charged through v1 and v3, ``γ·R·T/V · ṁ(P_s, P)`` (Lin et al. 2021, eq. 28), at state
     ``x = [y, v, pa, pb]`` with supply pressure ``ps`` [Pa abs] in place of the parameter's; ``ṁ`` is the
     plant model's ``flows`` and ``V`` its ``volumes`` (the same expressions the simulator integrates)."""
     model = get_model(model_name)
@@ -251,12 +251,12 @@ class DSModulator:
             self.s_cells = cells(t_sync)
             if self.s_cells < t_o_cells:
                 raise ConfigError(f"{where}: setting 't_sync' must be >= tau_open + tau_close = {t_o * 1e3:g} ms "
-                                  f"(seed 000 eq. 26: a shorter synchronised opening leaves the valves half "
+                                  f"(Lin et al. 2021, eq. 26: a shorter synchronised opening leaves the valves half "
                                   f"open), got {t_sync * 1e3:g} ms. Use t_sync >= {t_o_cells * EDGE_GRID:g} s, "
                                   f"or t_sync = 0 for eq. 27 (T_s = tau_open + tau_close).")
         if self.s_cells > self.m:
             raise ConfigError(f"{where}: setting 't_sync' ({self.s_cells * EDGE_GRID * 1e3:g} ms) must not exceed "
-                              f"the period ({self.period * 1e3:g} ms) (seed 000 eq. 26). Lower t_sync or lengthen "
+                              f"the period ({self.period * 1e3:g} ms) (Lin et al. 2021, eq. 26). Lower t_sync or lengthen "
                               f"the period.")
         self.r_min = t_o_cells
         self.r_max = min(math.floor((self.period - t_o) / EDGE_GRID + _TOL), self.m - self.s_cells)
@@ -264,10 +264,10 @@ class DSModulator:
             need = (self.s_cells + self.r_min) * EDGE_GRID
             need = max(need, 2 * t_o)
             raise ConfigError(f"{where}: the period {self.period * 1e3:g} ms leaves no differential opening time "
-                              f"within seed 000 eq. 26 (T_o1 + T_o2 = {t_o * 1e3:g} ms <= T_r <= T_t - T_o1 - T_o2, "
+                              f"within Lin et al. 2021, eq. 26 (T_o1 + T_o2 = {t_o * 1e3:g} ms <= T_r <= T_t - T_o1 - T_o2, "
                               f"T_s + T_r <= T_t with T_s = {self.s_cells * EDGE_GRID * 1e3:g} ms). Use a period of "
                               f"at least {math.ceil(need / SAMPLE_PERIOD - _TOL) * SAMPLE_PERIOD:g} s "
-                              f"(seed 000 §3.2 suggests 2.5 to 5 times T_o1 + T_o2).")
+                              f"(Lin et al. 2021, §3.2 suggests 2.5 to 5 times T_o1 + T_o2).")
         # compiled charging rates: fixed buffers, the parameter vector written once
         self._rates = compile_functions([rates_function(params.MODEL)], f"{params.MODEL}_ds_rates")[0]
         self._x, self._ps, self._p = self._rates.inputs

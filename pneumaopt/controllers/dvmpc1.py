@@ -1,4 +1,4 @@
-"""``dvmpc1`` — discrete-valued MPC with one move (seed 001 §3.2).
+"""``dvmpc1`` — discrete-valued MPC with one move (Qi, Bone & Zhang 2019, §3.2).
 
 Exhaustive search over the three modes (or, with ``modes = 7``, the seven-mode set), each held over the whole horizon ``Np``, cost (23)
 ``Σ e²`` (in mm²), predictions by Algorithm 1 (see :mod:`pneumaopt.controllers.predictor`), and the
@@ -19,10 +19,10 @@ class DVMPC1Settings(Settings):
 
     CONTROLLER = "dvmpc1"
 
-    n_p: int = setting(61, "samples", "seed 001 §4 (N_p)", "prediction horizon", low=1, high=MAX_PLAN - 64,
+    n_p: int = setting(61, "samples", "Qi, Bone & Zhang 2019, §4 (N_p)", "prediction horizon", low=1, high=MAX_PLAN - 64,
                        integer=True)
-    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
-    modes: int = setting(3, "1", "seed 001 eq. 1 (3); Hodgson et al. (7)",
+    period: float = setting(1e-3, "s", "Qi, Bone & Zhang 2019, Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+    modes: int = setting(3, "1", "Qi, Bone & Zhang 2019, eq. 1 (3); Hodgson et al. (7)",
                          "mode set: 3 (extend, retract, closed) or 7 (also v1, v4, v2, v3 alone)", low=3, high=7,
                          integer=True)
 

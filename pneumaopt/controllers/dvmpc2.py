@@ -1,8 +1,8 @@
-"""``dvmpc2`` — discrete-valued MPC with move blocking and sorted depth-first search (seed 001 §3.3).
+"""``dvmpc2`` — discrete-valued MPC with move blocking and sorted depth-first search (Qi, Bone & Zhang 2019, §3.3).
 
 ``n_moves`` blocks of ``n_delta`` samples (``Np = n_moves·n_delta``), cost (30) with PITAE and PSPS
 terms, Lyapunov constraint (38) with a flagged fallback, over the three modes or (``modes = 7``) the
-seven-mode set — seed 001's stated extension, solved exactly in real time (``docs/dvmpc7.md``), predictions by Algorithm 1 from the same
+seven-mode set — Qi, Bone & Zhang's (2019) stated extension, solved exactly in real time (``docs/dvmpc7.md``), predictions by Algorithm 1 from the same
 CasADi plant model as the simulator (see :mod:`pneumaopt.controllers.predictor` for the details and
 the decisions where the paper is ambiguous).  Defaults: the paper's NOMAD-tuned values (§4).
 """
@@ -22,14 +22,14 @@ class DVMPC2Settings(Settings):
 
     CONTROLLER = "dvmpc2"
 
-    n_moves: int = setting(4, "1", "seed 001 §4 (N_m)", "number of moves (blocks)", low=1, high=MAX_MOVES, integer=True)
-    n_delta: int = setting(32, "samples", "seed 001 §4 (N_delta)", "samples per move", low=1, integer=True)
-    lambda1: float = setting(0.0269, "mm/(s*mm)", "seed 001 §4 (lambda_1), eq. 30", "weight of PITAE", low=0)
-    lambda2: float = setting(2.50, "mm^2*s", "seed 001 §4 (lambda_2), eq. 30", "weight of PSPS", low=0)
-    v_threshold: float = setting(93.3, "mm^2", "seed 001 §4 (V_threshold), eq. 38", "Lyapunov threshold", low=0)
-    d: float = setting(1.94e-5, "s^2", "seed 001 §4 (d), eq. 38", "weight of the velocity error in V", low=0)
-    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
-    modes: int = setting(3, "1", "seed 001 eq. 1 (3); its conclusion's extension, Hodgson et al. (7)",
+    n_moves: int = setting(4, "1", "Qi, Bone & Zhang 2019, §4 (N_m)", "number of moves (blocks)", low=1, high=MAX_MOVES, integer=True)
+    n_delta: int = setting(32, "samples", "Qi, Bone & Zhang 2019, §4 (N_delta)", "samples per move", low=1, integer=True)
+    lambda1: float = setting(0.0269, "mm/(s*mm)", "Qi, Bone & Zhang 2019, §4 (lambda_1), eq. 30", "weight of PITAE", low=0)
+    lambda2: float = setting(2.50, "mm^2*s", "Qi, Bone & Zhang 2019, §4 (lambda_2), eq. 30", "weight of PSPS", low=0)
+    v_threshold: float = setting(93.3, "mm^2", "Qi, Bone & Zhang 2019, §4 (V_threshold), eq. 38", "Lyapunov threshold", low=0)
+    d: float = setting(1.94e-5, "s^2", "Qi, Bone & Zhang 2019, §4 (d), eq. 38", "weight of the velocity error in V", low=0)
+    period: float = setting(1e-3, "s", "Qi, Bone & Zhang 2019, Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+    modes: int = setting(3, "1", "Qi, Bone & Zhang 2019, eq. 1 (3); its conclusion's extension, Hodgson et al. (7)",
                          "mode set: 3 (extend, retract, closed) or 7 (also v1, v4, v2, v3 alone)", low=3, high=7,
                          integer=True)
     node_budget: int = setting(0, "1", "choice (safety net)", "stop the search after this many predicted blocks "

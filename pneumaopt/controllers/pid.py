@@ -1,7 +1,7 @@
-"""The PID law of seed 000 eq. (50), shared by PID-PWM and PID-DS.
+"""The PID law of Lin et al. 2021, eq. (50), shared by PID-PWM and PID-DS.
 
 ``u_pid = k_p·e + k_i·∫e dt + k_d·ė`` with ``e = y_ref − y``, evaluated once per controller period
-``T`` (seed 000 §5.1: ``T_t = 20 ms``):
+``T`` (Lin et al. 2021, §5.1: ``T_t = 20 ms``):
 
 * integral by the rectangle rule over the period, ``I_k = I_{k−1} + e_k·T`` (the error of the
   present call included);
@@ -13,28 +13,28 @@
   all — the servo would never move.  With e in mm, ``k_p·e`` reaches 1 (full duty) at 4.5 mm of error,
   the derivative term is a lead of ``k_d/k_p = 4.5 ms`` (a fifth of a period) and the integral acts
   with ``k_p/k_i = 8.8 s``: a sensible, if slow, PID whose proportional part does the positioning.
-  This is the conversion at the boundary that DESIGN §2 asks for: positions are m everywhere else.
+  This is the conversion at the boundary that docs/design.md §2 asks for: positions are m everywhere else.
 * **output**: PID-PWM reads ``u_pid`` as the duty cycle ``D`` [1] (saturated to [0, 1]); PID-DS reads
   it as ``ΔP`` in **bar** (1e5 Pa, :data:`BAR`) — the same gains then ask for 22 kPa per mm of error,
   about the smallest increment DS delivers in one period on lin2021 (``T_r`` min 7 ms at
   ``Ṗ ≈ 3.5e6 Pa/s``: ≈ 25 kPa), and for the largest (``T_r`` max 13 ms: ≈ 45 kPa) beyond 2 mm, so both
   modulators are at full drive over most of a step and modulate only in its last millimetres, as
-  seed 000 §5.1 describes ("the PID parameters are same in PID+DS and PID+PWM").
+  Lin et al. 2021, §5.1 describes ("the PID parameters are same in PID+DS and PID+PWM").
 * **anti-windup** by conditional integration (clamping): the integral is not advanced when the
   output is beyond the actuator's limit (duty 1; for DS the ``ΔP`` of the longest ``T_r`` at the
   present charging rate) *and* the error has the output's sign — integrating would only push
   deeper into saturation.  Inside the controllers' error band (:data:`E_BAND`) the valves are closed
   and the integral is frozen (:meth:`PID.hold`), since there the output has no effect.
-* **error band** ("all valves are closed if the error is small enough", seed 000 §3.4): the PID
-  controllers have no ``e_min`` setting (DESIGN §5 fixes their keys to ``period, kp, ki, kd``), so
-  :data:`E_BAND` is the constant 1 mm — the ``e_min`` seed 000 §3.4 and §5.1 give the SMC on the same
+* **error band** ("all valves are closed if the error is small enough", Lin et al. 2021, §3.4): the PID
+  controllers have no ``e_min`` setting (docs/design.md §5 fixes their keys to ``period, kp, ki, kd``), so
+  :data:`E_BAND` is the constant 1 mm — the ``e_min`` Lin et al. 2021, §3.4 and §5.1 give the SMC on the same
   bench for the same purpose.
 """
 from __future__ import annotations
 
 import math
 
-#: the error band inside which the PID controllers close every valve [m] (seed 000 §3.4 e_min)
+#: the error band inside which the PID controllers close every valve [m] (Lin et al. 2021, §3.4 e_min)
 E_BAND = 1e-3
 #: the unit of the PID-DS output [Pa]: u_pid = 1 means ΔP = 1 bar
 BAR = 1e5
@@ -43,7 +43,7 @@ MM = 1e3
 
 
 class PID:
-    """Discrete PID of seed 000 eq. (50) (see the module docs).
+    """Discrete PID of Lin et al. 2021, eq. (50) (see the module docs).
 
     kp     : proportional gain [output/mm]
     ki     : integral gain [output/(mm·s)]

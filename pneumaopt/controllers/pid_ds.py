@@ -1,15 +1,15 @@
-"""``pid-ds`` — the PID of seed 000 eq. (50) driving the differential-switching modulator (§5.1).
+"""``pid-ds`` — the PID of Lin et al. 2021, eq. (50) driving the differential-switching modulator (§5.1).
 
 Once per period ``T_t`` (20 ms) the PID (:mod:`pneumaopt.controllers.pid`: error in mm, output in
 bar, conditional integration) gives ``u_pid``; ``ΔP = u_pid · 1e5 Pa`` is the pressure variation of
 the period, handed to :class:`~pneumaopt.controllers.ds.DSModulator` exactly as SMC-DS hands it its
 ``u``: ``ΔP > 0`` forward (charge chamber A), ``ΔP < 0`` backward (charge B), ``T_r = |ΔP|/Ṗ`` at the
-chamber's present state, bounded by seed 000 eq. (26).  Inside ``|e| < 1 mm``
+chamber's present state, bounded by Lin et al. 2021, eq. (26).  Inside ``|e| < 1 mm``
 (:data:`~pneumaopt.controllers.pid.E_BAND`) every valve is closed and the integral frozen (status
 ``"stop-band"``).  The actuator limit of the anti-windup is the ``ΔP`` of the longest ``T_r`` at the
 present charging rate of the chamber the output's sign would charge.
 
-The settings are those of PID-PWM (seed 000 §5.1 uses the same gains for both); only the unit of
+The settings are those of PID-PWM (Lin et al. 2021, §5.1 uses the same gains for both); only the unit of
 the output differs (bar instead of duty).
 """
 from __future__ import annotations
@@ -25,22 +25,22 @@ from .pid import BAR, E_BAND, PID
 
 @dataclasses.dataclass(frozen=True)
 class PIDDSSettings(Settings):
-    """Settings of PID-DS (defaults from seed 000 §5.1; error in mm, output ΔP in bar).
+    """Settings of PID-DS (defaults from Lin et al. 2021, §5.1; error in mm, output ΔP in bar).
 
     period : controller (PWM) period T_t [s], a whole multiple of 1 ms
     kp     : proportional gain [bar/mm]
     ki     : integral gain [bar/(mm·s)]
     kd     : derivative gain [bar·s/mm]
 
-    ``T_s`` is ``τ_open + τ_close`` of the plant (eq. 27; 7 ms on lin2021, as seed 000 §5.1).
+    ``T_s`` is ``τ_open + τ_close`` of the plant (eq. 27; 7 ms on lin2021, as Lin et al. 2021, §5.1).
     """
 
     CONTROLLER = "pid-ds"
 
-    period: float = setting(0.02, "s", "seed 000 §5.1 (T_t = 20 ms)", "controller period T_t", low=0, strict=True)
-    kp: float = setting(0.22, "bar/mm", "seed 000 §5.1 (k_p), eq. 50", "proportional gain", low=0)
-    ki: float = setting(0.025, "bar/(mm*s)", "seed 000 §5.1 (k_i), eq. 50", "integral gain", low=0)
-    kd: float = setting(0.001, "bar*s/mm", "seed 000 §5.1 (k_d), eq. 50", "derivative gain", low=0)
+    period: float = setting(0.02, "s", "Lin et al. 2021, §5.1 (T_t = 20 ms)", "controller period T_t", low=0, strict=True)
+    kp: float = setting(0.22, "bar/mm", "Lin et al. 2021, §5.1 (k_p), eq. 50", "proportional gain", low=0)
+    ki: float = setting(0.025, "bar/(mm*s)", "Lin et al. 2021, §5.1 (k_i), eq. 50", "integral gain", low=0)
+    kd: float = setting(0.001, "bar*s/mm", "Lin et al. 2021, §5.1 (k_d), eq. 50", "derivative gain", low=0)
 
     def _check(self) -> None:
         check_period(self.period, self.CONTROLLER)

@@ -1,18 +1,18 @@
-"""``pid-pwm`` — the PID of seed 000 eq. (50) with the classic PWM of its Fig. 4a (§3.4, §5.1).
+"""``pid-pwm`` — the PID of Lin et al. 2021, eq. (50) with the classic PWM of its Fig. 4a (§3.4, §5.1).
 
 Once per period ``T_t`` (20 ms) the PID (:mod:`pneumaopt.controllers.pid`: error in mm, conditional
 integration) gives ``u_pid``; the duty cycle is ``D = min(|u_pid|, 1)`` and the pulse ``D·T_t``,
 rounded to the nearest 0.1 ms cell, starts at the beginning of the period:
 
-* ``u_pid > 0`` (forward): v1 + v4 open for ``D·T_t`` (mode 1 of DESIGN §2);
+* ``u_pid > 0`` (forward): v1 + v4 open for ``D·T_t`` (mode 1 of docs/design.md §2);
 * ``u_pid < 0`` (backward): v2 + v3 open for ``D·T_t`` (mode 2);
 * ``|e| < 1 mm`` (:data:`~pneumaopt.controllers.pid.E_BAND`, "all valves are closed if the error is
   small enough"): every valve closed, the integral frozen (status ``"stop-band"``).
 
 Nothing hides the valves' minimum opening: a pulse shorter than ``τ_open − τ_close`` (3 ms on
-lin2021, ``D < 0.15``) is sent as computed and the valve does not open at all (DESIGN §3.3), and a
+lin2021, ``D < 0.15``) is sent as computed and the valve does not open at all (docs/design.md §3.3), and a
 slightly longer one opens it for only ``D·T_t − (τ_open − τ_close)``.  That is the overshoot
-mechanism seed 000 §3.4 names: small PID outputs cannot be turned into small flows.  Such periods
+mechanism Lin et al. 2021, §3.4 names: small PID outputs cannot be turned into small flows.  Such periods
 report status ``"short-pulse"``; a saturated duty (``|u_pid| ≥ 1``) reports ``"saturated"``.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from .pid import E_BAND, PID
 
 @dataclasses.dataclass(frozen=True)
 class PIDPWMSettings(Settings):
-    """Settings of PID-PWM (defaults from seed 000 §5.1; the gains take the error in mm).
+    """Settings of PID-PWM (defaults from Lin et al. 2021, §5.1; the gains take the error in mm).
 
     period : PWM period T_t [s], a whole multiple of 1 ms
     kp     : proportional gain [1/mm] (duty per mm of error)
@@ -38,10 +38,10 @@ class PIDPWMSettings(Settings):
 
     CONTROLLER = "pid-pwm"
 
-    period: float = setting(0.02, "s", "seed 000 §5.1 (T_t = 20 ms)", "PWM period T_t", low=0, strict=True)
-    kp: float = setting(0.22, "1/mm", "seed 000 §5.1 (k_p), eq. 50", "proportional gain (duty per mm)", low=0)
-    ki: float = setting(0.025, "1/(mm*s)", "seed 000 §5.1 (k_i), eq. 50", "integral gain", low=0)
-    kd: float = setting(0.001, "s/mm", "seed 000 §5.1 (k_d), eq. 50", "derivative gain", low=0)
+    period: float = setting(0.02, "s", "Lin et al. 2021, §5.1 (T_t = 20 ms)", "PWM period T_t", low=0, strict=True)
+    kp: float = setting(0.22, "1/mm", "Lin et al. 2021, §5.1 (k_p), eq. 50", "proportional gain (duty per mm)", low=0)
+    ki: float = setting(0.025, "1/(mm*s)", "Lin et al. 2021, §5.1 (k_i), eq. 50", "integral gain", low=0)
+    kd: float = setting(0.001, "s/mm", "Lin et al. 2021, §5.1 (k_d), eq. 50", "derivative gain", low=0)
 
     def _check(self) -> None:
         check_period(self.period, self.CONTROLLER)

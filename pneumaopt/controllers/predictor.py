@@ -1,4 +1,4 @@
-"""The DVMPC prediction (seed 001 Algorithm 1) and the move-blocked mode search, fast and reference.
+"""The DVMPC prediction (Qi, Bone & Zhang 2019, Algorithm 1) and the move-blocked mode search, fast and reference.
 
 Prediction
 ----------
@@ -8,13 +8,13 @@ symbolic model (``PlantModel.xdot``, the same expressions the simulator integrat
 additions that keep an explicit step physical: a predicted velocity that changes sign within a step
 ends the step at rest (eq. 19's rest case — without it the 80 N Coulomb friction of Table 1 flips the
 predicted velocity every step), and the hard end stops.  Valve openings over the horizon follow the
-delays of DESIGN §3.3 on the sample grid: at prediction step ``i`` valve q is open when the mode
+delays of docs/design.md §3.3 on the sample grid: at prediction step ``i`` valve q is open when the mode
 commanded ``d_open`` samples earlier and the one ``d_close`` samples earlier both open it, with the
 modes before ``t_k`` taken from the commands already sent.
 
 Search
 ------
-Sequences of ``n_moves`` modes of the mode set (``modes = 3``: seed 001's eq. 1; ``modes = 7``: those
+Sequences of ``n_moves`` modes of the mode set (``modes = 3``: Qi, Bone & Zhang's (2019) eq. 1; ``modes = 7``: those
 plus the four single-valve modes, :data:`pneumaopt.valves.MODE_VALVES`), each held for ``n_delta`` samples (``Np = n_moves·n_delta``); cost
 (30) in mm: ``Σ e² + λ1·Σ j·Ts·|e| + λ2·N_psps`` with ``e = y_d(t_{k+j}) − ŷ(t_{k+j})``,
 ``j = 1..Np``; ``N_psps`` (31)–(32) counts the switches between consecutive modes of the sequence
@@ -417,7 +417,7 @@ def delay_samples(tau: float, period: float) -> int:
 
 
 def zoh_samples(params, period: float) -> int:
-    """The zero-order hold ``max(τ_open, τ_close)`` of seed 001 §3.2 in whole samples (at least 1)."""
+    """The zero-order hold ``max(τ_open, τ_close)`` of Qi, Bone & Zhang 2019, §3.2 in whole samples (at least 1)."""
     return max(1, delay_samples(params.tau_open, period), delay_samples(params.tau_close, period))
 
 
@@ -426,11 +426,11 @@ class ModeMPC(ControllerBase):
     preview, the zero-order hold and the call of the search.  ``native``: force the compiled (True)
     or the reference (False) search; by default compiled where a C compiler exists.
 
-    Zero-order hold (seed 001 §3.2): a newly commanded mode is held for ``max(τ_open, τ_close)``
+    Zero-order hold (Qi, Bone & Zhang 2019, §3.2): a newly commanded mode is held for ``max(τ_open, τ_close)``
     (rounded up to whole samples) before the search may change it, so that every commanded valve
     state really takes effect; during the hold ``step`` only updates its estimates (status "hold").
     Reference: the search uses ``y_d(t_{k+j})`` from the reference function given to ``reset`` (the
-    trajectory is known in advance, as in the seed's experiments); without one, the current
+    trajectory is known in advance, as in the paper's experiments); without one, the current
     reference is held over the horizon.  ``ẏ_d`` in V is the backward difference of the reference.
     """
 
@@ -439,7 +439,7 @@ class ModeMPC(ControllerBase):
         period = self.period
         self.n_modes = int(getattr(self.settings, "modes", 3))
         self._budget = int(getattr(self.settings, "node_budget", 0))
-        # seven-mode commands leave the controller as valve booleans v1..v4 (DESIGN: 1/2/3 keep their meaning)
+        # seven-mode commands leave the controller as valve booleans v1..v4 (docs/design.md: 1/2/3 keep their meaning)
         self._rows = {m: np.array(VALVE_TABLE[m], dtype=np.int8) for m in MODE_SETS[7]}
         self._p = params.to_vector()
         self._ts = period

@@ -1,6 +1,6 @@
 """``relay`` — a three-mode relay with a dead band and velocity lead: the simplest closed loop.
 
-Not from the seeds: it is the baseline used to exercise the closed-loop simulator and to make the
+Not from the papers: it is the baseline used to exercise the closed-loop simulator and to make the
 shipped command files.  Each period it estimates the velocity by the backward difference of the
 measured position (:class:`~pneumaopt.controllers.base.BackwardDifference`), forms the predicted
 error ``e = y_ref − (y + t_lead·v̂)`` and commands mode 1 (extend) when ``e > band``, mode 2
@@ -19,7 +19,7 @@ class RelaySettings(Settings):
 
     CONTROLLER = "relay"
 
-    period: float = setting(1e-3, "s", "sampling period of seed 001 Table 1", "controller period", low=0, strict=True)
+    period: float = setting(1e-3, "s", "sampling period of Qi, Bone & Zhang 2019, Table 1", "controller period", low=0, strict=True)
     band: float = setting(1e-3, "m", "choice", "dead band on the predicted error", low=0)
     t_lead: float = setting(0.03, "s", "choice", "velocity lead time", low=0)
 

@@ -1,10 +1,10 @@
-"""``smc3`` — three-mode sliding-mode control (seed 001 §3.1, after Nguyen et al. 2007).
+"""``smc3`` — three-mode sliding-mode control (Qi, Bone & Zhang 2019, §3.1, after Nguyen et al. 2007).
 
 Sliding surface (20) ``s = ë/ω² + 2ξ·ė/ω + e`` with ``e = y_d − y``; mode (21): 1 when ``s > ε``,
 2 when ``s < −ε``, 3 otherwise.  A bench measures position and pressures only, so:
 
 * ``ẏ`` is the backward difference of the measured position over the controller period
-  (:class:`~pneumaopt.controllers.base.BackwardDifference`, as seed 001 Algorithm 1 step 1);
+  (:class:`~pneumaopt.controllers.base.BackwardDifference`, as Qi, Bone & Zhang 2019, Algorithm 1 step 1);
 * ``ÿ`` comes from the force balance (18) with the measured pressures and the friction law (19) of
   the plant model at the estimated velocity: ``ÿ = (pa·Aa − pb·Ab + Fext − Ff(ẏ)) / M`` — at
   ``ẏ = 0`` eq. 19 holds the piston inside the static band, so ``ÿ = 0`` there;
@@ -31,11 +31,11 @@ class SMC3Settings(Settings):
 
     CONTROLLER = "smc3"
 
-    omega: float = setting(86.9, "rad/s", "seed 001 §4 (omega), eq. 20", "natural frequency of the surface", low=0,
+    omega: float = setting(86.9, "rad/s", "Qi, Bone & Zhang 2019, §4 (omega), eq. 20", "natural frequency of the surface", low=0,
                            strict=True)
-    xi: float = setting(1.77, "1", "seed 001 §4 (xi), eq. 20", "damping ratio of the surface", low=0)
-    epsilon: float = setting(5.2e-4, "m", "seed 001 §4 (epsilon = 0.52 mm), eq. 21", "dead band on s", low=0)
-    period: float = setting(1e-3, "s", "seed 001 Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
+    xi: float = setting(1.77, "1", "Qi, Bone & Zhang 2019, §4 (xi), eq. 20", "damping ratio of the surface", low=0)
+    epsilon: float = setting(5.2e-4, "m", "Qi, Bone & Zhang 2019, §4 (epsilon = 0.52 mm), eq. 21", "dead band on s", low=0)
+    period: float = setting(1e-3, "s", "Qi, Bone & Zhang 2019, Table 1 (T_s)", "controller (sampling) period", low=0, strict=True)
 
 
 class SMC3(ControllerBase):

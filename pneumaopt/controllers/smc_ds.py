@@ -1,9 +1,9 @@
-"""``smc-ds`` — sliding mode control with differential switching (seed 000 §3.3, Lin et al. 2021).
+"""``smc-ds`` — sliding mode control with differential switching (Lin et al. 2021, §3.3, Lin et al. 2021).
 
 Once per period ``T_t`` (20 ms):
 
 1. ``e = y_ref − y`` (eq. 31) from the measured position; inside ``|e| < e_min`` every valve is
-   closed (Table 2 "stop", status ``"stop-band"``), seed 000 §3.4.
+   closed (Table 2 "stop", status ``"stop-band"``), Lin et al. 2021, §3.4.
 2. Velocity ``ẏ`` by the backward difference of the measured position over the controller period
    (:class:`~pneumaopt.controllers.base.BackwardDifference`): the controller sees the sensors only
    at its own calls, so a 20 ms loop can do no better without a model-based observer; the estimate
@@ -25,7 +25,7 @@ Once per period ``T_t`` (20 ms):
    eq. (37)'s ``−(A_2/m_p)·ΔP`` holds with ``ΔP`` read as the (positive) rise of P_2, and eq. (38)'s
    ``Γ + g2·u`` with the signed output ``u = −ΔP_2 < 0``; both say the same.
 7. **Direction** from the sign of ``u`` (= the sign of ``W − Γ``, since ``g± > 0``): forward for
-   ``u > 0``, backward for ``u < 0``, stop for ``u = 0``.  Seed 000 says after eq. (41) that a positive
+   ``u > 0``, backward for ``u < 0``, stop for ``u = 0``.  Lin et al. 2021 says after eq. (41) that a positive
    sliding function moves the piston forward with ``u ≥ 0``; this holds while ``W − Γ`` has the sign
    of ``s``, but when the pressures already accelerate the piston more than ``W`` asks (``s > 0``,
    ``Γ > W``: approaching the target fast) eq. (40) gives ``u < 0``, and only charging chamber B
@@ -34,7 +34,7 @@ Once per period ``T_t`` (20 ms):
    (:class:`~pneumaopt.controllers.ds.DSModulator`; its status ``"ok"``, ``"min-pulse"``, ``"below-min"``,
    ``"saturated"``, or ``"stop"`` for ``u = 0``, becomes the controller's).
 
-The defaults are seed 000 §5.1's experiment (Table 3): ``T_t`` 20 ms, ``T_s`` 7 ms, σ 35, ε 5,
+The defaults are Lin et al. 2021, §5.1's experiment (Table 3): ``T_t`` 20 ms, ``T_s`` 7 ms, σ 35, ε 5,
 k 50, e_min 1 mm (its simulation in §3.4 used σ 80).
 """
 from __future__ import annotations
@@ -52,7 +52,7 @@ REF_STEP = SAMPLE_PERIOD
 
 @dataclasses.dataclass(frozen=True)
 class SMCDSSettings(Settings):
-    """Settings of SMC-DS (SI units; defaults from seed 000 §5.1).
+    """Settings of SMC-DS (SI units; defaults from Lin et al. 2021, §5.1).
 
     period : controller (PWM) period T_t [s], a whole multiple of 1 ms
     t_sync : synchronised opening time T_s [s]; 0 = tau_open + tau_close of the plant (eq. 27)
@@ -64,13 +64,13 @@ class SMCDSSettings(Settings):
 
     CONTROLLER = "smc-ds"
 
-    period: float = setting(0.02, "s", "seed 000 §5.1 (T_t = 20 ms)", "controller period T_t", low=0, strict=True)
-    t_sync: float = setting(0.007, "s", "seed 000 §5.1 (T_s = 7 ms), eqs. 26-27",
+    period: float = setting(0.02, "s", "Lin et al. 2021, §5.1 (T_t = 20 ms)", "controller period T_t", low=0, strict=True)
+    t_sync: float = setting(0.007, "s", "Lin et al. 2021, §5.1 (T_s = 7 ms), eqs. 26-27",
                             "synchronised opening time T_s (0: tau_open + tau_close)", low=0)
-    sigma: float = setting(35.0, "1/s", "seed 000 §5.1 (sigma), eq. 32", "weight of the error in s", low=0, strict=True)
-    eps: float = setting(5.0, "m/s^2", "seed 000 §5.1 (epsilon), eq. 33", "reaching-law constant", low=0, strict=True)
-    k: float = setting(50.0, "1/s", "seed 000 §5.1 (k), eq. 33", "reaching-law rate", low=0, strict=True)
-    e_min: float = setting(0.001, "m", "seed 000 §3.4, §5.1 (e_min = 0.001)", "error band: all valves closed", low=0)
+    sigma: float = setting(35.0, "1/s", "Lin et al. 2021, §5.1 (sigma), eq. 32", "weight of the error in s", low=0, strict=True)
+    eps: float = setting(5.0, "m/s^2", "Lin et al. 2021, §5.1 (epsilon), eq. 33", "reaching-law constant", low=0, strict=True)
+    k: float = setting(50.0, "1/s", "Lin et al. 2021, §5.1 (k), eq. 33", "reaching-law rate", low=0, strict=True)
+    e_min: float = setting(0.001, "m", "Lin et al. 2021, §3.4, §5.1 (e_min = 0.001)", "error band: all valves closed", low=0)
 
     def _check(self) -> None:
         check_period(self.period, self.CONTROLLER)

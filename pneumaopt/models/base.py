@@ -6,19 +6,19 @@ them into CasADi expressions of the state ``x = [y, v, pa, pb]``, the valve open
 integration step, see :mod:`pneumaopt.valves`) and the parameter vector ``p`` (the fixed key order of
 the plant's parameter set).  Identification and tuning change ``p``, never the graph.
 
-Chamber pressures (adiabatic, seed 001 eqs. 2–9 with Algorithm 1's volumes, seed 000 eq. 22)::
+Chamber pressures (adiabatic, Qi, Bone & Zhang 2019, eqs. 2–9 with Algorithm 1's volumes, Lin et al. 2021, eq. 22)::
 
     dpa = (γ·R·T·ma − γ·pa·Aa·v) / (Aa·y + V0a)
     dpb = (γ·R·T·mb + γ·pb·Ab·v) / (Ab·(L − y) + V0b)
 
 with ``ma = u1·m1 − u2·m2`` and ``mb = u3·m3 − u4·m4``, where ``m1..m4`` are the signed flows of the
-four valves when open (supply→A, A→exhaust, supply→B, B→exhaust).  Motion (seed 001 eq. 18)::
+four valves when open (supply→A, A→exhaust, supply→B, B→exhaust).  Motion (Qi, Bone & Zhang 2019, eq. 18)::
 
     M·dv = pa·Aa − pb·Ab − Ff + Fext
 
 Friction: each plant gives the law for motion in +y and in −y and the static band
 ``(fs_pos, fs_neg)``; at ``v = 0`` the piston is held while ``−fs_neg < pa·Aa − pb·Ab + Fext < fs_pos``
-(seed 001 eq. 19, its case "0 < … < 0" read as this band).
+(Qi, Bone & Zhang 2019, eq. 19, its case "0 < … < 0" read as this band).
 """
 from __future__ import annotations
 
@@ -26,14 +26,14 @@ import casadi as ca
 
 from ..params import PlantParameters
 
-#: ratio of specific heats of air [1] (seed 001 §2.2, seed 000 §2.4)
+#: ratio of specific heats of air [1] (Qi, Bone & Zhang 2019, §2.2, Lin et al. 2021, §2.4)
 GAMMA = 1.4
-#: specific gas constant of air [J/(kg·K)] (seed 001 Table 1 note, seed 000 Table 1)
+#: specific gas constant of air [J/(kg·K)] (Qi, Bone & Zhang 2019, Table 1 note, Lin et al. 2021, Table 1)
 R_AIR = 287.0
 #: pressure ratio above which an orifice flow is taken as laminar (linear in the pressure
 #: difference), as ISO 6358-1:2013 does for ratios above 0.999.  It removes the infinite slope of
 #: ``sqrt(p_up − p_down)`` at equal pressures, so that explicit integrators approach the supply
-#: pressure monotonically instead of oscillating about it; flows differ from the seeds' only
+#: pressure monotonically instead of oscillating about it; flows differ from the papers' only
 #: within 0.1 % of the upstream pressure.
 LAMINAR_RATIO = 0.999
 
@@ -121,7 +121,7 @@ class PlantModel:
         return x[2] * P["area_a"] - x[3] * P["area_b"] + P["f_ext"]
 
     def friction_eq19(self, v, fnet, P):
-        """Friction as seed 001 eq. 19: the moving branches, and at ``v = 0`` the holding force
+        """Friction as Qi, Bone & Zhang 2019, eq. 19: the moving branches, and at ``v = 0`` the holding force
         inside the static band or the breakaway force ±F_s beyond it."""
         fsp, fsn = self.static_band(P)
         at_rest = ca.if_else(fnet >= fsp, fsp, ca.if_else(fnet <= -fsn, -fsn, fnet))

@@ -1,4 +1,4 @@
-"""``lin2021`` plant model: seed 000 §2.3–2.5 (Lin et al. 2021).
+"""``lin2021`` plant model: Lin et al. 2021, §2.3–2.5 (Lin et al. 2021).
 
 Valve flows: the ISO 6358-style orifice of eq. 17 for all four valves, with ``T0/T = 1``::
 

@@ -1,11 +1,11 @@
-"""``qi2019`` plant model: seed 001 §2.2 (Qi, Bone, Zhang 2019).
+"""``qi2019`` plant model: Qi, Bone & Zhang 2019, §2.2 (Qi, Bone, Zhang 2019).
 
 Valve flows (eqs. 16–17), empirical, with Table 1's coefficients::
 
     λ_fill(P) = c_choked·Ps          if P/Ps < 0.53,   c_fill·sqrt(Ps − P)  otherwise
     λ_dis(P)  = c_choked·P           if P0/P < 0.53,   c_dis·(P − P0)       otherwise
 
-Both are signed beyond their range (DESIGN §3.1): the filling flow reverses (chamber → supply) when
+Both are signed beyond their range (docs/design.md §3.1): the filling flow reverses (chamber → supply) when
 ``P > Ps`` and the discharging flow reverses (atmosphere → chamber) when ``P < P0``, each by the
 mirror of its law.  The square root uses the laminar band of :data:`~pneumaopt.models.base.LAMINAR_RATIO`.
 As printed (``c_choked = 2.65e-8``) both laws are discontinuous at the choke ratio 0.53; this is kept.

@@ -1,4 +1,4 @@
-"""Plant parameter sets: the cited presets and plant files (DESIGN §3).
+"""Plant parameter sets: the cited presets and plant files (docs/design.md §3).
 
 ``load_plant("qi2019")`` returns the preset; ``load_plant("my_plant.toml")`` reads a plant file
 whose keys left out take the preset's values.  ``read_plant`` also returns the fitted tables.

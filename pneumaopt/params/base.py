@@ -1,7 +1,7 @@
 """Parameter sets: frozen dataclasses with units and sources, TOML round trip, CasADi vector order.
 
 A parameter set is data and never computes anything.  Each field is declared with :func:`param`,
-which records its unit, its source in the seed papers and a lower bound used for validation.  The
+which records its unit, its source in the papers and a lower bound used for validation.  The
 field order of the dataclass is the fixed order of the CasADi parameter vector ``p``.
 """
 from __future__ import annotations
@@ -129,7 +129,7 @@ def check_magnitudes(params: PlantParameters, where: str, keys=None) -> None:
 
 
 def parse_plant_toml(text: str, *, where: str, registry: Mapping[str, type[PlantParameters]]) -> PlantFile:
-    """Parse plant-file text (see DESIGN §3.1); ``where`` names the file in error messages."""
+    """Parse plant-file text (see docs/design.md §3.1); ``where`` names the file in error messages."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -19,7 +19,7 @@ from .base import param
 
 __all__ = ["ValveEMParameters"]
 
-_SEED = "seed 000 Table 1"
+_SEED = "Lin et al. 2021, Table 1"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,9 +51,9 @@ class ValveEMParameters(FieldSet):
     pressure_area: float = param(1.767e-6, "m^2", "assumption: seat of a 1.5 mm orifice, matching C_s*rho "
                                  "with discharge coefficient 0.8", "effective pressure area A_d1 (eq. 14; "
                                  "positive: the inlet pressure pushes the valve open)")
-    v_supply: float = param(24.0, "V", "assumption: the MX821 is a 24 V DC valve (seed 000 §3.4)",
+    v_supply: float = param(24.0, "V", "assumption: the MX821 is a 24 V DC valve (Lin et al. 2021, §3.4)",
                             "supply voltage of the valve coil", low=0, strict=True)
-    v_gate: float = param(5.0, "V", "assumption: 5 V TTL gate drive (seed 000 §2.1)",
+    v_gate: float = param(5.0, "V", "assumption: 5 V TTL gate drive (Lin et al. 2021, §2.1)",
                           "gate-source voltage when the command is on", low=0)
     v_threshold: float = param(2.0, "V", "assumption: logic-level power MOSFET",
                                "MOSFET threshold voltage V_T", low=0)

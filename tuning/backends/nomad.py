@@ -1,5 +1,5 @@
 """The ``nomad`` backend: NOMAD 4's mesh adaptive direct search (MADS) through PyNomadBBO, as
-seed 001 §4 tuned its controllers.
+Qi, Bone & Zhang 2019, §4 tuned its controllers.
 
 * Variables: real parameters are searched in their unit coordinates in [0, 1] (log scale for
   ``log = true``); integer parameters in their own values, declared ``I`` in ``BB_INPUT_TYPE``.

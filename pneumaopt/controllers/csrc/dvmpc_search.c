@@ -1,4 +1,4 @@
-/* Discrete-valued MPC search over move-blocked mode sequences (seed 001 §3.2-3.3), for the
+/* Discrete-valued MPC search over move-blocked mode sequences (Qi, Bone & Zhang 2019, §3.2-3.3), for the
  * three-mode and the seven-mode set (docs/dvmpc7.md).
  *
  * The prediction steps pred_step1..7 (Algorithm 1: one explicit Euler step of the plant model with
