@@ -23,11 +23,13 @@ from pneumaopt.run import run_scenario
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler: the export compiles its bundle")
 
-CONTROLLERS = ("relay", "smc3", "dvmpc1", "dvmpc2", "smc-ds", "pid-ds", "pid-pwm")
+CONTROLLERS = ("relay", "smc3", "dvmpc1", "dvmpc2", "smc-ds", "pid-ds", "pid-pwm", "smc7", "mbc7")
 PLANTS = {"qi2019": "multistep", "lin2021": "step30"}
 #: short runs: the mode controllers see the first reference step, DVMPC2 also the step back at 1 s
-#: (holds and fallbacks), the 20 ms DS/PWM controllers 60 periods
-DURATION = {"relay": 0.7, "smc3": 0.7, "dvmpc1": 0.7, "dvmpc2": 1.2, "smc-ds": 1.2, "pid-ds": 1.2, "pid-pwm": 1.2}
+#: (holds and fallbacks), the 20 ms DS/PWM controllers 60 periods; SMC7 its single-valve modes and
+#: MBC7 (10 ms periods) both single modes and PWM splits
+DURATION = {"relay": 0.7, "smc3": 0.7, "dvmpc1": 0.7, "dvmpc2": 1.2, "smc-ds": 1.2, "pid-ds": 1.2, "pid-pwm": 1.2,
+            "smc7": 0.7, "mbc7": 0.7}
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +64,10 @@ def test_golden_vectors_pass_and_bundle_commands_equal_python_in_the_loop(bundle
     np.testing.assert_array_equal(c.result.commands, py.result.commands)
     assert c.result.statuses == py.result.statuses
     assert c.metrics() == py.metrics()
+    if ctrl == "smc7":  # the single-valve modes were used (not only SMC3's three)
+        assert (py.result.commands.sum(axis=1) == 1).any()
+    if ctrl == "mbc7":  # both kinds of period: one mode, and a PWM split between two
+        assert {"ok", "pwm"} <= set(py.result.statuses)
 
 
 def test_unit_includes_only_the_four_headers_and_has_no_mutable_globals(bundles):
@@ -139,7 +145,8 @@ def _replay(unit: Unit, meas, previews, states, order):
     return out
 
 
-@pytest.mark.parametrize("plant,ctrl", [("qi2019", "dvmpc2"), ("lin2021", "pid-ds"), ("qi2019", "smc3")])
+@pytest.mark.parametrize("plant,ctrl", [("qi2019", "dvmpc2"), ("lin2021", "pid-ds"), ("qi2019", "smc3"),
+                                        ("lin2021", "mbc7")])
 def test_two_instances_stepped_alternately_equal_two_separate_runs(bundles, plant, ctrl):
     from pneumaopt.export.bundle import Recorder, emitter_class, run_scenario_with
     from pneumaopt.controllers.base import load_controller
@@ -204,7 +211,8 @@ def test_golden_test_fails_when_the_unit_is_wrong(bundles, tmp_path):
     assert run.returncode == 1 and failed > 0
 
 
-@pytest.mark.parametrize("plant,ctrl", [("qi2019", "smc3"), ("qi2019", "dvmpc2"), ("lin2021", "smc-ds")])
+@pytest.mark.parametrize("plant,ctrl", [("qi2019", "smc3"), ("qi2019", "dvmpc2"), ("lin2021", "smc-ds"),
+                                        ("qi2019", "smc7"), ("lin2021", "mbc7")])
 def test_float_bundle_golden_vectors_and_report(tmp_path, plant, ctrl):
     res = export_bundle(ctrl, plant, tmp_path / "f", scenario=PLANTS[plant], precision="float", duration=0.5,
                         targets=False)

@@ -55,13 +55,16 @@ PRECISIONS = ("double", "float")
 
 def emitter_class(name: str):
     """The C emitter of controller ``name`` (ConfigError for mimpc and unknown names)."""
+    from .mbc7 import MBC7Emitter
     from .mode_mpc import DVMPC1Emitter, DVMPC2Emitter
     from .pid_ds import PIDDSEmitter, PIDPWMEmitter
     from .relay import RelayEmitter
     from .smc3 import SMC3Emitter
+    from .smc7 import SMC7Emitter
     from .smc_ds import SMCDSEmitter
     table = {"smc3": SMC3Emitter, "dvmpc1": DVMPC1Emitter, "dvmpc2": DVMPC2Emitter, "relay": RelayEmitter,
-             "smc-ds": SMCDSEmitter, "pid-ds": PIDDSEmitter, "pid-pwm": PIDPWMEmitter}
+             "smc-ds": SMCDSEmitter, "pid-ds": PIDDSEmitter, "pid-pwm": PIDPWMEmitter, "smc7": SMC7Emitter,
+             "mbc7": MBC7Emitter}
     if name == "mimpc":
         raise ConfigError("controller 'mimpc' cannot be exported to C: it solves a mixed-integer NLP with Bonmin "
                           "(an offline reference, not a real-time controller). Export dvmpc2, which solves the same "
@@ -75,8 +78,7 @@ def emitter_class(name: str):
 
 
 #: registered controllers without an emitter yet, and why
-NOT_YET = {"smc7": "its emitter (SMC3's with the nested thresholds) is not written",
-           "mbc7": "its emitter (the seven modes' rates and the PWM split) is not written"}
+NOT_YET: dict[str, str] = {}
 
 
 def exportable() -> tuple[str, ...]:
@@ -155,6 +157,8 @@ class Recorder:
         command = self.inner.step(m)
         self.status = self.inner.status
         rows = command_rows(command, self.em.n_sub)
+        if rows.shape[0] == 1 and self.em.n_sub > 1:  # one mode for the whole period (MBC7): the C repeats it
+            rows = np.repeat(rows, self.em.n_sub, axis=0)
         if rows.shape[0] != self.em.n_sub:
             raise SolverError(f"controller {self.em.controller} returned {rows.shape[0]} sub-intervals, the export "
                               f"expects {self.em.n_sub}")

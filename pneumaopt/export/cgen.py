@@ -67,6 +67,7 @@ typedef struct {
 #define PN_SATURATED    7  /* DS/PWM: output cut to its largest value */
 #define PN_SHORT_PULSE  8  /* PWM: pulse too short to open the valves fully */
 #define PN_BUDGET       9  /* MPC: the node budget cut the search short; best sequence found */
+#define PN_PWM         10  /* MBC7: the period is split between two modes (PWM) */
 #define PN_ERR_ARG     -1  /* a NULL pointer was passed; nothing was done */
 #define PN_ERR_INPUT   -2  /* a non-finite measurement; every valve closed, state unchanged */
 #endif /* PN_COMMON_H */
@@ -74,7 +75,7 @@ typedef struct {
 
 #: Python status texts -> the codes above
 STATUS_CODES = {"budget": 9, "ok": 0, "fallback": 1, "hold": 2, "stop-band": 3, "stop": 4, "min-pulse": 5, "below-min": 6,
-                "saturated": 7, "short-pulse": 8}
+                "saturated": 7, "short-pulse": 8, "pwm": 10}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
 #: what each status means (the bundle README's table)
 STATUS_MEANING = {m.group(1).lower().replace("_", "-"): m.group(2).strip()

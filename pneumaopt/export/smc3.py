@@ -9,6 +9,36 @@ from ..models import get_model
 from .emitter import MODE_PATTERNS, Const, Emitter, plant_table, setting_const
 
 
+#: the body of step up to the sliding variable ``sigma`` (SMC3Emitter, SMC7Emitter): the same
+#: arithmetic in the same order as :meth:`pneumaopt.controllers.smc3.SMC3.step`
+SURFACE_C = """\
+    $R y = ($R)m->y, pa = ($R)m->pa, pb = ($R)m->pb;
+    $R v, x[4], f_net = PN_C(0.0), f_fric = PN_C(0.0), a, vd, ad, e, ed, edd, sigma;
+    const pn_gen_real *arg[2];
+    pn_gen_real *res[2];
+    casadi_int iw[1];
+    pn_gen_real w[1];
+    int mode;
+    (void)preview;
+    /* differences of positions in double (the measurement's precision), then the bundle's */
+    v = ($R)(m->y - s->y_prev) / K_T;
+    s->y_prev = m->y;
+    x[0] = y; x[1] = v; x[2] = pa; x[3] = pb;
+    arg[0] = x; arg[1] = K_P;
+    res[0] = &f_net; res[1] = &f_fric;
+    forces(arg, res, iw, w, 0);
+    a = (f_net - f_fric) / K_MASS;
+    vd = ($R)(m->y_ref - s->ref_prev) / K_T;
+    ad = (vd - s->vd_prev) / K_T;
+    s->ref_prev = m->y_ref;
+    s->vd_prev = vd;
+    e = ($R)(m->y_ref - m->y);
+    ed = vd - v;
+    edd = ad - a;
+    sigma = edd / K_OMEGA_SQ + PN_C(2.0) * K_XI * ed / K_OMEGA + e;
+"""
+
+
 class SMC3Emitter(Emitter):
     controller = "smc3"
     statuses = ("ok",)
@@ -36,31 +66,7 @@ class SMC3Emitter(Emitter):
         return ("    s->y_prev = m0->y;\n    s->ref_prev = m0->y_ref;\n    s->vd_prev = PN_C(0.0);\n")
 
     def step_c(self):
-        return """\
-    $R y = ($R)m->y, pa = ($R)m->pa, pb = ($R)m->pb;
-    $R v, x[4], f_net = PN_C(0.0), f_fric = PN_C(0.0), a, vd, ad, e, ed, edd, sigma;
-    const pn_gen_real *arg[2];
-    pn_gen_real *res[2];
-    casadi_int iw[1];
-    pn_gen_real w[1];
-    int mode;
-    (void)preview;
-    /* differences of positions in double (the measurement's precision), then the bundle's */
-    v = ($R)(m->y - s->y_prev) / K_T;
-    s->y_prev = m->y;
-    x[0] = y; x[1] = v; x[2] = pa; x[3] = pb;
-    arg[0] = x; arg[1] = K_P;
-    res[0] = &f_net; res[1] = &f_fric;
-    forces(arg, res, iw, w, 0);
-    a = (f_net - f_fric) / K_MASS;
-    vd = ($R)(m->y_ref - s->ref_prev) / K_T;
-    ad = (vd - s->vd_prev) / K_T;
-    s->ref_prev = m->y_ref;
-    s->vd_prev = vd;
-    e = ($R)(m->y_ref - m->y);
-    ed = vd - v;
-    edd = ad - a;
-    sigma = edd / K_OMEGA_SQ + PN_C(2.0) * K_XI * ed / K_OMEGA + e;
+        return SURFACE_C + """\
     s->diag[0] = (double)sigma;
     mode = sigma > K_EPS ? 1 : (sigma < -K_EPS ? 2 : 3);
     out->n_sub = 1;
