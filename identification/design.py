@@ -42,6 +42,7 @@ import numpy as np
 
 from pneumaopt.errors import ConfigError, DataError
 from pneumaopt.params import read_plant
+from pneumaopt.results import Result, StatusTable
 from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 from pneumaopt.valves import modes_to_valves
@@ -95,9 +96,17 @@ REST_SPEED = 1e-3
 DIR_SPEED = 0.015
 
 
+#: the status words of a :class:`DesignResult`
+DESIGN_STATUS = StatusTable("design", {
+    "ok": (True, "the design keeps its margin to both stops on the exact simulator"),
+    "margin": (False, "on the exact simulator the piston comes closer to a stop than the margin"),
+})
+
+
 @dataclasses.dataclass
-class DesignResult:
-    """The outcome of :func:`design` (``success``, ``status``, ``message`` as every result).
+class DesignResult(Result):
+    """The outcome of :func:`design` (``success``, ``status`` a word of :data:`DESIGN_STATUS`,
+    ``message`` as every result).
 
     keys         : the keys the design is for
     modes        : (N,) the proposed modes at ``Ts``, from ``t = 0``
@@ -122,8 +131,10 @@ class DesignResult:
     wall_s: float
     plant: str
 
+    STATUS = DESIGN_STATUS
+
     def to_dict(self) -> dict:
-        return {"success": self.success, "status": self.status, "message": self.message, "plant": self.plant,
+        return {**self.result_fields(), "plant": self.plant,
                 "keys": list(self.keys), "Ts": self.Ts, "y0": self.y0, "duration_s": self.modes.size * self.Ts,
                 "stderr_before": self.stderr_before, "stderr_after": self.stderr_after,
                 "rel_stderr_before": {k: _rel(self.stderr_before[k], self.criterion["values"][k]) for k in self.keys},

@@ -5,6 +5,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from identification.design import DesignResult
 from identification.fit import IdentificationResult
 from pneumaopt.compare import CompareResult, TableResult
 from pneumaopt.controllers.mimpc import MinlpResult
@@ -15,7 +16,8 @@ from pneumaopt.run import RunResult, run_scenario
 from pneumaopt.simulation import SimResult
 from tuning.runner import TuneResult
 
-RESULTS = (SimResult, RunResult, TableResult, CompareResult, GapReport, MinlpResult, IdentificationResult, TuneResult)
+RESULTS = (SimResult, RunResult, TableResult, CompareResult, GapReport, MinlpResult, IdentificationResult, TuneResult,
+           DesignResult)
 
 
 def test_status_table_words_success_and_unknown_words():
