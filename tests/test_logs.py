@@ -68,7 +68,9 @@ def test_read_valid_mode_file(tmp_path):
 
 
 def test_mode_to_valves_derivation():
-    assert MODE_VALVES == {1: (1, 0, 0, 1), 2: (0, 1, 1, 0), 3: (0, 0, 0, 0)}
+    # the three modes of the papers, then the four single-valve modes (v1, v4, v2, v3 alone)
+    assert MODE_VALVES == {1: (1, 0, 0, 1), 2: (0, 1, 1, 0), 3: (0, 0, 0, 0),
+                           4: (1, 0, 0, 0), 5: (0, 0, 0, 1), 6: (0, 1, 0, 0), 7: (0, 0, 1, 0)}
     v = modes_to_valves([1, 2, 3, 3])
     assert v.dtype == np.int8
     assert v.tolist() == [[1, 0, 0, 1], [0, 1, 1, 0], [0, 0, 0, 0], [0, 0, 0, 0]]
