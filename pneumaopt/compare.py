@@ -55,7 +55,7 @@ from .published import (SINE_PAPER, SINE_PAPER_SETTINGS, TABLE2_METRICS, TABLE2_
                         TABLE3_PAPER, TABLE3_SOURCE)
 from .results import Result, StatusTable, fmt
 from .run import ERROR_KEYS, ERROR_UNITS, RunResult, require_controllers, resolve_controller, run_scenario, \
-    sensor_model, step_timing
+    sensor_model, step_time_text, step_timing
 from .scenarios import MASS_VARIANTS, get_scenario
 
 __all__ = ["TABLE2_CONTROLLERS", "TABLE3_CONTROLLERS", "TABLE3_SCENARIOS", "TABLES", "Ordering", "TableResult",
@@ -294,11 +294,11 @@ def _format_table3(rows) -> str:
 
 
 def _format_timing(timing) -> str:
-    head = [["controller", "steps", "median [us]", "p99 [us]", "max [us]", "throughput [sim s/wall s]"]]
+    head = [["controller", "steps", "median", "p99", "max", "throughput [sim s/wall s]"]]
     body = []
-    for _, r in timing.iterrows():
-        body.append([_label(r["controller"]), f"{int(r['steps'])}", fmt(r["step_us_median"], 3),
-                     fmt(r["step_us_p99"], 3), fmt(r["step_us_max"], 3), fmt(r["throughput"], 3)])
+    for _, r in timing.iterrows():   # each time in the unit that reads best (us, ms, s)
+        body.append([_label(r["controller"]), f"{int(r['steps'])}", step_time_text(r["step_us_median"]),
+                     step_time_text(r["step_us_p99"]), step_time_text(r["step_us_max"]), fmt(r["throughput"], 3)])
     return _grid(head, body, left=1)
 
 

@@ -47,13 +47,15 @@ def test_a_log_figure_has_an_error_panel_chamber_legends_and_what_ran_in_its_tit
     assert "supply (ps)" not in no_supply and "chamber A (pa)" in no_supply
 
 
-@pytest.mark.parametrize("scale_y,scale_p,keys,needle", [
-    (1e3, 1.0, ["y"], "look like mm"), (1.0, 1e-5, ["p"], "look like bar"), (1.0, 1e-3, ["p"], "look like kPa")])
-def test_numbers_in_other_units_get_a_hint(scale_y, scale_p, keys, needle):
-    log = _log(scale_y, scale_p)
+def test_numbers_in_other_units_get_a_hint():
+    for scale_y, scale_p, keys, needle in ((1e3, 1.0, ["y"], "look like mm"), (1.0, 1e-5, ["p"], "look like bar"),
+                                           (1.0, 1e-3, ["p"], "look like kPa"), (1.0, 1.0, [], "")):
+        hints = magnitude_hints(_log(scale_y, scale_p))
+        assert sorted(hints) == keys and (not keys or needle in hints[keys[0]])
+    log = _log(1e3, 1e-5)
     hints = magnitude_hints(log)
-    assert sorted(hints) == keys and needle in hints[keys[0]]
-    assert "hint: " + hints[keys[0]] in _texts(log_figure(log))
+    text = _texts(log_figure(log))
+    assert "hint: " + hints["y"] in text and "hint: " + hints["p"] in text
 
 
 def test_plot_command_says_the_hint_on_stderr(tmp_path, capsys):

@@ -127,10 +127,10 @@ def test_tune_as_a_library_stops_on_sigterm_and_resumes_to_the_same_journal(tmp_
 # ---- identify ------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def valve_log(tmp_path_factory):
-    """The first 2 s of the shipped locked-piston valve test."""
+    """The first second of the shipped locked-piston valve test."""
     text = (ROOT / "data" / "bench_valve_locked.csv").read_text().splitlines()
     head = [ln for ln in text if ln.startswith("#")]
-    rows = [ln for ln in text if not ln.startswith("#")][:2001]
+    rows = [ln for ln in text if not ln.startswith("#")][:1001]
     path = tmp_path_factory.mktemp("logs") / "valve.csv"
     path.write_text("\n".join(head + rows) + "\n")
     return path

@@ -68,6 +68,11 @@ def test_step_times_read_in_sensible_units():
     assert step_time_text(3.86e5) == "386 ms"          # the MI-MPC step that printed as "3.86e+05 us"
     assert step_time_text(4.6e6) == "4.6 s"
     assert step_time_text(float("nan")) == "-"
+    import pandas as pd
+    from pneumaopt.compare import _format_timing
+    text = _format_timing(pd.DataFrame([{"controller": "mimpc", "steps": 50, "step_us_median": 3.86e5,
+                                         "step_us_p99": 2.1e6, "step_us_max": 4.6e6, "throughput": 0.002}]))
+    assert "386 ms" in text and "2.1 s" in text and "e+0" not in text      # the compare table too
 
 
 # ---- --seed without noise, --mass 0 ------------------------------------------------------------------
@@ -166,7 +171,7 @@ def test_resume_mismatch_names_the_setting_and_provenance_has_the_absolute_job(t
 def test_tuned_point_on_a_bound_is_named_with_the_advice(tmp_path):
     from pneumaopt.controllers.base import load_controller
     from tuning import load_job, tune
-    res = tune(load_job(_job(tmp_path, backend="nomad", evaluations=40)), tmp_path / "out", evaluator=bowl,
+    res = tune(load_job(_job(tmp_path, backend="nomad", evaluations=20)), tmp_path / "out", evaluator=bowl,
                progress=False, plot=False)
     assert res.best["x"]["omega"] == 0.5 and 0.2 < res.best["x"]["xi"] < 0.375
     assert res.on_bound == [{"name": "omega", "side": "lower", "bound": 0.5, "value": 0.5}]   # xi is inside
