@@ -214,3 +214,22 @@ def test_deferred_holds_the_interrupt_until_the_block_ends():
                 seen.append("after the signal, inside the block")
         assert interrupt.requested() == "SIGINT"
     assert seen and interrupt.requested() is None
+
+
+def test_compare_sigterm_in_the_second_table_names_the_first(tmp_path, monkeypatch, capsys):
+    import pneumaopt.compare as cmp
+    table2, table3 = cmp.run_table2, cmp.run_table3
+
+    def small_table2(**kw):               # one run (SMC3 at the nominal mass), written as the full table is
+        return table2(masses=(2.14,), controllers=("smc3",), **kw)
+
+    def interrupted_table3(**kw):         # Table 2 is finished and written when the signal comes
+        os.kill(os.getpid(), signal.SIGTERM)
+        return table3(**kw)
+    monkeypatch.setattr(cmp, "run_table2", small_table2)
+    monkeypatch.setattr(cmp, "run_table3", interrupted_table3)
+    assert main(["compare", "--out", str(tmp_path)]) == 130
+    line = _last_line(capsys.readouterr().err)
+    assert line == (f"interrupted: pneumaopt compare stopped by SIGTERM; the tables finished before it are in "
+                    f"{tmp_path} (table2_qi2019.csv); the table that was running is not")
+    assert (tmp_path / "table2_qi2019.csv").is_file() and not (tmp_path / "table3_lin2021.csv").exists()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 from ..errors import SolverError
 from . import noise_seed
@@ -32,17 +33,35 @@ def add_arguments(c) -> None:
     c.add_argument("--workers", type=int, default=1, metavar="N", help="tuning worker processes with --tuned")
 
 
+def _written_since(out, started: float) -> list[str]:
+    """The table files (CSV) in ``out`` written since ``started`` [epoch s]."""
+    from pathlib import Path
+    if not out or not Path(out).is_dir():
+        return []
+    return sorted(p.name for p in Path(out).glob("*.csv") if p.stat().st_mtime >= started)
+
+
 def run(args) -> int:
     from ..compare import compare
     from ..results import jsonable
 
     seed = noise_seed(args, "compare")
-    if args.tuned:
-        from tuning.compare import compare_tuned
-        res = compare_tuned(args.table, out=args.out, budget=args.budget, backend=args.backend, workers=args.workers,
-                            sensors=args.sensors, seed=seed, progress=not args.json)
-    else:
-        res = compare(args.table, out=args.out, sensors=args.sensors, seed=seed)
+    started = time.time()
+    try:
+        if args.tuned:
+            from tuning.compare import compare_tuned
+            res = compare_tuned(args.table, out=args.out, budget=args.budget, backend=args.backend,
+                                workers=args.workers, sensors=args.sensors, seed=seed, progress=not args.json)
+        else:
+            res = compare(args.table, out=args.out, sensors=args.sensors, seed=seed)
+    except KeyboardInterrupt as exc:      # Ctrl-C / SIGTERM: say which tables were finished and written
+        from ..interrupt import Interrupted
+        stop = Interrupted.from_exception(exc, getattr(exc, "saved", ""))
+        done = _written_since(args.out, started)
+        if done and not stop.saved:
+            stop.saved = (f"the tables finished before it are in {args.out} ({', '.join(done)}); the table that was "
+                          f"running is not")
+        raise stop from None
     if args.json:
         print(json.dumps(jsonable(res.to_dict()), allow_nan=False))
     else:
