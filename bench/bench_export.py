@@ -37,7 +37,7 @@ from bench_controllers import machine  # noqa: E402
 
 CASES = [("dvmpc2", "qi2019", "multistep"), ("dvmpc1", "qi2019", "multistep"), ("smc3", "qi2019", "multistep"),
          ("smc-ds", "lin2021", "step30"), ("pid-ds", "lin2021", "step30"), ("pid-pwm", "lin2021", "step30"),
-         ("relay", "qi2019", "multistep")]
+         ("relay", "qi2019", "multistep"), ("smc7", "qi2019", "multistep"), ("mbc7", "lin2021", "step30")]
 GOALS = {"dvmpc2": {"step_us_median": 45.0, "step_us_p99": 200.0, "export_s": 20.0},
          "smc3": {"step_us_median": 2.0}, "smc-ds": {"step_us_median": 2.0}}
 KEYS = ("step_us_median", "step_us_p99", "step_us_max", "cpu_us_median", "cpu_us_p99", "cpu_us_max")

@@ -86,6 +86,7 @@ class MBC7(SMC3):
         self._last = 3
         self._carry, self._pair = 0.0, None
         self.sdot = np.zeros(7)
+        self.want = 0.0  # wanted upper-mode parts of the last split (0: the period was one mode by the law)
 
     def _split(self, want: float) -> int:
         """The number of upper-mode parts for a wanted (fractional) number, after quantisation and the
@@ -101,6 +102,7 @@ class MBC7(SMC3):
 
     def step(self, m: Measurement):
         s, T = self.settings, self.period
+        self.want = 0.0
         v = self._vel(m.y)
         a = self.acceleration(m.y, v, m.pa, m.pb)
         vd = (m.y_ref - self._ref[0]) / T
@@ -139,6 +141,7 @@ class MBC7(SMC3):
             if self._pair != (lo, hi):
                 self._carry, self._pair = 0.0, (lo, hi)
             want = delta * n + self._carry
+            self.want = want
             n_hi = self._split(want)
             self._carry = float(np.clip(want - n_hi, -n, n))
             if n_hi in (0, n):

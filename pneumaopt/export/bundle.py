@@ -887,8 +887,8 @@ def classify_difference(d_double, d_float) -> str:
                 f"difference {rel:.1e}, float rounding), on opposite sides of its threshold or tie")
     return (f"the decision variable is {a:.6g} in double and {b:.6g} in float (relative difference {rel:.2g}): "
             f"more than rounding, so the two controllers' states had already parted (an earlier differing "
-            f"decision changes the velocity estimate, the integral or the mode history) or a branch of the "
-            f"model amplified the rounding")
+            f"decision changes the velocity estimate, the integral, the mode history or the carried PWM "
+            f"remainder) or a branch of the model amplified the rounding")
 
 
 def float_report(em, golden: Golden, cmd, status, diag) -> dict:

@@ -12,7 +12,10 @@
   computes it), the part in the mode applied last first.
 
 Every command is ``n_sub`` rows (a single mode repeats its row), status ``ok`` or ``pwm``.
-``diag``: [0] the sliding variable σ [m], [1] the wanted rate ``−k·σ`` [m/s] (when |σ| > ε).
+``diag``: [0] the wanted upper-mode parts of the split (``want``, the number the split rounds: the
+decision variable of a PWM period; 0 when no two modes bracket the target), [1] the sliding
+variable σ [m], [2] the wanted rate ``−k·σ`` [m/s] (when |σ| > ε).  A float unit whose split differs
+by one part carries a different remainder: the following splits then differ too, by that remainder.
 """
 from __future__ import annotations
 
@@ -96,7 +99,8 @@ static int32_t mbc_split($R want) {
         assert _AFTER in surface and surface != SURFACE_C
         surface = surface.replace(_AFTER, _AFTER + "    jd = (ad - s->ad_prev) / K_T;\n    s->ad_prev = ad;\n")
         return surface + """\
-    s->diag[0] = (double)sigma;
+    s->diag[0] = 0.0;
+    s->diag[1] = (double)sigma;
     if (PN_FABS(sigma) <= K_EPS) {
         s->last = 3;
         s->pair_lo = 0; s->pair_hi = 0;
@@ -117,7 +121,7 @@ static int32_t mbc_split($R want) {
             sdot[i] = (jd - jerk) / K_OMEGA_SQ + PN_C(2.0) * K_XI * (ad - a) / K_OMEGA + (vd - v);
         }
         target = -K_K * sigma;
-        s->diag[1] = (double)target;
+        s->diag[2] = (double)target;
         /* stable sort of the modes by their rate (argsort kind="stable") */
         for (i = 0; i < 7; ++i) {
             for (j = i; j > 0 && sdot[order[j - 1]] > sdot[i]; --j) order[j] = order[j - 1];
@@ -144,6 +148,7 @@ static int32_t mbc_split($R want) {
                 s->pair_lo = lo; s->pair_hi = hi;
             }
             want = delta * ($R)K_NSUB + s->carry;
+            s->diag[0] = (double)want;
             n_hi = mbc_split(want);
             c = want - ($R)n_hi;
             s->carry = c < -($R)K_NSUB ? -($R)K_NSUB : (c > ($R)K_NSUB ? ($R)K_NSUB : c);
@@ -165,8 +170,9 @@ static int32_t mbc_split($R want) {
 """
 
     def diag_doc(self):
-        return "diag[0]: sliding variable sigma [m]; diag[1]: wanted rate -k*sigma [m/s] (when |sigma| > epsilon)"
+        return ("diag[0]: wanted upper-mode parts of the split (0: no two modes bracket the target); diag[1]: sliding "
+                "variable sigma [m]; diag[2]: wanted rate -k*sigma [m/s] (when |sigma| > epsilon)")
 
     def python_diag(self, controller):
         sigma = float(getattr(controller, "sigma", float("nan")))
-        return (sigma, -self.settings.k * sigma)
+        return (float(getattr(controller, "want", 0.0)), sigma, -self.settings.k * sigma)
