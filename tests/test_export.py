@@ -314,7 +314,7 @@ edge: { sourcename: "u.c:dfs.constprop.0" targetname: "exp" }
 
 
 # ---- FMU ------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("plant,ctrl", [("qi2019", "dvmpc2"), ("lin2021", "smc-ds")])
+@pytest.mark.parametrize("plant,ctrl", [("qi2019", "dvmpc2"), ("lin2021", "smc-ds"), ("lin2021", "mbc7")])
 def test_fmu_validates_and_runs_closed_loop_with_the_same_commands(bundles, plant, ctrl):
     fmpy = pytest.importorskip("fmpy", reason="FMPy is not installed (pip install fmpy: the test extra)")
     from fmpy.validation import validate_fmu
