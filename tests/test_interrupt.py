@@ -64,10 +64,11 @@ def _lines(path: Path) -> int:
 
 
 # ---- tune: NOMAD (which catches Ctrl-C itself) and NLopt (which turns it into a forced stop) --------
-def test_tune_nomad_ctrl_c_keeps_the_journal_and_writes_no_tuned_config(tmp_path):
-    # NOMAD installs a SIGINT handler of its own and stops with "Ctrl-C" as a normal stop reason
-    sig = signal.SIGINT
-    job = smc3_job(tmp_path, scenario="step30", backend="nomad", seed=1, evaluations=400)
+@pytest.mark.parametrize("backend,sig", [("nomad", signal.SIGINT), ("nlopt:cobyla", signal.SIGTERM)])
+def test_tune_interrupted_keeps_the_journal_and_writes_no_tuned_config(tmp_path, backend, sig):
+    # NOMAD installs a SIGINT handler of its own and stops with "Ctrl-C" as a normal stop reason;
+    # NLopt turns an exception in its callback into a forced stop (and the old loop restarted)
+    job = smc3_job(tmp_path, scenario="step30", backend=backend, seed=1, evaluations=400)
     out = tmp_path / "out"
     code, stdout, err = _run_until([sys.executable, "-m", "pneumaopt.cli", "tune", str(job), "--out", str(out),
                                     "--json"], sig, lambda e: _lines(out / "journal.jsonl") >= 2)
