@@ -55,7 +55,7 @@ from .shooting import SENS_KEYS, StepKey, pulse_data, surface_order
 #: smallest distance [m] the predicted piston keeps from either stop
 MARGIN_M = 0.02
 #: pulse lengths of the candidate blocks [ms] (multiples of the 20-sample chunk)
-PULSE_MS = (20, 40, 80, 140, 220)
+PULSE_MS = (20, 60, 120, 220)
 #: closed-valve holds after a pulse [ms]
 HOLD_MS = (100, 200, 300)
 #: the stop margins allow for each fitted key off by its standard error, but by at most this share of
@@ -333,16 +333,19 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     margin = MARGIN_M + FIRST_EXTRA_M
     extra_corners: list = []  # corners a finished attempt came too close with: the next checks them too
     for attempt in range(RETRIES + 1):
-        z = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
-        T = np.zeros((6, 6 + len(keys_all)))
-        T[:, :6] = np.eye(6)
-        M = np.zeros((6 + nd, 6 + nd))
-        M[:6, :6] = np.eye(6) * 1e-6
-        modes = np.zeros(0, dtype=np.int64)
-        d_prev = 1
-        cur = _logdet(I0)
-        blocks = []
-        lo_m, hi_m = np.inf, np.inf
+        if attempt == 0:
+            z = np.array([y0, 0.0, params.p_atm, params.p_atm, params.p_atm, params.p_atm])
+            T = np.zeros((6, 6 + len(keys_all)))
+            T[:, :6] = np.eye(6)
+            M = np.zeros((6 + nd, 6 + nd))
+            M[:6, :6] = np.eye(6) * 1e-6
+            modes = np.zeros(0, dtype=np.int64)
+            d_prev = 1
+            cur = _logdet(I0)
+            blocks = []
+            lo_m, hi_m = np.inf, np.inf
+            corner_x = []
+            snaps = []
         se_cap = np.minimum(se_all, MAX_REL_SHIFT * pred.unit)  # see MAX_REL_SHIFT
         # the exact simulator follows every accepted block at the nominal parameters and at the two
         # corners of the ±SE box that make the piston travel further and less far (TRAVEL_SIGN); each
@@ -352,9 +355,12 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                                                       for k, sg, d in zip(keys_all, sgn, se_cap) if sg})
                                     for c in (1.0, -1.0)] + extra_corners
         sims = [Simulator(cp, Ts=pred.Ts) for cp in corner_params]
-        corner_x = [np.array([y0, 0.0, params.p_atm, params.p_atm]) for _ in sims]
+        for cp in corner_params[len(corner_x):]:  # corners new to this attempt: their state so far
+            corner_x.append(Simulator(cp, Ts=pred.Ts).run(modes, y0=y0).x_end.copy() if modes.size
+                            else np.array([y0, 0.0, params.p_atm, params.p_atm]))
         hold_max = max(HOLD_MS)
         while modes.size < n_total:
+            snaps.append((modes.size, z, T, M, d_prev, cur, len(blocks), lo_m, hi_m, [x.copy() for x in corner_x]))
             tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
             left = n_total - modes.size
             ranked = []
@@ -436,9 +442,15 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
         short = MARGIN_M - min(ex_lo, ex_hi)
         if short <= 0 or attempt == RETRIES:
             break
-        # the block checks missed a worse corner: again, with it among the checked corners
-        extra_corners += [cp for cp, r in zip(tried, runs) if min(r.x[:, 0].min(), L - r.x[:, 0].max()) < MARGIN_M
-                          and all(cp is not c for c in corner_params)]
+        # the block checks missed a worse corner: again from the block before it came too close,
+        # with that corner among the checked ones
+        bad = [(cp, r) for cp, r in zip(tried, runs) if min(r.x[:, 0].min(), L - r.x[:, 0].max()) < MARGIN_M]
+        extra_corners += [cp for cp, _ in bad if all(cp is not c for c in corner_params)]
+        first = min(int(np.flatnonzero((r.x[:, 0] < MARGIN_M) | (r.x[:, 0] > L - MARGIN_M))[0]) for _, r in bad)
+        i = max(max(j for j, sn in enumerate(snaps) if sn[0] <= first) - 1, 0)
+        size, z, T, M, d_prev, cur, nb, lo_m, hi_m, corner_x = snaps[i]
+        modes, blocks, snaps = modes[:size], blocks[:nb], snaps[:i]
+        corner_x = [x.copy() for x in corner_x]
         margin += 5e-3
     Jd = J[:, :, sel].reshape(-1, sel.size)
     S_new = _schur(Jd.T @ Jd + np.eye(6 + nd) * np.r_[np.full(6, 1e-6), np.zeros(nd)], nd) / inflation
