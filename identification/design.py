@@ -43,7 +43,6 @@ import numpy as np
 from pneumaopt.errors import ConfigError, DataError
 from pneumaopt.params import read_plant
 from pneumaopt.results import Result, StatusTable
-from pneumaopt.results import Result, StatusTable
 from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 from pneumaopt.valves import modes_to_valves
