@@ -9,11 +9,21 @@ Jacobian, from the same starting values, with a wall-time budget.
 
 Reports wall time and the relative error of every parameter against the truth
 (``data/truth_bench.toml``) for both.
+
+    python bench/bench_identification.py --check-data [--seeds 10] [--chains declared,butter2,...]
+
+fits the same 13 parameters on logs this project's models did not make (:mod:`identification.altplant`:
+a 10 s clamped valve test and a 12 s free-piston run of random 5-120 ms mode blocks, 22 s in all),
+once per sensor chain (seed 0), and over ``--seeds`` noise seeds on the declared chain: the
+coverage of the truth by the reported standard errors (the share of seeds in which each key lies
+within 3 of them of the truth, or is named undetermined).  Its figures go under ``check_data`` in
+the same results file, beside the others.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -79,11 +89,85 @@ def scipy_single_shooting(base, free, start: dict, bounds: dict, exps, budget_s:
     return {k: float(v) for k, v in zip(free, x * scale)}, time.perf_counter() - t0, evals[0], status
 
 
+def _check_fit(chain: str, noise_seed: int) -> dict:
+    from identification import altplant
+    truth = altplant.truth()
+    logs = altplant.check_logs(chain, noise_seed=noise_seed)
+    t0 = time.perf_counter()
+    res = identify("qi2019", logs, "valve,friction", options=FitOptions())
+    wall = time.perf_counter() - t0
+    named = set(res.unidentified) | {k for c in res.undetermined_combinations for k in c["keys"]}
+    row = {"chain": chain, "noise_seed": noise_seed, "status": res.status, "success": bool(res.success),
+           "iterations": res.nit, "stage_iterations": [st["iterations"] for st in res.provenance["stages"]],
+           "wall_s": wall, "rel_error": rel_errors(res.x, truth),
+           "rel_stderr": {k: res.stderr[k] / abs(getattr(truth, k)) for k in res.free},
+           "z": {k: (res.x[k] - getattr(truth, k)) / res.stderr[k] for k in res.free},
+           "undetermined": sorted(named), "combinations": [c["keys"] for c in res.undetermined_combinations],
+           "sensor": {k: v for k, v in res.sensor.items() if k != "lag_corr"},
+           "nrmse": {v["name"]: v["nrmse"] for v in res.validation}}
+    row["covered"] = {k: bool(abs(row["z"][k]) <= 3.0 or k in named) for k in res.free}
+    print(f"{chain:<11} seed {noise_seed}: {res.status}, {res.nit} it, {wall:.1f} s; worst |z| "
+          f"{max(abs(z) for z in row['z'].values()):.1f}; undetermined {sorted(named)}", flush=True)
+    for k in res.free:
+        print(f"  {k:<10} error {100 * row['rel_error'][k]:+7.2f} %  se {100 * row['rel_stderr'][k]:6.2f} %  "
+              f"z {row['z'][k]:+6.2f}{'' if row['covered'][k] else '  NOT COVERED'}", flush=True)
+    return row
+
+
+def _summary(rows: list[dict]) -> dict:
+    cover = [r for r in rows if r["chain"] == "declared"]
+    keys = list(rows[0]["z"])
+    out = {"logs": "identification.altplant: 10 s clamped valve test + 12 s free-piston run (22 s, 1 kHz)",
+           "chains": [r for r in rows if r["chain"] != "declared" or r["noise_seed"] == 0],
+           "coverage_chain": "declared", "coverage_seeds": len(cover), "coverage_rows": cover,
+           "wall_s_median": float(np.median([r["wall_s"] for r in rows])),
+           "iterations_median": float(np.median([r["iterations"] for r in rows])),
+           "converged": int(sum(r["success"] for r in rows)), "fits": len(rows)}
+    if cover:
+        out["coverage"] = {k: float(np.mean([r["covered"][k] for r in cover])) for k in keys}
+        out["coverage_within_3se"] = {k: float(np.mean([abs(r["z"][k]) <= 3.0 for r in cover])) for k in keys}
+        out["mean_rel_error"] = {k: float(np.mean([r["rel_error"][k] for r in cover])) for k in keys}
+        out["sd_rel_error"] = {k: float(np.std([r["rel_error"][k] for r in cover])) for k in keys}
+        out["median_rel_stderr"] = {k: float(np.median([r["rel_stderr"][k] for r in cover])) for k in keys}
+    return out
+
+
+def check_data(chains, seeds: int, save=None) -> dict:
+    """The fits in the order: seed 0 of each chain's first two, the declared chain's other seeds,
+    the rest of the chains; ``save(summary)`` after each fit (a long run keeps what it did)."""
+    plan = [(c, 0) for c in chains[:3]] + [("declared", s) for s in range(1, seeds)] + [(c, 0) for c in chains[3:]]
+    rows = []
+    for c, s in plan:
+        rows.append(_check_fit(c, s))
+        if save:
+            save(_summary(rows))
+    out = _summary(rows)
+    print("coverage (within 3 SE or named):", {k: round(v, 2) for k, v in out.get("coverage", {}).items()})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scipy-budget", type=float, default=600.0, help="wall-time budget of the scipy fit [s]")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results_identification.json"))
+    ap.add_argument("--check-data", action="store_true", help="only the fits on the check plant's logs")
+    ap.add_argument("--seeds", type=int, default=10, help="noise seeds of the coverage figures")
+    ap.add_argument("--chains", default="declared,delay2ms,butter2,cutoff-30%,discrete1,cutoff+30%,delay1ms")
     args = ap.parse_args(argv)
+    if args.check_data:
+        out_path = Path(args.out)
+
+        def save(summary):
+            doc = json.loads(out_path.read_text()) if out_path.is_file() else {}
+            summary["date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            summary["machine"] = {"platform": platform.platform(), "python": platform.python_version(),
+                                  "cpus": os.cpu_count(), "load_average": list(os.getloadavg())}
+            doc["check_data"] = summary
+            out_path.write_text(json.dumps(doc, indent=2, sort_keys=True, default=float))
+
+        check_data(args.chains.split(","), args.seeds, save)
+        print(f"wrote {out_path}")
+        return 0
     truth = load_plant(ROOT / "data" / "truth_bench.toml")
     t0 = time.perf_counter()
     res = identify("qi2019", [str(p) for p in LOGS], "valve,friction", options=FitOptions())

@@ -50,7 +50,7 @@ from pneumaopt.valves import modes_to_valves
 from .experiments import direction_mask, rest_mask
 from .groups import parse_free
 from .problem import Z_SCALE, FitOptions, _Kernels
-from .shooting import SENS_KEYS, StepKey, pulse_data, surface_order
+from .shooting import SENS_EXTRA, SENS_KEYS, StepKey, pulse_data, surface_order
 
 #: smallest distance [m] the predicted piston keeps from either stop
 MARGIN_M = 0.02
@@ -247,7 +247,7 @@ class _Predictor:
                 motion[1, k:] = directions[c + k - 1]
             dk.append(d)
             Zc, Sc = self.kerns[worker](z, self.p, Dq, motion, self.wc)
-            Sc = Sc.reshape(6, 6 + len(self.sens), CHUNK, order="F")
+            Sc = Sc.reshape(6, 6 + len(self.sens) + SENS_EXTRA, CHUNK, order="F")  # [z0, θ, wc]
             Sz = np.transpose(Sc[:, :6, :k], (2, 0, 1))  # (k, 6, 6)
             Sp = np.transpose(Sc[:, 6 + self.cols_all, :k], (2, 0, 1))  # (k, 6, m)
             full = np.einsum("kij,jc->kic", Sz, T)

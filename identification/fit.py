@@ -26,14 +26,23 @@ from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 
 from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log
+from .identifiability import describe, friction_bands, poor_combinations
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
-from .problem import Z_SCALE, FitOptions, MultipleShooting
-from .starts import friction_starts, valve_starts
+from .problem import LAG_KEY, Z_SCALE, FitOptions, MultipleShooting
+from .starts import friction_starts, pressure_delay_estimate, valve_starts
 
 #: block length [s] of the sandwich covariance (see _covariance)
 COV_BLOCK_S = 0.5
+#: other sandwich block lengths [s]: the reported error of each key is the largest over these and COV_BLOCK_S
+COV_BLOCKS_CHECK = (1.0, 2.0)
 #: relative standard error above which a parameter counts as not identified
 MAX_REL_SE = 0.5
+#: a validation NRMSE (of any signal of any log) above this is a failed fit: the fitted model does
+#: not explain the data (a good fit of a bench log replays within 1-3 %)
+MAX_NRMSE = 0.25
+#: an unmodelled pressure filter [s] above this, found in the residuals, is reported (a tenth of the
+#: 95 Hz filter of the paper's bench)
+MIN_REPORTED_LAG = 5e-4
 #: correlation magnitude above which a pair counts as not separately identified
 MAX_CORR = 0.99
 #: share of a key's information from its prior above which the prior holds the key (provenance)
@@ -47,6 +56,8 @@ MIN_MOVING_SAMPLES = 200
 FIT_STATUS = StatusTable("fit", {
     "converged": (True, "IPOPT converged (solve succeeded, or to its acceptable level)"),
     "not converged": (False, "IPOPT stopped before converging; the result is the last iterate"),
+    "not explained": (False, "IPOPT converged, but the exact-simulator replay with the fitted parameters "
+                             "does not explain the logs (a validation NRMSE above MAX_NRMSE)"),
 })
 
 
@@ -64,6 +75,12 @@ class IdentificationResult(Result):
     stderr_white : key -> the purely statistical standard error (independent residuals assumed)
     corr         : (nf, nf) correlation matrix in ``free`` order
     unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
+    undetermined_combinations : principal directions of the relative covariance that the logs do
+                   not determine: ``{"keys", "loadings", "rel_sd", "message"}``
+                   (:mod:`identification.identifiability`)
+    friction_bands : per direction the speeds in the logs and the standard error of F(v) over them [N]
+    sensor       : the pressure filter: declared cut-off, fitted lag and its standard error, the
+                   cut-off that fits (``fitted_cutoff_hz``), whether the declared one fits
     warnings     : sentences about the above
     notices      : what was assumed about the logs (a log recognised as clamped: file, force, limit)
     profiles     : per ``profile`` key its profile likelihood (:mod:`identification.profile`)
@@ -98,6 +115,11 @@ class IdentificationResult(Result):
     notices: list = dataclasses.field(default_factory=list)
     profiles: list = dataclasses.field(default_factory=list)
     stderr_curv: dict = dataclasses.field(default_factory=dict)
+    sensor: dict = dataclasses.field(default_factory=dict)
+    stderr_blocks: dict = dataclasses.field(default_factory=dict)
+    undetermined_combinations: list = dataclasses.field(default_factory=list)
+    friction_bands: list = dataclasses.field(default_factory=list)
+    cov_scaled: Any = dataclasses.field(default=None, repr=False)
     solver_status: str = ""
 
     STATUS = FIT_STATUS
@@ -114,7 +136,9 @@ class IdentificationResult(Result):
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
                 "unidentified": self.unidentified, "warnings": self.warnings, "notices": self.notices,
                 "profiles": self.profiles, "validation": self.validation,
-                "cost": self.cost, "nit": self.nit, "wall_s": self.wall_s, "timings": self.timings}
+                "cost": self.cost, "nit": self.nit, "wall_s": self.wall_s, "timings": self.timings,
+                "sensor": self.sensor, "undetermined_combinations": self.undetermined_combinations,
+                "friction_bands": self.friction_bands}
 
 
     def format(self) -> str:
@@ -147,21 +171,23 @@ def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
     return float(np.sqrt(np.mean((simulated - measured) ** 2)) / span)
 
 
-def replay(params, e: Experiment):
+def replay(params, e: Experiment, cutoff_hz: float | None = None):
     """The log's commands through the exact simulator from the log's first measurement, with the
-    log's pressure low-pass (no noise)."""
+    log's pressure low-pass (or ``cutoff_hz``, e.g. the fitted one; no noise)."""
     pa0 = e.pa[0] if e.has_pressures else params.p_atm
     pb0 = e.pb[0] if e.has_pressures else params.p_atm
     y0 = min(max(e.y[0], 0.0), params.stroke)
-    sim = Simulator(params, Ts=e.Ts, sensors=SensorModel(pressure_cutoff=e.cutoff_hz))
+    fc = e.cutoff_hz if (cutoff_hz is None or e.cutoff_hz <= 0) else cutoff_hz
+    sim = Simulator(params, Ts=e.Ts, sensors=SensorModel(pressure_cutoff=fc))
     return sim.run(e.valves, x0=np.array([y0, 0.0, pa0, pb0]), locked=e.locked)
 
 
-def validate(params, experiments: Sequence[Experiment]):
-    """Exact-simulator replay of each log; NRMSE of y, pa, pb per log."""
+def validate(params, experiments: Sequence[Experiment], cutoff_hz: float | None = None):
+    """Exact-simulator replay of each log; NRMSE of y, pa, pb per log (``cutoff_hz``: the fitted
+    filter of the logs that declare one)."""
     rows, runs = [], []
     for e in experiments:
-        r = replay(params, e)
+        r = replay(params, e, cutoff_hz)
         runs.append(r)
         row = {"name": e.name, "samples": e.n, "locked": e.locked, "success": bool(r.success),
                "nrmse": {"y": None if e.locked else nrmse(e.y, r.y),
@@ -261,20 +287,105 @@ def _check_excitation(exps: list[Experiment], free, options: FitOptions):
                             f"piston free and moving, or drop 'friction' from --free.")
 
 
-def _stage(params, keys, bounds, exps, options: FitOptions, prior=None) -> dict | None:
-    """A preliminary fit of ``keys`` alone on ``exps`` (the other keys held at ``params``);
-    None when the logs cannot be cut into intervals or the fit returns non-finite values."""
+def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None) -> dict | None:
+    """A preliminary fit of ``keys`` alone on ``exps`` (the other keys held at ``params``; ``lag``
+    as :class:`MultipleShooting`'s); None when the logs cannot be cut into intervals or the fit
+    returns non-finite values."""
     try:
-        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior)
+        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior, lag=lag)
     except DataError:
         return None
-    th, Z, st, _ = prob.solve(np.array([getattr(params, k) for k in keys]), prob.initial_nodes())
+    th0 = np.array([getattr(params, k) for k in keys] + ([lag[0]] if prob.fit_lag else []))
+    th, Z, st, _ = prob.solve(th0, prob.initial_nodes())
     if not (np.all(np.isfinite(th)) and np.all(np.isfinite(Z))):
         return None
-    return {"free": list(keys), "logs": [e.name for e in exps],
-            "x": {k: float(np.clip(v, *bounds[k])) for k, v in zip(keys, th)},
+    names = list(keys) + ([LAG_KEY] if prob.fit_lag else [])
+    return {"free": names, "logs": [e.name for e in exps],
+            "x": {k: float(np.clip(v, *b)) for k, v, b in zip(names, th, prob.bounds)},
             "status": str(st.get("return_status", "unknown")), "iterations": int(st.get("iter_count", -1)),
             "nodes": {id(e): Z[prob.node_exp == j] for j, e in enumerate(exps)}}
+
+
+#: a declared filter "does not fit" when the fitted lag differs from it by more than this share
+#: of the declared time constant AND by more than 3 standard errors
+LAG_MISMATCH = 0.15
+
+
+def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys) -> dict:
+    """What the fit says about the pressure-sensor chain (see FitOptions.sensor_lag)."""
+    out: dict[str, Any] = {"declared_cutoff_hz": declared[0] if len(declared) == 1 else (declared or 0.0),
+                           "lag_fitted": bool(prob.fit_lag), "warnings": []}
+    if not prob.fit_lag:
+        if len(declared) > 1:
+            out["warnings"].append(f"the logs declare different pressure filters ({', '.join(f'{c:g} Hz' for c in declared)}); "
+                                   f"their lags were not fitted. Fit logs of one sensor chain together.")
+        return out
+    tau, s_tau = float(theta[-1]), float(se[-1])
+    tau_d = 1.0 / (2.0 * np.pi * declared[0])
+    out.update({"declared_lag_s": tau_d, "lag_s": tau, "lag_stderr_s": s_tau,
+                "fitted_cutoff_hz": 1.0 / (2.0 * np.pi * tau),
+                "lag_corr": {k: round(float(corr[-1, i]), 4) for i, k in enumerate(free_keys)}})
+    fits = abs(tau - tau_d) <= max(LAG_MISMATCH * tau_d, 3.0 * s_tau)
+    out["declared_fits"] = bool(fits)
+    if not fits:
+        out["warnings"].append(
+            f"the declared pressure filter ({declared[0]:g} Hz, a lag of {tau_d * 1e3:.2f} ms) does not fit the "
+            f"data: the pressures lag by {tau * 1e3:.2f} ± {s_tau * 1e3:.2f} ms, as a first-order filter of "
+            f"{out['fitted_cutoff_hz']:.3g} Hz would (a second-order or discrete filter, or a converter delay, "
+            f"look like this). The fit used the fitted lag; to state it, pass --pressure-cutoff "
+            f"{out['fitted_cutoff_hz']:.3g}.")
+    return out
+
+
+def _shift_pressures(e: Experiment, shift: int) -> Experiment:
+    """``e`` with its pressures read ``shift`` samples later (a sensor delay undone); the last
+    ``shift`` samples are not fitted."""
+    if not e.has_pressures:
+        return e
+    usable = e.usable.copy()
+    usable[-shift:] = False
+    pad = lambda p: np.concatenate([p[shift:], np.full(shift, p[-1])])  # noqa: E731
+    return dataclasses.replace(e, pa=pad(e.pa), pb=pad(e.pb), usable=usable)
+
+
+def _residual_lag(prob: MultipleShooting, w: np.ndarray, declared) -> dict:
+    """An unmodelled low-pass of the pressure sensors, from the residuals.  A first-order filter of
+    time constant ``τ`` reads ``p − τ·ṗ + τ²·p̈ − …``: fitted valve delays absorb its lag (the
+    ``ṗ`` term, which is why the delays come out long), but not its smoothing, so the residuals
+    keep ``≈ (τ²/2)·p̈`` after a delay shift.  The least-squares regression of the pressure
+    residuals on the modelled ``−ṗ`` and ``p̈`` gives the lag left over ``δ`` and the smoothing
+    ``c``; ``τ ≈ √(2c) + δ`` is the filter that would fit.  Used when the lag is not fitted (no
+    filter declared, or FitOptions.sensor_lag off)."""
+    _, Zn, Zout, _ = prob._run(w, False)
+    Y, _ = prob._outputs(Zn, Zout)
+    G = np.zeros((2, 2))
+    rhs = np.zeros(2)
+    for c in (1, 2):
+        m = Y[:, :, c]
+        d1 = np.gradient(m, prob.Ts, axis=1)
+        d2 = np.gradient(d1, prob.Ts, axis=1)
+        ok = prob.wt[:, :, c] > 0
+        ok[:, :2] = ok[:, -2:] = False  # one-sided differences at the interval ends
+        X = np.stack([-d1[ok], d2[ok]], axis=1)
+        G += X.T @ X
+        rhs += X.T @ (prob.meas[:, :, c] - m)[ok]
+    try:
+        delta, smooth = np.linalg.solve(G, rhs)
+    except np.linalg.LinAlgError:
+        return {}
+    tau = float(np.sqrt(2.0 * max(smooth, 0.0)) + max(delta, 0.0))
+    out = {"residual_lag_s": float(delta), "residual_smoothing_s2": float(smooth), "residual_filter_s": tau}
+    if tau > MIN_REPORTED_LAG:
+        tau_all = tau + (1.0 / (2.0 * np.pi * declared[0]) if len(declared) == 1 else 0.0)
+        fc = 1.0 / (2.0 * np.pi * tau_all)
+        out["suggested_cutoff_hz"] = fc
+        have = f"declare a {declared[0]:g} Hz filter" if declared else "declare no pressure filter"
+        out["undeclared_lag"] = (
+            f"the pressure residuals show a sensor low-pass of about {tau * 1e3:.2f} ms that the logs do not "
+            f"model (they {have}): an undeclared filter makes the fitted valve delays come out long. "
+            f"Refit with --pressure-cutoff {fc:.3g} (the first-order filter of that lag) or with the "
+            f"bench's true cut-off.")
+    return out
 
 
 def _file_id(e: Experiment) -> dict:
@@ -336,6 +447,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     say = progress or (lambda phrase: None)
     timings = {}
     say(f"starting values of {len(free_keys)} parameter(s) from {len(exps)} log(s)")
+    # -- a pure delay of the pressure sensors (whole samples; the fitted lag takes up the rest)
+    delay_info = pressure_delay_estimate(base, exps) if options.sensor_delay and need_p else {}
+    shift = int(np.floor(delay_info.get("delay_s", 0.0) / exps[0].Ts + 1e-9))
+    if shift > 0:
+        exps = [_shift_pressures(e, shift) for e in exps]
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
     t0 = time.perf_counter()
     est: dict[str, float] = {}
@@ -361,6 +477,15 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         bounds["tau_close"] = (bounds["tau_close"][0], min(bounds["tau_close"][1], mid))
     start_params = base.replace(**est)
     timings["starts_s"] = time.perf_counter() - t0
+    # -- the pressure filter: its time constant is fitted with the other keys when the logs with
+    # pressures declare one (and the same one); see FitOptions.sensor_lag
+    # (only with a free-piston log among them: on clamped logs alone the lag trades against the
+    # valve delays, and the fit of the shipped clamped log stopped at its iteration cap with it;
+    # their residuals are checked instead, see _residual_lag)
+    declared = sorted({float(e.cutoff_hz) for e in exps if e.has_pressures and e.cutoff_hz > 0})
+    lag = None
+    if options.sensor_lag and len(declared) == 1 and any(e.has_pressures and not e.locked for e in exps):
+        lag = [1.0 / (2.0 * np.pi * declared[0]), True]
     # -- with both pressure keys (valve, volumes) and motion keys (friction, mass) free: first the
     # pressure keys alone on the locked logs (else on every log), then the motion keys alone on
     # the logs with the piston free, each with the other keys held; then all jointly from there.
@@ -374,10 +499,14 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     if p_keys and m_keys:
         say("preliminary fits of the pressure and the motion parameters")
         t0 = time.perf_counter()
-        for keys, sub in ((p_keys, [e for e in exps if e.locked] or exps),
-                          (m_keys, [e for e in exps if not e.locked])):
-            row = _stage(base.replace(**est), keys, bounds, sub, options, priors)
+        for keys, sub, lag_free in ((p_keys, [e for e in exps if e.locked] or exps, False),
+                                    (m_keys, [e for e in exps if not e.locked], False)):
+            row = _stage(base.replace(**est), keys, bounds, sub, options, priors,
+                         lag=None if lag is None else (lag[0], lag_free))
             if row is not None:
+                if lag is not None and LAG_KEY in row["x"]:
+                    lag[0] = row["x"].pop(LAG_KEY)
+                    row["sensor_lag_s"] = lag[0]
                 est.update(row["x"])
                 nodes.update(row.pop("nodes"))
                 stages.append(row)
@@ -387,13 +516,14 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     say("output-error fit by multiple shooting (IPOPT)")
     t0 = time.perf_counter()
     try:
-        prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors)
+        prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors,
+                                lag=None if lag is None else tuple(lag))
     except DataError as exc:
         raise DataError(f"the logs cannot be cut into shooting intervals: {exc}. Record longer runs away "
                         f"from the end stops.") from None
     timings["setup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    theta0 = np.array([est[k] for k in free_keys])
+    theta0 = np.array([est[k] for k in free_keys] + ([lag[0]] if prob.fit_lag else []))
     Z0 = prob.initial_nodes()
     from_stages = 0
     for j, e in enumerate(exps):  # the node states the stages found, where they fit the same log
@@ -411,8 +541,38 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # -- uncertainty
     say("standard errors")
     t0 = time.perf_counter()
-    se, corr, se_white, cov_info = _covariance(prob, w)
+    by_block = {b: None for b in COV_BLOCKS_CHECK}
+    se_all, corr_all, se_white_all, cov_info = _covariance(prob, w, blocks=by_block)
+    cov_s = cov_info["cov"]
+    # reported: per key the largest sandwich error over the block lengths (what the model leaves
+    # out correlates the residuals for longer than a sensor filter does: on logs of a plant that is
+    # not the fit model, 0.5 s blocks alone gave errors up to 8 of their standard errors), the
+    # correlations of the 0.5 s blocks
+    base_sd = np.sqrt(np.maximum(np.diag(cov_s), 0.0))
+    widen = np.ones_like(base_sd)
+    for C in by_block.values():
+        sd = np.sqrt(np.maximum(np.diag(C), 0.0))
+        widen = np.maximum(widen, np.divide(sd, base_sd, out=np.ones_like(sd), where=base_sd > 0))
+    se_all = se_all * widen
+    cov_s = cov_s * np.outer(widen, widen)
     timings["covariance_s"] = time.perf_counter() - t0
+    nk = len(free_keys)
+    se, se_white, corr = se_all[:nk], se_white_all[:nk], corr_all[:nk, :nk]
+    sensor = _sensor_report(prob, theta, se_all, corr_all, declared, free_keys)
+    if "delay_s" in delay_info:
+        sensor["delay_estimate_s"] = float(delay_info["delay_s"])
+    sensor["delay_s"] = float(shift * exps[0].Ts)
+    if shift > 0:
+        sensor["warnings"].append(
+            f"the measured pressures follow the motion {delay_info['delay_s'] * 1e3:.1f} ms later than the "
+            f"declared filter ({declared[0]:g} Hz) explains" if declared else
+            f"the measured pressures follow the motion {delay_info['delay_s'] * 1e3:.1f} ms late although the "
+            f"logs declare no pressure filter")
+        sensor["warnings"][-1] += (f" (force balance of the free-piston logs): the fit took a sensor delay of "
+                                   f"{shift * exps[0].Ts * 1e3:g} ms. Check the bench's pressure chain "
+                                   f"(filter order, converter delay) and declare it with --pressure-cutoff.")
+    se_blocks = {f"{b:g}": {k: float(np.sqrt(max(C[i, i], 0.0)) * prob.scale[i]) for i, k in enumerate(free_keys)}
+                 for b, C in by_block.items()}
     stderr = {k: float(s) for k, s in zip(free_keys, se)}
     stderr_white = {k: float(s) for k, s in zip(free_keys, se_white)}
     unident, warns = [], list(log_notes)
@@ -443,18 +603,47 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                  f"{len(row['grid'])} grid points (to {row['grid'][0 if side == 'lower' else -1]:.4g}"
                                  f"); the data do not bound it on that side: keep it fixed, give it a prior "
                                  f"([fit.prior]) or add an experiment that excites it (pneumaopt design).")
+    # -- combinations the logs do not determine (principal directions of the relative covariance)
+    names = list(free_keys) + ([LAG_KEY] if prob.fit_lag else [])
+    cov_si = cov_s * np.outer(prob.scale, prob.scale)
+    combos = poor_combinations(cov_si, names, theta)
+    speeds = np.concatenate([e.velocity()[e.usable & ~e.rest] for e in exps if not e.locked] or [np.zeros(0)])
+    bands = friction_bands(fitted, list(free_keys), cov_si[:nk, :nk], speeds)
+    undetermined = []
+    for c in combos:
+        text = describe(c, bands)
+        undetermined.append(dict(c, message=text))
+        if len(c["keys"]) > 1 or c["keys"][0] not in unident:
+            warns.append(text)
+    if not prob.fit_lag and any(e.has_pressures for e in exps):
+        sensor.update(_residual_lag(prob, w, declared))
+        if sensor.get("undeclared_lag"):
+            warns.append(sensor["undeclared_lag"])
     # -- validation with the exact simulator
     say("validation replay with the exact simulator")
     t0 = time.perf_counter()
-    val, runs = validate(fitted, exps)
+    val, runs = validate(fitted, exps, sensor.get("fitted_cutoff_hz"))
     timings["validation_s"] = time.perf_counter() - t0
+    # a fit that does not explain the data is not a success, whatever IPOPT says
+    worst = max(((x, row["name"], sig) for row in val for sig, x in row["nrmse"].items()
+                 if x is not None and np.isfinite(x)), default=(0.0, "", ""))
+    not_explained = worst[0] > MAX_NRMSE or not all(row["success"] for row in val)
     wall = time.perf_counter() - t_all
     timings["total_s"] = wall
+    warns += sensor.pop("warnings")
     nit = int(stats.get("iter_count", -1))
     msg = (f"fitted {len(free_keys)} parameters from {len(exps)} log(s) in {nit} IPOPT iterations "
            f"({status})")
     if not success:
         msg = f"the fit did not converge ({status} after {nit} iterations); the result is the last iterate"
+    elif not_explained:
+        success = False
+        msg = (f"the fit does not explain the data: the exact-simulator replay of '{worst[1]}' misses "
+               f"{worst[2]} by NRMSE {worst[0]:.0%} of its range (more than {MAX_NRMSE:.0%}), although IPOPT "
+               f"stopped with {stats.get('return_status')}. Check the log's units (absolute pressures in Pa, "
+               f"position in m), the plant's fixed values (supply pressure, areas, stroke) and the valve "
+               f"wiring; the files hold the last iterate") if worst[0] > MAX_NRMSE else \
+            "the fit does not explain the data: the exact-simulator replay of a log failed"
     cost = float(prob.value(w)[0])
     prov = provenance(
         "pneumaopt identify",
@@ -465,7 +654,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         fit_options={k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
                      for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
         start={k: float(est0[k]) for k in free_keys},
-        stages=stages,
+        stages=stages, sensor={k: v for k, v in sensor.items() if v is not None and k != "lag_corr"},
         nrmse={row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
                              if x is not None and np.isfinite(x)} for row in val})
     ratio = [vr / vc for vr, vc in zip(cov_info["var_robust"], cov_info["var_curv"])
@@ -482,14 +671,17 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
     if info.get("delay_grid_samples") is not None:
         prov["delay_grid_samples"] = info["delay_grid_samples"]
-    return IdentificationResult(success=success, status="converged" if success else "not converged", message=msg,
+    word = "converged" if success else ("not explained" if not_explained else "not converged")
+    return IdentificationResult(success=success, status=word, message=msg,
                                 solver_status=status, params=fitted, free=free_keys,
                                 x={k: float(v) for k, v in zip(free_keys, theta)},
                                 start={k: float(est0[k]) for k in free_keys}, stderr=stderr, corr=corr,
                                 unidentified=unident, warnings=warns, validation=val, cost=cost, nit=nit,
                                 wall_s=wall, timings=timings, options=options, replays=runs, experiments=exps,
                                 provenance=prov, stderr_white=stderr_white, notices=notices, profiles=profiles,
-                                stderr_curv={k: float(np.sqrt(x)) for k, x in zip(free_keys, cov_info["var_curv"])})
+                                stderr_curv={k: float(np.sqrt(x)) for k, x in zip(free_keys, cov_info["var_curv"])},
+                                sensor=sensor, stderr_blocks=se_blocks, cov_scaled=cov_s,
+                                undetermined_combinations=undetermined, friction_bands=bands)
 
 
 def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:
@@ -513,7 +705,7 @@ def _pinv_sym(A: np.ndarray, rcond: float = 1e-10) -> np.ndarray:
     return (V[:, keep] / lam[keep]) @ V[:, keep].T
 
 
-def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOCK_S):
+def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOCK_S, blocks=None):
     """Standard errors [SI] and correlations of the free parameters at ``w``; also the purely
     statistical ("white-noise") standard errors.
 
@@ -553,7 +745,7 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
         T[:, :6] = np.eye(6)
         A_w = np.zeros((6 + nf, 6 + nf))
         C_w = np.zeros((6 + nf, 6 + nf))
-        g_blocks = []
+        g_ints = []
         g_cur = np.zeros(6 + nf)
         for j, q in enumerate(qs):
             Jq = Jy[q].reshape(N * 3, 6 + nf)
@@ -578,15 +770,14 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
                     C_w += curv_e[i, s_i] * np.outer(row, row)
                     g_cur += row * We[i, s_i] * re[i, s_i]
                     r2 += float(We[i, s_i] * re[i, s_i] ** 2)
-            if (j + 1) % per_block == 0 or last:
-                g_blocks.append(g_cur)
-                g_cur = np.zeros(6 + nf)
+            g_ints.append(g_cur)
+            g_cur = np.zeros(6 + nf)
         P = _pinv_sym(A_w[:6, :6])
         S_white += A_w[6:, 6:] - A_w[6:, :6] @ P @ A_w[:6, 6:]
         Pc = _pinv_sym(C_w[:6, :6])
         K = C_w[6:, :6] @ Pc
         S_rob += C_w[6:, 6:] - K @ C_w[:6, 6:]
-        scores += [g[6:] - K @ g[:6] for g in g_blocks]
+        scores.append(np.array([g[6:] - K @ g[:6] for g in g_ints]))  # per interval, z0 eliminated
     dof = max(prob.n_res - nf - 6 * n_win, 1)
     s2 = r2 / dof
 
@@ -601,10 +792,16 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
     # out with its prior's sd, a key the data determine with the sandwich of the data)
     P = np.diag(prob.prior_prec)
     C_white = inv(S_white / s2 + P) if np.any(P) else s2 * inv(S_white)
-    B = np.einsum("bi,bj->ij", np.array(scores), np.array(scores)) if scores else np.zeros((nf, nf))
     Si = inv(S_rob + P)
-    with np.errstate(invalid="ignore"):  # a singular matrix: inf errors, not a warning
-        C = Si @ (B + P) @ Si
+
+    def sandwich(per):
+        g = np.concatenate([np.add.reduceat(sc, np.arange(0, len(sc), per), axis=0) for sc in scores])
+        with np.errstate(invalid="ignore", over="ignore"):  # inf where the matrix is singular
+            return Si @ (g.T @ g + P) @ Si
+
+    C = sandwich(per_block)
+    if blocks is not None:  # the sandwich for other block lengths [s] (for the caller's checks)
+        blocks.update({b: sandwich(max(1, int(round(b / (N * prob.Ts))))) for b in blocks})
 
     def se_corr(Cs):
         Cs = 0.5 * (Cs + Cs.T)
@@ -623,5 +820,5 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
     # (the profile likelihood's scale, see identification.profile)
     share = np.clip(np.diag(C) * prob.prior_prec, 0.0, 1.0)
     info = {"prior_share": share, "var_curv": np.diag(Si) * prob.scale ** 2,
-            "var_robust": np.diag(C) * prob.scale ** 2}
+            "var_robust": np.diag(C) * prob.scale ** 2, "cov": 0.5 * (C + C.T)}
     return se, corr, se_white, info

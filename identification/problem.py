@@ -28,12 +28,17 @@ from pneumaopt.errors import DataError, ModelError
 from pneumaopt.native import compile_functions
 
 from .experiments import Experiment
-from .shooting import SENS_KEYS, StepKey, kernel_functions, motion_data, pulse_data
+from .shooting import SENS_EXTRA, SENS_KEYS, StepKey, kernel_functions, motion_data, pulse_data
 
 #: IPOPT iterations of the node states alone (FitOptions.nodes_first)
 NODES_FIRST_ITER = 4
 #: state scales of the decision variables [m, m/s, Pa × 4]
 Z_SCALE = np.array([0.1, 0.1, 1e5, 1e5, 1e5, 1e5])
+#: name of the pressure-sensor lag among the fitted quantities (not a plant parameter)
+LAG_KEY = "sensor_lag"
+#: bounds of the fitted sensor lag [s]: 0.1 ms keeps RK4 at h = 0.2 ms stable (h/τ = 2 < 2.78);
+#: 20 ms is an 8 Hz filter, slower than any pressure sensor chain worth fitting through
+LAG_BOUNDS = (1e-4, 2e-2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +62,17 @@ class FitOptions:
                   excess ``ε`` leaves the parameters ``√(n·ε)`` white-noise standard errors from the
                   optimum (``n`` residuals): 1e-8 with 9e4 residuals is 0.03 of a standard error.
                   The Gauss–Newton iterations converge linearly, and this saves the last ~10 of them
+    sensor_lag  : also fit the time constant ``τ_s`` [s] of the logs' first-order pressure filter
+                  (one for all logs that declare a filter, started at ``1/(2π·cut-off)``; in the
+                  joint fit of logs that include a free piston, whose motion tells a sensor lag
+                  from a valve delay): a bench's
+                  chain is never exactly the declared filter (a discrete or second-order filter, a
+                  cut-off off by 30 %, a converter delay), and the fit's delays and friction were
+                  biased by the mismatch (see :mod:`identification.fit`)
+    sensor_delay : estimate a pure delay of the pressure signals from the force balance of the
+                  free-piston logs (:func:`identification.starts.pressure_delay_estimate`) and
+                  fit the pressures that many whole samples later; the fitted lag
+                  (``sensor_lag``) takes up the rest
     nodes_first : before the parameters move, fit the node states alone (4 IPOPT iterations) with the
                   parameters held at their starts: the first parameter step then starts from continuous trajectories
                   that follow the data, not from node velocities differentiated from the position
@@ -76,6 +92,8 @@ class FitOptions:
     max_iter: int = 60
     tol: float = 1e-8
     obj_change_tol: float = 1e-8
+    sensor_lag: bool = True
+    sensor_delay: bool = True
     nodes_first: bool = True
     threads: int = 2
     verbose: bool = False
@@ -109,7 +127,11 @@ class MultipleShooting:
     """
 
     def __init__(self, params, free, bounds, experiments: list[Experiment], options: FitOptions,
-                 prior: dict | None = None, delay_ranges: dict | None = None):
+                 prior: dict | None = None, delay_ranges: dict | None = None,
+                 lag: tuple[float, bool] | None = None):
+        """``lag``: ``(τ_s, free)``, the first-order pressure filter of every log that declares one
+        (:data:`LAG_KEY`, fitted after the plant keys when ``free``), or None for the logs' own
+        declared cut-offs."""
         self.params = params
         self.model = params.MODEL
         self.free = tuple(free)
@@ -127,6 +149,15 @@ class MultipleShooting:
         self.prior_mean = np.array([prior[k][0] / s if k in prior else 0.0 for k, s in zip(self.free, self.scale)])
         self.prior_prec = np.array([(s / prior[k][1]) ** 2 if k in prior else 0.0
                                     for k, s in zip(self.free, self.scale)])
+        self.np_ = len(self.free)  # plant keys; the sensor lag (when free) follows them in theta
+        self.lag0 = None if lag is None else float(lag[0])
+        self.fit_lag = lag is not None and bool(lag[1])
+        if self.fit_lag:
+            self.sens_col = np.append(self.sens_col, len(sens_keys))  # the wc column (SENS_EXTRA)
+            self.bounds = np.vstack([self.bounds, LAG_BOUNDS])
+            self.scale = np.append(self.scale, 1e-3)
+            self.prior_mean = np.append(self.prior_mean, 0.0)
+            self.prior_prec = np.append(self.prior_prec, 0.0)
         Ts = {round(e.Ts, 12) for e in experiments}
         if len(Ts) != 1:
             raise DataError(f"all logs of one fit must share the sampling period; got {sorted(Ts)} s. Resample the "
@@ -174,7 +205,8 @@ class MultipleShooting:
         self.ia, self.ib, self.ie, self.ik = (np.array(v, dtype=int) for v in (ia, ib, ie, ik))
         self.node_sample, self.node_exp = np.array(node_sample, dtype=int), np.array(node_exp, dtype=int)
         self.ends = np.array(ends, dtype=int)
-        self.n_int, self.n_nodes, self.nf = self.ia.size, self.node_sample.size, len(self.free)
+        self.n_int, self.n_nodes = self.ia.size, self.node_sample.size
+        self.nf = len(self.free) + int(self.fit_lag)
         self.nw = self.nf + 6 * self.n_nodes
         # -- measurements and weights per interval sample (n_int, N, 3) and per end node (n_end, 3)
         self.meas = np.zeros((self.n_int, N, 3))
@@ -195,8 +227,8 @@ class MultipleShooting:
             # (unweighted, shifting y against the dead volumes left only their sum determined)
             self.motion[q] = motion_data(np.full(N, e.locked), e.direction[sl])
             self.Dint[q] = self.D[self.ie[q]][:, sl]
-            self.wc[q] = e.wc
             self.filt[q] = e.cutoff_hz > 0
+            self.wc[q] = 1.0 / self.lag0 if (self.lag0 is not None and self.filt[q]) else e.wc
         ne = self.ends.size
         self.meas_end = np.zeros((ne, 3))
         self.wt_end = np.zeros((ne, 3))
@@ -225,8 +257,21 @@ class MultipleShooting:
 
     def pvec(self, theta_s: np.ndarray) -> np.ndarray:
         p = self.p0.copy()
-        p[self.free_idx] = theta_s * self.scale
+        p[self.free_idx] = theta_s[: self.np_] * self.scale[: self.np_]
         return p
+
+    def lag_held(self, w: np.ndarray):
+        """The ``lag`` argument of a problem over the same logs with this one's sensor lag at ``w``
+        held (None when this one has none)."""
+        if self.lag0 is None:
+            return None
+        return (float(w[self.nf - 1] * self.scale[-1]) if self.fit_lag else self.lag0, False)
+
+    def wc_of(self, theta_s: np.ndarray) -> np.ndarray:
+        """Per interval the filter cut-off [rad/s] at the scaled parameters ``theta_s``."""
+        if not self.fit_lag:
+            return self.wc
+        return np.where(self.filt, 1.0 / (theta_s[-1] * self.scale[-1]), self.wc)
 
     def initial_nodes(self) -> np.ndarray:
         """Node states from the measurements: position, a smoothed velocity, the pressures."""
@@ -299,20 +344,21 @@ class MultipleShooting:
     def _run(self, w: np.ndarray, sens: bool):
         theta_s = w[: self.nf]
         p = self.pvec(theta_s)
+        wc = self.wc_of(theta_s)
         Zn = w[self.nf:].reshape(self.n_nodes, 6) * Z_SCALE
         N = self.options.interval
         Zout = np.zeros((self.n_int, 6, N))
-        Sout = np.zeros((self.n_int, 6 * (6 + len(SENS_KEYS[self.model])), N)) if sens else None
+        Sout = np.zeros((self.n_int, 6 * (6 + len(SENS_KEYS[self.model]) + SENS_EXTRA), N)) if sens else None
         chunks = np.array_split(np.arange(self.n_int), len(self.kern.sets))
 
         def work(t):
             fv, fs = self.kern.sets[t]
             for q in chunks[t]:
                 if sens:
-                    Z, S = fs(Zn[self.ia[q]], p, self.Dint[q], self.motion[q], self.wc[q])
+                    Z, S = fs(Zn[self.ia[q]], p, self.Dint[q], self.motion[q], wc[q])
                     Zout[q], Sout[q] = Z, S
                 else:
-                    Zout[q] = fv(Zn[self.ia[q]], p, self.Dint[q], self.motion[q], self.wc[q])[0]
+                    Zout[q] = fv(Zn[self.ia[q]], p, self.Dint[q], self.motion[q], wc[q])[0]
 
         list(self.pool.map(work, range(len(chunks))))
         return p, Zn, Zout, Sout
@@ -367,10 +413,13 @@ class MultipleShooting:
             return self._cache_s[1]
         nf, N = self.nf, self.options.interval
         p, Zn, Zout, Sout = self._run(w, True)
-        m_s = len(SENS_KEYS[self.model])
-        S = Sout.reshape(self.n_int, 6, 6 + m_s, N, order="F")  # d state / d [z0, p_sens]
+        m_s = len(SENS_KEYS[self.model]) + SENS_EXTRA
+        S = Sout.reshape(self.n_int, 6, 6 + m_s, N, order="F")  # d state / d [z0, p_sens, wc]
         Sz = S[:, :, :6, :]  # (n_int, 6, 6, N)
         Sp = S[:, :, 6 + self.sens_col, :] if nf else np.zeros((self.n_int, 6, 0, N))
+        if self.fit_lag:  # d/dτ_s = d/dwc · dwc/dτ_s, only where the log's filter is the fitted one
+            tau = w[nf - 1] * self.scale[-1]
+            Sp[:, :, -1, :] *= np.where(self.filt, -1.0 / tau ** 2, 0.0)[:, None, None]
         # output Jacobians per interval sample: (n_int, N, 3, 6 + nf) w.r.t. [node a (scaled), theta (scaled)]
         Jx = np.zeros((self.n_int, N, 6, 6 + nf))
         Jx[:, 0, :, :6] = np.eye(6)

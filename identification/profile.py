@@ -69,7 +69,8 @@ def _profile_one(prob: MultipleShooting, w: np.ndarray, key: str, se: float, vc:
     delay = {key: (max(lo_b, k_hat - (MAX_STEPS + 1) * STEP_SE * se), min(hi_b, k_hat + (MAX_STEPS + 1) * STEP_SE * se))} \
         if key.startswith("tau") else None
     sub_prior = {k: v for k, v in prior.items() if k != key}
-    sub = MultipleShooting(params, others, sub_bounds, prob.exps, prob.options, prior=sub_prior, delay_ranges=delay)
+    sub = MultipleShooting(params, others, sub_bounds, prob.exps, prob.options, prior=sub_prior, delay_ranges=delay,
+                           lag=prob.lag_held(w))  # the fitted sensor lag held
     th_o = np.array([theta[prob.free.index(k)] for k in others])
     pk = prior.get(key)
     pts = []

@@ -270,6 +270,8 @@ def fractions_numeric(D: np.ndarray, substeps: int, tau_open: float, tau_close: 
 
 
 # ---- compiled kernels with forward sensitivities ------------------------------------------------------
+#: sensitivity columns the kernels carry after SENS_KEYS: the pressure filter's cut-off ``wc``
+SENS_EXTRA = 1
 #: parameters whose sensitivities the kernels carry (every key some group can free), per model
 SENS_KEYS = {
     "qi2019": ("c_fill", "c_dis", "c_choked", "tau_open", "tau_close", "fs_pos", "fs_neg", "fc_pos", "fc_neg",
@@ -283,8 +285,9 @@ def kernel_functions(key: StepKey, n: int):
     """CasADi functions of ``n`` sampling periods from a node state:
 
     ``value(z0, p, D, motion, wc) -> Z`` (6×n states after each period) and
-    ``sens(z0, p, D, motion, wc) -> Z, S`` with ``S`` (6·(6+m)×n) the derivative of each state with
-    respect to ``[z0, p[SENS_KEYS]]`` (column-major 6×(6+m) per period).
+    ``sens(z0, p, D, motion, wc) -> Z, S`` with ``S`` (6·(7+m)×n) the derivative of each state with
+    respect to ``[z0, p[SENS_KEYS], wc]`` (column-major 6×(7+m) per period; the last column is the
+    pressure filter's cut-off, which the fit can estimate: :data:`SENS_EXTRA`).
 
     The sensitivities are the exact derivatives of the RK4 map (the variational equations
     discretised by the same stages), built from one small compiled right-hand side and its
@@ -292,7 +295,7 @@ def kernel_functions(key: StepKey, n: int):
     model = get_model(key.model)
     keys = model.params_cls.keys()
     idx = [keys.index(k) for k in SENS_KEYS[key.model]]
-    m_s = len(idx)
+    m_s = len(idx) + SENS_EXTRA  # the filter cut-off is the last sensitivity column
     it_o, it_c = keys.index("tau_open"), keys.index("tau_close")
     S_ = key.substeps
     h = key.Ts / S_
@@ -305,10 +308,12 @@ def kernel_functions(key: StepKey, n: int):
     psel = ca.vertcat(*[p[i] for i in idx])
     rhs = ca.Function("fit_rhs", [z, u, p, mo, wc], [f]).expand()
     rhs_jac = ca.Function("fit_rhs_jac", [z, u, p, mo, wc],
-                          [f, ca.jacobian(f, z), ca.jacobian(f, u), ca.jacobian(f, psel)]).expand()
+                          [f, ca.jacobian(f, z), ca.jacobian(f, u),
+                           ca.horzcat(ca.jacobian(f, psel), ca.jacobian(f, wc))]).expand()
     fr = fractions_symbolic(D, msub, p[it_o] / h, p[it_c] / h, key.n_slots)
     frac = ca.Function("fit_frac", [D, msub, p], [fr]).expand()
-    frac_jac = ca.Function("fit_frac_jac", [D, msub, p], [fr, ca.jacobian(fr, psel)]).expand()
+    frac_jac = ca.Function("fit_frac_jac", [D, msub, p],
+                           [fr, ca.horzcat(ca.jacobian(fr, psel), ca.SX.zeros(4, SENS_EXTRA))]).expand()
     # -- one sub-step (MX, calling the SX pieces)
     zm, pm = ca.MX.sym("z", 6), ca.MX.sym("p", len(keys))
     Dm, mm, lm, wm = ca.MX.sym("D", nD), ca.MX.sym("m"), ca.MX.sym("motion", 2), ca.MX.sym("wc")

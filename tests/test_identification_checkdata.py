@@ -1,0 +1,80 @@
+"""Identification on logs this fit did not make (identification.altplant: a separately written
+qi2019 plant through sensor chains other than the fit's model), and fits that must fail."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from identification import identify
+from identification import altplant as A
+from pneumaopt.logs import Log
+
+
+def _named(res, k):
+    return k in res.unidentified or any(k in c["keys"] for c in res.undetermined_combinations)
+
+
+def test_valve_and_friction_through_a_delayed_sensor_chain():
+    # A clamped valve test (2.5 s) and a free-piston run (4 s) of the other plant, through the declared
+    # 95 Hz first-order filter plus a 1 ms converter delay the header does not mention.  Before the
+    # fit estimated the delay and fitted the filter's lag, such logs stopped IPOPT at its iteration
+    # cap with delays 30-60 % long (the 22 s logs of the benchmark).  Now: converged, the delay found,
+    # flow coefficients within 3 %, delays within 0.3 ms, and every key within 3 reported standard
+    # errors of the truth or named among the undetermined (measured on 22 s: the bench's figures).
+    T = A.truth()
+    logs = A.check_logs("delay1ms", valve_s=2.5, free_s=4.0, seed=21)
+    res = identify("qi2019", logs, "valve,friction")
+    assert res.success, res.message
+    assert res.sensor["delay_s"] == pytest.approx(1e-3)
+    assert any("later than the declared filter" in w for w in res.warnings)
+    for k in ("c_fill", "c_dis", "c_choked"):
+        assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.03, (k, res.x[k])
+    for k in ("tau_open", "tau_close"):
+        assert abs(res.x[k] - getattr(T, k)) < 3e-4, (k, res.x[k])
+    for k in res.free:
+        assert abs(res.x[k] - getattr(T, k)) < 3.0 * res.stderr[k] or _named(res, k), \
+            (k, res.x[k], getattr(T, k), res.stderr[k])
+        assert res.stderr[k] >= res.stderr_white[k]
+    for c in res.undetermined_combinations:  # each named combination says what to do
+        assert c["rel_sd"] > 0.1 and ("Add" in c["message"])
+    doc = res.summary()
+    assert {"undetermined_combinations", "friction_bands", "sensor"} <= set(doc)
+    assert {b["direction"] for b in doc["friction_bands"]} == {"+y", "-y"}
+
+
+@pytest.fixture(scope="module")
+def locked_logs():
+    # a 1.5 s clamped valve test through a 95 Hz filter (declared as none) and without any filter
+    out = {}
+    for chain in ("declared", "unfiltered"):
+        out[chain] = A.check_logs(chain, valve_s=1.5, free_s=0.3, seed=23, declared_cutoff=0.0)[0]
+    return out
+
+
+def test_an_undeclared_pressure_filter_is_found_in_the_residuals(locked_logs):
+    # the logs say "no filter"; the valve fit then shifts its delays to absorb the filter's lag,
+    # but the residuals keep its smoothing: the warning names a cut-off near the true 95 Hz
+    # (measured 117 Hz on 4 s).  The same test without a filter gives no such warning.
+    res = identify("qi2019", [locked_logs["declared"]], "valve")
+    fc = 1.0 / (2 * np.pi * res.sensor["residual_filter_s"])
+    assert 65.0 < fc < 160.0, res.sensor
+    assert any("--pressure-cutoff" in w for w in res.warnings), res.warnings
+    clean = identify("qi2019", [locked_logs["unfiltered"]], "valve")
+    assert clean.sensor["residual_filter_s"] < 5e-4 and not any("--pressure-cutoff" in w for w in clean.warnings)
+    T = A.truth()
+    for k in ("tau_open", "tau_close"):  # the unfiltered test recovers the delays
+        assert abs(clean.x[k] - getattr(T, k)) < 2e-4
+
+
+def test_a_fit_that_does_not_explain_the_data_fails(locked_logs):
+    # pressures logged in bar (the CLI's magnitude check refuses such a file; a prepared experiment
+    # passes): IPOPT "succeeds" with c_fill -> 0, and the exact-simulator replay misses by thousands
+    # of percent (measured 3735 %): a failed fit, with the reason
+    from identification.experiments import experiment_from_log
+    cols = locked_logs["unfiltered"].to_columns()
+    cols["pa"], cols["pb"] = cols["pa"] / 1e5, cols["pb"] / 1e5
+    e = experiment_from_log(Log.from_columns(cols, meta={"locked": "true"}, path="bar.csv"), stroke=0.6)
+    res = identify("qi2019", [e], "valve")
+    assert not res.success and res.status == "not explained" and res.solver_status.startswith("Solve")
+    assert "does not explain the data" in res.message and "NRMSE" in res.message and "units" in res.message
+    assert max(res.validation[0]["nrmse"][s] for s in ("pa", "pb")) > 0.25
