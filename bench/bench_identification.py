@@ -97,7 +97,8 @@ def _check_fit(chain: str, noise_seed: int) -> dict:
     res = identify("qi2019", logs, "valve,friction", options=FitOptions())
     wall = time.perf_counter() - t0
     named = set(res.unidentified) | {k for c in res.undetermined_combinations for k in c["keys"]}
-    row = {"chain": chain, "noise_seed": noise_seed, "status": res.status, "success": bool(res.success),
+    row = {"chain": chain, "noise_seed": noise_seed, "status": res.status, "solver_status": res.solver_status,
+           "success": bool(res.success),
            "iterations": res.nit, "stage_iterations": [st["iterations"] for st in res.provenance["stages"]],
            "wall_s": wall, "rel_error": rel_errors(res.x, truth),
            "rel_stderr": {k: res.stderr[k] / abs(getattr(truth, k)) for k in res.free},

@@ -140,7 +140,6 @@ class IdentificationResult(Result):
                 "sensor": self.sensor, "undetermined_combinations": self.undetermined_combinations,
                 "friction_bands": self.friction_bands}
 
-
     def format(self) -> str:
         """The message, the fitted parameters with their standard errors, the validation, the profile
         intervals and the warnings."""

@@ -37,7 +37,7 @@ def test_valve_and_friction_through_a_delayed_sensor_chain():
         assert res.stderr[k] >= res.stderr_white[k]
     for c in res.undetermined_combinations:  # each named combination says what to do
         assert c["rel_sd"] > 0.1 and ("Add" in c["message"])
-    doc = res.summary()
+    doc = res.to_dict()
     assert {"undetermined_combinations", "friction_bands", "sensor"} <= set(doc)
     assert {b["direction"] for b in doc["friction_bands"]} == {"+y", "-y"}
 
