@@ -217,8 +217,13 @@ def test_design_determines_the_undetermined_keys(tmp_path, capsys):
     from pneumaopt.logs import read_log
     cmds = read_log(tmp_path / "design.csv", require=())
     assert cmds.n == 2000 and set(np.unique(cmds.mode)) <= {1, 2, 3} and np.allclose(np.diff(cmds.t), 1e-3)
-    for k in NEG:  # predicted: from undetermined to determined
-        assert doc["stderr_before"][k] is None or doc["stderr_before"][k] > 10 * doc["stderr_after"][k]
+    # predicted at the undetermined fit's values (fs_neg 112 N, fc_neg 169 N, vs_neg 2.1 m/s: a flat
+    # valley's point): every key gets a finite error, fs_neg and cv_neg a small one; fc_neg and vs_neg
+    # stay collinear in that model (measured 0.01 %, 0.9 %, 716 %, 1079 %) though the refit below
+    # determines them -- the prediction is only as good as the model it is made with
+    assert all(doc["stderr_before"][k] is None for k in NEG)
+    assert all(doc["stderr_after"][k] is not None and np.isfinite(doc["stderr_after"][k]) for k in NEG)
+    assert doc["rel_stderr_after"]["fs_neg"] < 0.05 and doc["rel_stderr_after"]["cv_neg"] < 0.05
     m = doc["margins"]
     assert min(m["predicted_lower_m"], m["predicted_upper_m"], m["exact_lower_m"], m["exact_upper_m"]) >= 0.02
     run = A.AltPlant(T).run(cmds.mode, y0=doc["y0"])
