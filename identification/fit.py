@@ -480,7 +480,9 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # pressures declare one (and the same one); see FitOptions.sensor_lag
     # (only with a free-piston log among them: on clamped logs alone the lag trades against the
     # valve delays, and the fit of the shipped clamped log stopped at its iteration cap with it;
-    # their residuals are checked instead, see _residual_lag)
+    # their residuals are checked instead, see _residual_lag.  With a free log, the stage on the
+    # clamped logs fits it too: held there at the declared value, a filter 30 % slower left the
+    # delays 11-21 % long and a second-order one stopped the joint fit at its iteration cap)
     declared = sorted({float(e.cutoff_hz) for e in exps if e.has_pressures and e.cutoff_hz > 0})
     lag = None
     if options.sensor_lag and len(declared) == 1 and any(e.has_pressures and not e.locked for e in exps):
@@ -498,7 +500,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     if p_keys and m_keys:
         say("preliminary fits of the pressure and the motion parameters")
         t0 = time.perf_counter()
-        for keys, sub, lag_free in ((p_keys, [e for e in exps if e.locked] or exps, False),
+        for keys, sub, lag_free in ((p_keys, [e for e in exps if e.locked] or exps, True),
                                     (m_keys, [e for e in exps if not e.locked], False)):
             row = _stage(base.replace(**est), keys, bounds, sub, options, priors,
                          lag=None if lag is None else (lag[0], lag_free))
