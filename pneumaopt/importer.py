@@ -66,6 +66,7 @@ import numpy as np
 
 from .errors import ConfigError, DataError, LogError, suggest
 from .logs import VALVE_COLUMNS, Log, format_log, read_log
+from .results import Result, StatusTable
 
 __all__ = ["KEYS", "UNITS", "GAP_FACTOR", "ImportSettings", "ImportedPiece", "ImportResult",
            "load_schema", "import_log", "write_import"]
@@ -242,9 +243,16 @@ class ImportedPiece:
     comments: tuple[str, ...]
 
 
+IMPORT_STATUS = StatusTable("import", {
+    "ok": (True, "one log was made from the raw file and passed the strict reader"),
+    "split": (True, "the raw file had gaps; one log was made per contiguous piece, each passing the strict reader"),
+})
+
+
 @dataclasses.dataclass(frozen=True)
-class ImportResult:
-    """What :func:`import_log` made.
+class ImportResult(Result):
+    """What :func:`import_log` made (the common result convention of :mod:`pneumaopt.results`;
+    a file that cannot be imported raises instead of giving a result).
 
     pieces       : the logs (one unless gaps were split)
     source       : the raw file
@@ -269,6 +277,28 @@ class ImportResult:
     max_jitter: float
     gaps: tuple[tuple[int, float, float], ...]
     skipped: tuple[tuple[int, int], ...]
+
+    STATUS = IMPORT_STATUS
+
+    @property
+    def status(self) -> str:
+        return "split" if len(self.pieces) > 1 or self.gaps else "ok"
+
+    @property
+    def success(self) -> bool:
+        return self.STATUS.success(self.status)
+
+    @property
+    def message(self) -> str:
+        n = len(self.pieces)
+        return f"imported {self.source} as {n} log{'s' if n > 1 else ''}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.result_fields(), "source": self.source, "header_line": self.header_line,
+                "mapping": {k: list(v) for k, v in self.mapping.items()}, "unmapped": list(self.unmapped),
+                "period": self.period, "resample": self.resample, "max_jitter": self.max_jitter,
+                "gaps": [list(g) for g in self.gaps], "skipped": [list(k) for k in self.skipped],
+                "pieces": len(self.pieces)}
 
     def outputs(self, out) -> list[Path]:
         """The file of each piece: ``out`` itself, or ``<stem>_<k><suffix>`` for k = 1.. when split."""

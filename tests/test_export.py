@@ -309,7 +309,8 @@ edge: { sourcename: "u.c:dfs.constprop.0" targetname: "exp" }
     frames, edges = parse_callgraph(ci)
     size, chain = worst_stack(frames, edges, "pn_x_step", {"dfs": 5})
     assert size == 100 + 5 * 40 + EXTERNAL_FRAME and chain == ["pn_x_step", "dfs.constprop.0", "exp"]
-    with pytest.raises(ValueError):
+    from pneumaopt.errors import SolverError
+    with pytest.raises(SolverError, match="recurses without a known depth bound"):
         worst_stack(frames, edges, "pn_x_step", {})
 
 

@@ -8,6 +8,8 @@ import pytest
 from identification.design import DesignResult
 from identification.fit import IdentificationResult
 from pneumaopt.compare import CompareResult, TableResult
+from pneumaopt.export.bundle import ExportResult
+from pneumaopt.importer import ImportResult
 from pneumaopt.controllers.mimpc import MinlpResult
 from pneumaopt.errors import PneumaOptError
 from pneumaopt.gap import METHODS, GapReport
@@ -17,7 +19,7 @@ from pneumaopt.simulation import SimResult
 from tuning.runner import TuneResult
 
 RESULTS = (SimResult, RunResult, TableResult, CompareResult, GapReport, MinlpResult, IdentificationResult, TuneResult,
-           DesignResult)
+           DesignResult, ExportResult, ImportResult)
 
 
 def test_status_table_words_success_and_unknown_words():

@@ -36,6 +36,7 @@ from .. import __version__
 from ..controllers.base import REGISTRY, ControllerConfig, load_controller
 from ..errors import ConfigError, DataError, SolverError, suggest
 from ..native import cache_dir, compiler
+from ..results import Result, StatusTable
 from ..params import load_plant
 from ..valves import command_rows
 from . import cgen
@@ -724,14 +725,45 @@ def build_and_test(folder: Path, c_name: str) -> dict:
 
 
 # ---- the export -------------------------------------------------------------------------------------
+EXPORT_STATUS = StatusTable("export", {
+    "ok": (True, "the bundle was written and its golden-vector test built and passed on this machine"),
+    "untested": (True, "the bundle was written; its test program was not built or run here"),
+})
+
+
 @dataclasses.dataclass
-class ExportResult:
+class ExportResult(Result):
+    """What :func:`export_bundle` wrote (the common result convention of :mod:`pneumaopt.results`).
+
+    A bundle whose test fails is never a result: :func:`export_bundle` raises :class:`SolverError`.
+    """
+
+    STATUS = EXPORT_STATUS
+
     folder: Path
     name: str
     files: list
     manifest: dict
     test: dict
     seconds: float
+
+    @property
+    def status(self) -> str:
+        return "ok" if self.test.get("exit") == 0 else "untested"
+
+    @property
+    def success(self) -> bool:
+        return self.STATUS.success(self.status)
+
+    @property
+    def message(self) -> str:
+        if self.status == "ok":
+            return (f"exported {self.name} to {self.folder}; its test passed "
+                    f"({self.test['passed']} passed, {self.test['failed']} failed)")
+        return f"exported {self.name} to {self.folder}; its test was not run"
+
+    def to_dict(self) -> dict:
+        return {**self.result_fields(), **self.summary()}
 
     def summary(self) -> dict:
         return {"folder": str(self.folder), "controller": self.manifest["controller"]["name"],
@@ -741,6 +773,23 @@ class ExportResult:
                 "state_bytes": self.manifest.get("state_bytes"),
                 "targets": {k: {kk: vv for kk, vv in v.items() if kk != "stack"} if isinstance(v, dict) else v
                             for k, v in (self.manifest.get("targets") or {}).items()}}
+
+    def format(self) -> str:
+        """The text the command line prints."""
+        s = self.summary()
+        lines = [f"exported {s['controller']} ({s['precision']}) to {s['folder']} in {s['seconds']:.1f} s",
+                 f"  golden run             {s['golden']['steps']} steps of {s['golden']['scenario']}",
+                 f"  test_{self.name:<17} {s['test']['passed']} passed, {s['test']['failed']} failed"]
+        for key, r in (s.get("targets") or {}).items():
+            if isinstance(r, dict) and "text" in r:
+                lines.append(f"  {key:<22} text {r['text']} B, data {r['data']} B, bss {r['bss']} B, worst-case "
+                             f"stack of step {r['stack_step_bytes']} B")
+            elif isinstance(r, dict) and ("skipped" in r or "error" in r):
+                lines.append(f"  {key:<22} {r.get('skipped') or r.get('error')}")
+        if s.get("float_vs_double"):
+            lines.append(f"  float vs double        {s['float_vs_double']['summary']}")
+        lines.append("  files                  " + ", ".join(f.split("/")[-1] for f in s["files"]))
+        return "\n".join(lines)
 
 
 def _prov_lines(manifest: dict) -> list[str]:

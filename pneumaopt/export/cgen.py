@@ -26,6 +26,7 @@ import re
 import struct
 from typing import Iterable, Sequence
 
+from ..errors import ConfigError, ModelError
 from ..native import generate_source
 
 #: the shared block of every bundle's header (one include guard: two bundles link into one program)
@@ -93,7 +94,8 @@ def lit(value: float, precision: str = "double") -> str:
     """An exact C literal of ``value`` in the bundle's precision (see the module doc)."""
     value = float(value)
     if not math.isfinite(value):
-        raise ValueError(f"non-finite constant {value!r} cannot be exported")
+        raise ConfigError(f"non-finite constant {value!r} cannot be exported as C: every setting and plant "
+                          f"parameter of an exported controller must be a finite number; set it to one")
     if precision == "float":
         text = f"{f32(value):.9g}"
         suffix = "f"
@@ -125,7 +127,8 @@ def _block(src: str, start: int) -> str:
             depth -= 1
             if depth == 0:
                 return src[start:j + 1]
-    raise ValueError("unbalanced braces in generated C")
+    raise ModelError("unbalanced braces in the generated C: the code generator produced a unit that cannot be "
+                     "split into functions; report this with the controller and plant that were exported")
 
 
 _SIG = r"\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, casadi_real\* w, int mem\)"

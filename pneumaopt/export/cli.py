@@ -30,20 +30,7 @@ def run(args) -> int:
     res = export_bundle(args.controller, args.plant, args.out, scenario=args.scenario, precision=args.precision,
                         fmu=args.fmu)
     if args.json:
-        print(json.dumps(jsonable(res.summary()), allow_nan=False))
+        print(json.dumps(jsonable(res.to_dict()), allow_nan=False))
         return 0
-    s = res.summary()
-    lines = [f"exported {s['controller']} ({s['precision']}) to {s['folder']} in {s['seconds']:.1f} s",
-             f"  golden run             {s['golden']['steps']} steps of {s['golden']['scenario']}",
-             f"  test_{res.name:<17} {s['test']['passed']} passed, {s['test']['failed']} failed"]
-    for key, r in (s.get("targets") or {}).items():
-        if isinstance(r, dict) and "text" in r:
-            lines.append(f"  {key:<22} text {r['text']} B, data {r['data']} B, bss {r['bss']} B, worst-case stack of "
-                         f"step {r['stack_step_bytes']} B")
-        elif isinstance(r, dict) and ("skipped" in r or "error" in r):
-            lines.append(f"  {key:<22} {r.get('skipped') or r.get('error')}")
-    if s.get("float_vs_double"):
-        lines.append(f"  float vs double        {s['float_vs_double']['summary']}")
-    lines.append("  files                  " + ", ".join(f.split("/")[-1] for f in s["files"]))
-    print("\n".join(lines))
+    print(res.format())
     return 0

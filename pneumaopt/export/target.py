@@ -20,6 +20,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from ..errors import SolverError
+
 ARM_CC = "arm-none-eabi-gcc"
 ARM_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
 #: stack allowed to each call into the runtime (newlib's libm, libgcc's soft-float) [bytes]
@@ -58,10 +60,10 @@ def worst_stack(frames, edges, root: str, recursion: dict[str, int]) -> tuple[in
             if g == f:
                 mult = recursion.get(base(f))
                 if mult is None:
-                    raise ValueError(f"function {f} recurses without a known depth bound")
+                    raise SolverError(f"function {f} recurses without a known depth bound: no worst-case stack")
                 continue
             if g in path:
-                raise ValueError(f"call cycle {' -> '.join(path + [g])}: no stack bound")
+                raise SolverError(f"call cycle {' -> '.join(path + [g])}: no stack bound")
             s, c = walk(g, path + [g])
             if s is None:
                 return None, [f] + c
