@@ -46,7 +46,7 @@ from typing import Iterator
 
 from .errors import OutputError
 
-__all__ = ["write_text", "write_bytes", "replacing", "save_figure", "CHUNK"]
+__all__ = ["write_text", "write_bytes", "replacing", "save_figure", "fsync_dir", "CHUNK"]
 
 #: bytes handed to the operating system per ``os.write`` call
 CHUNK = 1 << 20
@@ -80,7 +80,9 @@ def _fail(target: Path, exc: OSError, existed: bool) -> OutputError:
     return OutputError(f"cannot write '{target}': {reason}; {kept}. {fix}")
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries to disk (after a rename or a new file in it); a no-op where folders
+    cannot be opened."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:  # e.g. Windows, where folders cannot be opened: the rename is already durable enough
@@ -108,6 +110,21 @@ def _discard(tmp: Path) -> None:
         os.unlink(tmp)
 
 
+def _install(tmp: Path, target: Path, existed: bool, body) -> None:
+    """Run ``body`` (which writes and flushes ``tmp``), rename ``tmp`` over ``target`` and flush the
+    folder; on any failure ``tmp`` is removed and an ``OSError`` becomes :class:`OutputError`."""
+    try:
+        body()
+        os.replace(tmp, target)
+    except OSError as exc:
+        _discard(tmp)
+        raise _fail(target, exc, existed) from None
+    except BaseException:
+        _discard(tmp)
+        raise
+    fsync_dir(target.parent)
+
+
 @contextlib.contextmanager
 def replacing(path) -> Iterator[Path]:
     """Context manager: yields a temporary path in the target's folder; when the block ends without
@@ -128,19 +145,20 @@ def replacing(path) -> Iterator[Path]:
         raise _fail(target, exc, existed) from None
     try:
         yield tmp
-        fd = os.open(tmp, os.O_RDONLY | getattr(os, "O_BINARY", 0))
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, target)
     except OSError as exc:
         _discard(tmp)
         raise _fail(target, exc, existed) from None
     except BaseException:
         _discard(tmp)
         raise
-    _fsync_dir(target.parent)
+
+    def flush() -> None:
+        fd = os.open(tmp, os.O_RDONLY | getattr(os, "O_BINARY", 0))
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    _install(tmp, target, existed, flush)
 
 
 def write_bytes(path, data: bytes) -> Path:
@@ -152,7 +170,8 @@ def write_bytes(path, data: bytes) -> Path:
         tmp, fd = _create_temp(target)
     except OSError as exc:
         raise _fail(target, exc, existed) from None
-    try:
+
+    def fill() -> None:
         try:
             done = 0
             while done < len(view):
@@ -160,14 +179,7 @@ def write_bytes(path, data: bytes) -> Path:
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.replace(tmp, target)
-    except OSError as exc:
-        _discard(tmp)
-        raise _fail(target, exc, existed) from None
-    except BaseException:
-        _discard(tmp)
-        raise
-    _fsync_dir(target.parent)
+    _install(tmp, target, existed, fill)
     return Path(path)
 
 

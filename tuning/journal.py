@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 from pneumaopt import interrupt
+from pneumaopt.atomic import fsync_dir
 from pneumaopt.errors import DataError
 
 from .evaluate import record_line
@@ -51,7 +52,7 @@ class Journal:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if not self.path.exists():
             self.path.touch()
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
         data = self.path.read_bytes()
         good = 0
         lines = data.split(b"\n")
@@ -95,19 +96,6 @@ class Journal:
 
     def __len__(self) -> int:
         return len(self.records)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def read_journal(path: "str | Path") -> list[dict[str, Any]]:
