@@ -47,10 +47,15 @@ from .emitter import Const, Table
 DEFAULT_SCENARIO = {"qi2019": "multistep", "lin2021": "step30"}
 #: steps replayed by selftest() on the target
 SELFTEST_STEPS = 16
-#: flags of every compilation the exporter runs (the bundle's Makefile uses the same by default):
+#: flags of every host compilation the exporter runs (the bundle's Makefile uses the same by default):
 #: no FMA contraction and no fast-math (the decisions stay those of pneumaopt), -fno-math-errno (sqrt
-#: inlined: 15 % off DVMPC2's step, the values are the same — only errno is not set)
-CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-ffp-contract=off", "-fno-math-errno")
+#: inlined: 15 % off DVMPC2's step, the values are the same — only errno is not set), -O3 (DVMPC2's
+#: step p99 about 10 % lower than with -O2, the golden vectors pass unchanged: without fast-math the
+#: optimiser may not reorder floating-point arithmetic)
+CFLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-Wpedantic", "-ffp-contract=off", "-fno-math-errno")
+#: the same with -O2, for the size and stack report of a small target (:mod:`.target`), where code
+#: size matters more than the last 10 % of speed
+SIZE_CFLAGS = tuple("-O2" if f == "-O3" else f for f in CFLAGS)
 PRECISIONS = ("double", "float")
 
 

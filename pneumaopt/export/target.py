@@ -76,8 +76,8 @@ def worst_stack(frames, edges, root: str, recursion: dict[str, int]) -> tuple[in
 def _compile(cc: str, flags, folder: Path, name: str, tmp: Path) -> dict:
     src = folder / f"pn_{name}.c"
     obj = tmp / f"pn_{name}.o"
-    from .bundle import CFLAGS
-    proc = subprocess.run([cc, *CFLAGS, "-Werror", *flags, "-fstack-usage", "-fcallgraph-info=su", "-I", str(folder), "-c", str(src),
+    from .bundle import SIZE_CFLAGS
+    proc = subprocess.run([cc, *SIZE_CFLAGS, "-Werror", *flags, "-fstack-usage", "-fcallgraph-info=su", "-I", str(folder), "-c", str(src),
                            "-o", str(obj)], capture_output=True, text=True, cwd=tmp)
     if proc.returncode != 0:
         return {"error": proc.stderr.strip()[:600]}
