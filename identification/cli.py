@@ -12,7 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-from pneumaopt import atomic, interrupt
+from pneumaopt import atomic
+from pneumaopt.commands import out_path
 from pneumaopt.errors import DataError
 from pneumaopt.params import load_plant
 from pneumaopt.results import jsonable
@@ -47,15 +48,7 @@ def add_arguments(i) -> None:
 
 
 def run(args) -> int:
-    out = Path(args.out)
-    if out.suffix.lower() != ".toml":
-        raise DataError(f"--out {args.out!r}: the fitted plant is a TOML file; give a path ending in .toml.")
-    if not out.parent.is_dir():
-        try:  # as the other commands do: the output folder is made when missing
-            out.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise DataError(f"--out {args.out!r}: cannot create the folder '{out.parent}' ({exc.strerror or exc}). "
-                            f"Choose an --out path in a folder you can write to.") from None
+    out = out_path(args.out, suffix=".toml", what="the fitted plant is a TOML file")
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
     result = identify(args.plant, args.log, args.free, locked=args.locked, pressure_cutoff=args.pressure_cutoff,

@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
-from pneumaopt.errors import DataError
+from pneumaopt.commands import out_path
 from pneumaopt.results import jsonable
 
 
@@ -36,15 +35,7 @@ def add_arguments(d) -> None:
 def run(args) -> int:
     from .design import design, write_design
 
-    out = Path(args.out)
-    if out.suffix.lower() != ".csv":
-        raise DataError(f"--out {args.out!r}: the design is a CSV command file; give a path ending in .csv.")
-    if not out.parent.is_dir():
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise DataError(f"--out {args.out!r}: cannot create the folder '{out.parent}' ({exc.strerror or exc}). "
-                            f"Choose an --out path in a folder you can write to.") from None
+    out = out_path(args.out, suffix=".csv", what="the design is a CSV command file")
     res = design(args.plant, args.free, args.duration, y0=args.y0)
     write_design(res, out)
     if args.json:

@@ -21,9 +21,15 @@ def noise_seed(args, command: str) -> int:
     return int(seed)
 
 
-def out_path(out) -> Path:
-    """The output path, its folder created if needed (a folder that cannot be made is bad input)."""
+def out_path(out, *, suffix: "str | None" = None, what: str = "the output") -> Path:
+    """The output path, its folder created if needed (a folder that cannot be made is bad input).
+
+    suffix : the file ending required (e.g. ``".toml"``), checked case-insensitively; ``what`` names
+             the file in that error ("the fitted plant is a TOML file")
+    """
     path = Path(out)
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise DataError(f"--out {str(out)!r}: {what}; give a path ending in {suffix}.")
     if not path.parent.exists():
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
