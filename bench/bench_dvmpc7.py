@@ -41,6 +41,7 @@ from pneumaopt.params import load_plant  # noqa: E402
 from pneumaopt.scenarios import get_scenario  # noqa: E402
 from pneumaopt.simulation import Simulator  # noqa: E402
 from pneumaopt.valves import MODE_SETS, VALVE_TABLE, mode_switches  # noqa: E402
+from test_seven_modes import score_enumeration  # noqa: E402
 
 QI = load_plant("qi2019")
 P = QI.to_vector()
@@ -66,15 +67,8 @@ class Enumeration:
         X = np.asarray(self.f(np.tile(np.asarray(pr.x0)[:, None], (1, n)), np.concatenate(list(U.transpose(0, 2, 1)), 1),
                               np.tile(P[:, None], (1, n)), np.full((1, n), pr.ts))[0])
         X = X.reshape(4, len(seqs), np_)
-        e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
         sw = self.sw_inner + np.array([mode_switches(pr.last_mode, int(s0)) for s0 in seqs[:, 0]])
-        j = np.arange(1, np_ + 1)
-        cost = (e ** 2).sum(1) + pr.lambda1 * (j * pr.ts * np.abs(e)).sum(1) + pr.lambda2 * sw / (4 * np_ * pr.ts)
-        ee, eed = (pr.yref_end - X[0, :, -1]) * 1e3, (pr.vref_end - X[1, :, -1]) * 1e3
-        v_end = ee * ee + pr.d * eed * eed
-        feasible = (v_end < pr.v_now) | (v_end < pr.v_threshold)
-        i = int(np.argmin(np.where(feasible, cost, np.inf))) if feasible.any() else int(np.argmin(cost))
-        return tuple(int(v) for v in seqs[i]), float(cost[i]), bool(feasible[i]), cost
+        return score_enumeration(pr, seqs, X, sw)
 
 
 def exactness(problems, enum, fast):

@@ -61,9 +61,17 @@ def _brute_force(pr, n_modes):
     U = VALVE_TABLE[full[:, idx - pr.d_open]] * VALVE_TABLE[full[:, idx - pr.d_close]]  # S × Np × 4
     X = np.array(_horizon_fn("qi2019", np_).map(len(seqs))(pr.x0, np.concatenate(list(U.transpose(0, 2, 1)), axis=1),
                                                              P, pr.ts)).reshape(4, len(seqs), np_)
-    e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
     prev = np.concatenate([np.full((len(seqs), 1), pr.last_mode), seqs], axis=1)
     sw = np.array([sum(mode_switches(int(a), int(b)) for a, b in zip(r[:-1], r[1:])) for r in prev])
+    return score_enumeration(pr, seqs, X, sw)
+
+
+def score_enumeration(pr, seqs, X, sw):
+    """Cost (30) and constraint (38) of every enumerated sequence, written out here, not the search's
+    code: ``X`` the predicted states (4 × sequences × Np), ``sw`` each sequence's valve switches.
+    Returns the feasible cheapest (else the cheapest) sequence, its cost and feasibility, all costs."""
+    np_ = X.shape[2]
+    e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
     j = np.arange(1, np_ + 1)
     cost = (e ** 2).sum(1) + pr.lambda1 * (j * pr.ts * np.abs(e)).sum(1) + pr.lambda2 * sw / (4 * np_ * pr.ts)
     ee, eed = (pr.yref_end - X[0, :, -1]) * 1e3, (pr.vref_end - X[1, :, -1]) * 1e3
