@@ -31,8 +31,12 @@ partial cost reaches the best feasible cost (every term is non-negative and accu
 horizon), adds to a child's key the cost of the first ``lookahead`` samples after its block — they
 depend on no later mode, because of the valve delays and the integrator chain from the valves to the
 position (:func:`position_lag`) — and explores children cheapest key first (on equal keys the
-previous mode first — no switch for nothing — then the lower mode).  Before any feasible leaf is
-found nothing is pruned, so the fallback is exact too.  ``budget`` (predicted nodes; 0 = none) is a
+previous mode first — no switch for nothing — then the lower mode).  Where the plant model supplies
+flow and friction bounds (:meth:`~pneumaopt.models.base.PlantModel.reach_bounds`; both plants do), a
+reachable-set bound (:class:`ReachBound`) adds a lower bound of the rest of the cost to the key and
+certifies subtrees in which no sequence can satisfy (38); below a certified node the search prunes
+on the best cost of *all* leaves, elsewhere on the best feasible cost, so the fallback (no feasible
+sequence) is exact too without evaluating every sequence.  ``budget`` (predicted nodes; 0 = none) is a
 safety net: a search stopped by it returns its best feasible answer so far, flagged ``stopped``; if it
 had none, a second search over all sequences, pruned on their own best cost (and with its own
 budget), gives the fallback — the exact unconstrained optimum when that search completes; only the
@@ -156,6 +160,28 @@ def position_lag(model: PlantModel) -> int:
     return 4 if dep[0].any() else 8  # no dependence within 4 steps: no valve ever moves it (bound stays exact)
 
 
+#: the order of the reachable-set bound's constants (``csrc/dvmpc_search.c``, enum DV_RC_*)
+REACH_CONSTANTS = ("area_a", "area_b", "v_dead_a", "v_dead_b", "stroke", "mass", "f_ext", "k", "gamma",
+                   "m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg")
+
+
+@lru_cache(maxsize=None)
+def reach_constants(model_name: str) -> ca.Function | None:
+    """``dv_reach_consts(p) -> c``: the constants of the search's reachable-set bound
+    (:data:`REACH_CONSTANTS`; ``k`` = γ·R·T), built from the plant model's geometry and its
+    :meth:`~pneumaopt.models.base.PlantModel.reach_bounds`; ``None`` when the plant supplies no
+    bounds (the search then prunes without the certificate, as before)."""
+    model = get_model(model_name)
+    P = model.P
+    bounds = model.reach_bounds(P)
+    if bounds is None:
+        return None
+    from ..models.base import GAMMA, R_AIR
+    out = [P["area_a"], P["area_b"], P["v_dead_a"], P["v_dead_b"], P["stroke"], P["mass"], P["f_ext"],
+           GAMMA * R_AIR * P["temperature"], ca.SX(GAMMA)] + [bounds[k] for k in REACH_CONSTANTS[9:]]
+    return ca.Function("dv_reach_consts", [model.p], [ca.vertcat(*out)], ["p"], ["c"])
+
+
 def lookahead_samples(lag: int, d_open: int, d_close: int) -> int:
     """Samples after a block whose predicted positions depend on no later mode: ``e_i`` depends on the
     openings up to ``u_{i−r}``, and ``u_t`` on the modes commanded at ``t − d_open`` and ``t − d_close``,
@@ -191,6 +217,110 @@ def evaluate_plan(model_name: str, pr: SearchProblem, plan, p) -> tuple[float, b
     return cost, bool(not pr.lyapunov or v_end < pr.v_now or v_end < pr.v_threshold)
 
 
+class ReachBound:
+    """The reachable-set bound of the search (``dv_reach`` of ``csrc/dvmpc_search.c``, operation for
+    operation; the proof is in docs/dvmpc7.md).  ``consts``: :func:`reach_constants` at the plant's
+    parameters; ``pr``: the horizon problem.
+
+    ``bound(x, s, i_from)`` -> (certified, lb): from the state ``x`` after ``s`` predicted samples,
+    every completion's predicted states stay in boxes that grow step by step; ``certified`` when no
+    completion can satisfy (38), ``lb`` a lower bound of the cost of samples ``i_from`` .. Np−1.
+    ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step."""
+
+    RMARGIN, PMARGIN = 1e-9, 1e-3  # DV_RMARGIN, DV_PMARGIN
+
+    def __init__(self, consts, pr: SearchProblem):
+        c = [float(v) for v in np.asarray(consts, dtype=float).ravel()]
+        (self.AA, self.AB, self.V0A, self.V0B, self.L, self.M, self.FEXT, K, G, MIN, self.PIN, MINHI, KAP,
+         self.POUT, KAPLO, self.FPOS, self.FNEG) = c
+        self.K_MIN, self.K_MINHI, self.K_KAP, self.K_KAPLO = K * MIN, K * MINHI, K * KAP, K * KAPLO
+        self.GA, self.GB, self.INV_M = G * self.AA, G * self.AB, 1.0 / self.M
+        self.pr = pr
+        self.np_ = pr.n_moves * pr.n_delta
+        self.yref = [float(v) for v in pr.yref[:self.np_]]
+        self.weights = [pr.lambda1 * (float(i + 1) * pr.ts) for i in range(self.np_)]
+
+    def p_up(self, ph, pl, gc, tv):
+        """dv_p_up: upper bound of the next pressure over [pl, ph]"""
+        RM, PM = self.RMARGIN, self.PMARGIN
+        if ph >= self.PIN:
+            u = ph + tv * (self.K_MINHI + ph * gc)
+            if pl < self.PIN:
+                u2 = self.PIN + tv * (self.K_MIN + self.PIN * gc)
+                u = u2 if u2 > u else u
+        else:
+            u = ph + tv * (self.K_MIN + ph * gc)
+        return u * (1.0 + RM) + PM
+
+    def p_lo(self, pl, ph, ge, tv):
+        """dv_p_lo: lower bound of the next pressure over [pl, ph], or -1 (no bound)"""
+        RM, PM = self.RMARGIN, self.PMARGIN
+        kh = 1.0 - tv * (self.K_KAP + ge)
+        kl = 1.0 - tv * (self.K_KAPLO + ge)
+        if not (kh >= 0.0 and kl >= 0.0):
+            return -1.0
+        if pl > self.POUT:
+            lo = pl * kh
+        else:
+            lo = pl * kl
+            if ph > self.POUT:
+                l2 = self.POUT * kh
+                lo = l2 if l2 < lo else lo
+        lo = lo * (1.0 - RM) - PM
+        return lo if lo >= 0.0 else -1.0
+
+    def __call__(self, x, s, i_from, boxes=None):
+        pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
+        ts, yref, weights = pr.ts, self.yref, self.weights
+        y0, v0, pa0, pb0 = (float(v) for v in x[:4])
+        yhi = ylo = y0
+        vhi = vlo = v0
+        pah = pal = pa0
+        pbh = pbl = pb0
+        acc = 0.0
+        if not (y0 >= 0.0 and y0 <= L and pa0 >= 0.0 and pb0 >= 0.0 and v0 == v0):
+            return False, 0.0
+        for t in range(s, self.np_):
+            ya = ylo if ylo > 0.0 else 0.0
+            yb = yhi if yhi < L else L
+            ta, tb = ts / (AA * ya + self.V0A), ts / (AB * (L - yb) + self.V0B)
+            vp = vhi if vhi > 0.0 else 0.0
+            vn = -vlo if vlo < 0.0 else 0.0
+            up = (pah * AA - pbl * AB + self.FEXT - self.FPOS) * self.INV_M
+            dn = (pbh * AB - pal * AA - self.FEXT - self.FNEG) * self.INV_M
+            pah1, pal1 = self.p_up(pah, pal, self.GA * vn, ta), self.p_lo(pal, pah, self.GA * vp, ta)
+            pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vp, tb), self.p_lo(pbl, pbh, self.GB * vn, tb)
+            yh, yl = yhi + ts * vhi, ylo + ts * vlo
+            if not (pal1 >= 0.0 and pbl1 >= 0.0):
+                return False, acc
+            pah, pal, pbh, pbl = pah1, pal1, pbh1, pbl1
+            up = (up if up > 0.0 else 0.0) * (1.0 + RM) + RM
+            dn = (dn if dn > 0.0 else 0.0) * (1.0 + RM) + RM
+            yhi = yh if yh > yhi else yhi
+            ylo = yl if yl < ylo else ylo
+            if yhi > L:
+                yhi = L
+            if ylo < 0.0:
+                ylo = 0.0
+            if yhi >= L and ylo <= 0.0:
+                return False, acc
+            vhi = vp + ts * up
+            vlo = -vn - ts * dn
+            if boxes is not None:
+                boxes.append((ylo, yhi, vlo, vhi, pal, pah, pbl, pbh))
+            if t >= i_from:
+                r = yref[t]
+                e = (r - yhi) * 1e3 if r > yhi else (r - ylo) * 1e3 if r < ylo else 0.0
+                acc += e * e + weights[t] * abs(e)
+        if not pr.lyapunov:
+            return False, acc
+        r, rv = float(pr.yref_end), float(pr.vref_end)
+        e = (r - yhi) * 1e3 if r > yhi else (r - ylo) * 1e3 if r < ylo else 0.0
+        ed = (rv - vhi) * 1e3 if rv > vhi else (rv - vlo) * 1e3 if rv < vlo else 0.0
+        v_end = e * e + pr.d * (ed * ed)
+        return (not (v_end < pr.v_now)) and (not (v_end < pr.v_threshold)), acc
+
+
 class ReferenceSearch:
     """The search in Python over CasADi functions (one CasADi call per predicted block), with the
     decisions and the order of floating-point accumulation of the C search."""
@@ -201,6 +331,8 @@ class ReferenceSearch:
         self.model = get_model(model_name)
         self.step = build_pred_step(self.model)
         self.lag = position_lag(self.model)
+        fn = reach_constants(model_name)
+        self._reach_fn = fn
         self._blocks = {}
 
     def _block_fn(self, n):
@@ -254,6 +386,8 @@ class ReferenceSearch:
                 acc += e * e + weights[start + j] * abs(e)
             return acc
 
+        rc = None if self._reach_fn is None else ReachBound(self._reach_fn(p), pr)
+
         def leaf(x, cost):
             feasible = True
             if pr.lyapunov:
@@ -267,14 +401,15 @@ class ReferenceSearch:
             if feasible and (st["best"] is None or cost < st["best"][0]):
                 st["best"] = (cost, tuple(cur))
 
-        def bound_now():
-            """the pruning bound of the running phase (all leaves / feasible leaves), or None"""
+        def bound_now(cert=False):
+            """the pruning bound of the running phase: the best cost of all leaves (phase 0, or below a
+            node certified to hold no feasible leaf), else of the feasible leaves; or None"""
             if not pr.prune:
                 return None
-            inc = st["any"] if st["phase"] == 0 else st["best"]
+            inc = st["any"] if (st["phase"] == 0 or (cert and st["any"] is not None)) else st["best"]
             return None if inc is None else inc[0]
 
-        def dfs(m, prev, x, partial):
+        def dfs(m, prev, x, partial, cert):
             if st["stopped"]:
                 return
             if budget > 0 and st["phase_nodes"] + len(modes) > budget:
@@ -282,26 +417,37 @@ class ReferenceSearch:
                 return
             st["nodes"] += len(modes)
             st["phase_nodes"] += len(modes)
-            bound = bound_now()
+            bound = bound_now(cert)
             is_leaf = m == nm - 1
             kids = {}
             for k in modes:
                 c, xk, alive = block(m, k, x, partial + psps * _switches(prev, k), bound if pr.prune == 1 else None)
                 if alive:
-                    kids[k] = (c, c if (is_leaf or pr.prune != 1) else (c + lookahead(m, k, xk)) * (1.0 - 1e-12), xk)
+                    if is_leaf or pr.prune != 1:
+                        kids[k] = (c, c, xk, cert)
+                    else:
+                        la, lb, ck = lookahead(m, k, xk), 0.0, cert
+                        if use_reach:
+                            s1 = (m + 1) * nd
+                            ok, lb = rc(xk, s1, s1 + look)
+                            ck = ok or cert
+                        kids[k] = (c, (c + la + lb) * (1.0 - 1e-12), xk, ck)
             # cheapest key first; ties: keep the previous mode (no switch), then the lower mode
             for k in sorted(kids, key=lambda k: (kids[k][1], k != prev, k)):
                 if st["stopped"]:
                     break
-                c, key, xk = kids[k]
+                c, key, xk, ck = kids[k]
                 bound = bound_now()
                 if bound is not None and key >= bound:
                     break
+                bound = bound_now(True)
+                if ck and bound is not None and key >= bound:
+                    continue
                 cur[m] = k
                 if is_leaf:
                     leaf(xk, c)
                 else:
-                    dfs(m + 1, k, xk, c)
+                    dfs(m + 1, k, xk, c, ck)
 
         x0 = np.asarray(pr.x0, dtype=float)
         if pr.hint is not None:
@@ -316,11 +462,12 @@ class ReferenceSearch:
         # phase 1: the cheapest feasible sequence; phase 0 only when the budget cut phase 1 short
         # before any feasible leaf: the cheapest of all (see csrc/dvmpc_search.c)
         st.update(phase=1, phase_nodes=0)
-        dfs(0, pr.last_mode, x0, 0.0)
+        use_reach = rc is not None and pr.prune == 1
+        dfs(0, pr.last_mode, x0, 0.0, use_reach and rc(x0, 0, np_)[0])
         stopped = st["stopped"]
         if st["stopped"] and st["best"] is None:
             st.update(phase=0, phase_nodes=0, stopped=False)
-            dfs(0, pr.last_mode, x0, 0.0)
+            dfs(0, pr.last_mode, x0, 0.0, False)
             stopped = stopped or st["stopped"]
         if st["best"] is not None:
             return SearchResult(st["best"][1], float(st["best"][0]), True, st["nodes"], False, stopped)
@@ -337,7 +484,8 @@ class CompiledSearch:
         self._fn.restype = ctypes.c_int
         self._fn.argtypes = [ctypes.c_void_p] * 8
         self.lag = position_lag(get_model(model_name))
-        self._ints = np.zeros(12, dtype=np.int64)
+        self.reach = int(reach_constants(model_name) is not None)
+        self._ints = np.zeros(13, dtype=np.int64)
         self._reals = np.zeros(8)
         self._p = np.zeros(64)
         self._x0 = np.zeros(4)
@@ -359,6 +507,7 @@ class CompiledSearch:
         ints[4], ints[5], ints[6], ints[7] = nh, pr.lyapunov, pr.prune, pr.last_mode
         ints[8], ints[9], ints[10] = pr.n_modes, lookahead_samples(self.lag, pr.d_open, pr.d_close), pr.budget
         ints[11] = pr.hint is not None
+        ints[12] = self.reach
         if pr.hint is not None:
             self._seq[:pr.n_moves] = pr.hint
         reals[0], reals[1], reals[2], reals[3] = pr.ts, pr.lambda1, pr.lambda2, pr.d
@@ -395,8 +544,12 @@ def search_source(functions) -> str:
 
 
 def _c_source(model_name: str) -> str:
-    steps = search_functions(model_name)
-    return generate_source(steps, f"{model_name}_pred") + "\n" + search_source(steps)
+    fns = search_functions(model_name)
+    reach = reach_constants(model_name)
+    if reach is not None:
+        fns = fns + [reach]
+    return (generate_source(fns, f"{model_name}_pred") + "\n" + ("#define DV_REACH 1\n" if reach is not None else "")
+            + search_source(fns))
 
 
 @lru_cache(maxsize=None)

@@ -106,6 +106,24 @@ class PlantModel:
         """``(fs_pos, fs_neg)`` [N]: the piston at rest is held while −fs_neg < net force < fs_pos."""
         raise NotImplementedError
 
+    def reach_bounds(self, P):
+        """Bounds the search's reachable-set certificate rests on (docs/dvmpc7.md), as a dict of
+        expressions of the parameters, or ``None`` when the plant supplies none (the search then
+        prunes without the certificate).  For either chamber at pressure p ≥ 0 and every valve
+        pattern of a mode:
+
+        ``m_in``     [kg/s]        the net flow into the chamber is at most m_in,
+        ``p_in``     [Pa]          and at most ``m_in_hi`` [kg/s] when p ≥ p_in;
+        ``kappa``    [kg/(s·Pa)]   the net flow out of the chamber is at most kappa·p,
+        ``p_out``    [Pa]          and at most ``kappa_lo``·p when p ≤ p_out;
+        ``f_lo_pos`` [N]           the friction opposing motion in +y (``friction_moving(v, +1)``
+                                   for v > 0) and the band ``fs_pos`` are at least f_lo_pos,
+        ``f_lo_neg`` [N]           likewise in −y (``−friction_moving(v, −1)`` for v < 0, ``fs_neg``).
+
+        Each plant proves its bounds in its docstring; ``tests/test_dvmpc_reach.py`` checks them on
+        dense grids of pressures and velocities."""
+        return None
+
     def flow_discontinuities(self, P) -> list:
         """Chamber pressures [Pa] at which the valve flow laws jump (none for continuous laws).
         The simulator treats a chamber pressure held on such a surface (Filippov sliding) exactly."""

@@ -35,6 +35,20 @@ class Lin2021Model(PlantModel):
         ps, p0 = P["p_supply"], P["p_atm"]
         return signed(law, ps, pa), signed(law, pa, p0), signed(law, ps, pb), signed(law, pb, p0)
 
+    def reach_bounds(self, P):
+        """Bounds of the flows and the friction for the search's certificate (docs/dvmpc7.md).
+
+        Every valve's flow is ``cs_rho·p_up·φ`` with 0 ≤ φ ≤ 1 (choked: 1; subsonic: a square root
+        of a number ≤ 1; laminar band: below the subsonic value at the band edge), from the
+        higher-pressure port.  Inflow into a chamber at p ≥ 0 comes from the supply or the
+        atmosphere: ≤ cs_rho·max(Ps, P0) (no tighter piece: p_in = inf).  Outflow leaves from the
+        chamber: ≤ cs_rho·p (p_out = 0).  Friction: damping·v, ≥ 0 for motion in either direction
+        when damping ≥ 0 (else no bound: −inf); no static band."""
+        m_in = P["cs_rho"] * ca.fmax(P["p_supply"], P["p_atm"])
+        f = ca.if_else(P["damping"] >= 0, 0.0, -ca.inf)
+        return dict(m_in=m_in, p_in=ca.inf, m_in_hi=m_in, kappa=P["cs_rho"], p_out=0.0, kappa_lo=P["cs_rho"],
+                    f_lo_pos=f, f_lo_neg=f)
+
     def friction_moving(self, v, direction, P):
         return P["damping"] * v
 

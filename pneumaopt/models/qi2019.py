@@ -64,6 +64,36 @@ class Qi2019Model(PlantModel):
     def static_band(self, P):
         return P["fs_pos"], P["fs_neg"]
 
+    def reach_bounds(self, P):
+        """Bounds of the flows and the friction for the search's certificate (docs/dvmpc7.md).
+
+        Inflow into a chamber at pressure p ≥ 0 (its filling valve forward, p ≤ Ps, or its
+        discharging valve reversed, p < P0): the filling law is c_choked·Ps when choked and
+        c_fill·sqrt(Ps − p) ≤ c_fill·sqrt(Ps) otherwise (the laminar band lies below the square
+        root: linear up to the band edge, where it equals it); the reversed discharging law is
+        c_choked·P0 or c_dis·(P0 − p) ≤ c_dis·P0.  So m_in = max(c_choked·Ps, c_fill·sqrt(Ps), c_dis·P0).
+        Above the choke pressure p_in = 0.53·Ps (≥ P0) only the unchoked filling flow enters:
+        m_in_hi = c_fill·sqrt(Ps − p_in).
+        Outflow at p ≥ 0 (discharging forward, p ≥ P0, or filling reversed, p > Ps): c_choked·p,
+        c_dis·(p − P0) ≤ c_dis·p, and c_fill·sqrt(p − Ps) (or its laminar part, smaller) ≤
+        c_fill·sqrt(p) ≤ (c_fill/sqrt(Ps))·p since p > Ps; kappa = max(c_choked, c_dis, c_fill/sqrt(Ps)).
+        Below the discharging law's choke pressure p_out = P0/0.53 (≤ Ps) only the unchoked
+        discharging flow leaves: kappa_lo = c_dis.
+        Friction in +y for v > 0: Fc + (Fs − Fc)·exp(−(v/vs)²) + Cv·v ≥ min(Fs, Fc) when Cv ≥ 0
+        (else no bound: −inf), and the breakaway band is Fs: f_lo_pos = min(Fs, Fc); the same in −y."""
+        ps, p0 = P["p_supply"], P["p_atm"]
+        m_in = ca.fmax(ca.fmax(P["c_choked"] * ps, P["c_fill"] * ca.sqrt(ps)), P["c_dis"] * p0)
+        kappa = ca.fmax(ca.fmax(P["c_choked"], P["c_dis"]), P["c_fill"] / ca.sqrt(ps))
+        p_in = CHOKE_RATIO * ps
+        ok_in = p_in >= p0
+        m_in_hi = ca.if_else(ok_in, ca.fmin(P["c_fill"] * ca.sqrt(ps - p_in), m_in), m_in)
+        p_out = p0 / CHOKE_RATIO
+        kappa_lo = ca.if_else(p_out <= ps, ca.fmin(P["c_dis"], kappa), kappa)
+        f_pos = ca.if_else(P["cv_pos"] >= 0, ca.fmin(P["fs_pos"], P["fc_pos"]), -ca.inf)
+        f_neg = ca.if_else(P["cv_neg"] >= 0, ca.fmin(P["fs_neg"], P["fc_neg"]), -ca.inf)
+        return dict(m_in=m_in, p_in=p_in, m_in_hi=m_in_hi, kappa=kappa, p_out=p_out, kappa_lo=kappa_lo,
+                    f_lo_pos=f_pos, f_lo_neg=f_neg)
+
     def flow_discontinuities(self, P):
         # choke ratio of the filling law (forward, reverse) and of the discharging law (forward, reverse)
         ps, p0 = P["p_supply"], P["p_atm"]

@@ -19,7 +19,15 @@
  *   - an admissible lower bound on the cost to go: the first `lookahead` samples after a block do
  *     not depend on any later mode (the valve delays and the integrator chain valves -> pressures
  *     -> velocity -> position), so their cost is added to the child's key before pruning;
- *   - children are explored in order of that key (ties: the previous mode, then the lower mode).
+ *   - children are explored in order of that key (ties: the previous mode, then the lower mode);
+ *   - a reachable-set bound (DV_REACH: compiled with the plant's dv_reach_consts): from a child's
+ *     state, boxes that hold every predicted state whatever modes follow give a lower bound of the
+ *     cost of the samples after the lookahead (added to the key) and, when the least V_end over the
+ *     final box fails (38), a certificate that no sequence below the child is feasible;
+ *   - two incumbents: the best feasible cost B_f and the best cost of all leaves B_a.  A child is
+ *     pruned (or stops being predicted) when its key reaches B_f, or reaches B_a below a certified
+ *     node: if a feasible sequence exists none is below it, and if none exists, the answer is the
+ *     cheapest of all, which it cannot beat.
  * With prune = 0 it enumerates every sequence (the brute-force reference); prune = 2 is the plain
  * sorted DFS (children predicted whole, no lookahead bound; for comparison in the benchmark).  budget > 0 stops the
  * search after that many predicted nodes (a safety net; the answer is then flagged).
@@ -28,7 +36,7 @@
  * controller defines it as `static` so that the search stays internal to its translation unit.
  *
  * C99, no heap, no stdio, no mutable globals; worst-case stack: one dv_ctx (< 1 KiB plus the CasADi
- * work arrays) and DV_MAX_MOVES frames of < 600 bytes.
+ * work arrays) and DV_MAX_MOVES frames of < 700 bytes.
  */
 #include <math.h>
 #include <stddef.h>
@@ -44,6 +52,13 @@
 /* a key with the lookahead bound is scaled by (1 - DV_MARGIN): the proof is in exact arithmetic, the
  * margin covers the rounding of sums of up to 4096 + 10 non-negative terms (docs/dvmpc7.md) */
 #define DV_MARGIN 1e-12
+/* the reachable-set bound widens every bound it propagates by these (relative, and absolute in m/s^2
+ * and Pa): far more than the rounding of one prediction step (docs/dvmpc7.md) */
+#define DV_RMARGIN 1e-9
+#define DV_PMARGIN 1e-3
+/* the constants of the reachable-set bound, in the order of predictor.reach_constants */
+enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, DV_RC_K, DV_RC_G, DV_RC_MIN,
+       DV_RC_PIN, DV_RC_MINHI, DV_RC_KAP, DV_RC_POUT, DV_RC_KAPLO, DV_RC_FPOS, DV_RC_FNEG, DV_RC_N };
 
 /* valve bits of the modes: v1 = 8, v2 = 4, v3 = 2, v4 = 1 (index 0 unused) */
 static const unsigned char dv_bits[8] = {0, 9, 6, 0, 8, 1, 4, 2};
@@ -52,8 +67,10 @@ static const unsigned char dv_mode_of[16] = {3, 5, 7, 0, 6, 0, 2, 0, 4, 1, 0, 0,
 
 typedef struct {
     /* settings */
-    long long n_moves, n_delta, d_open, d_close, n_hist, lyapunov, prune, last_mode, n_modes, lookahead, budget;
+    long long n_moves, n_delta, d_open, d_close, n_hist, lyapunov, prune, last_mode, n_modes, lookahead, budget, reach;
     double ts, lambda1, lambda2, d, v_threshold, psps;
+    double rc[DV_RC_N];    /* the plant's constants of the reachable-set bound (dv_reach_consts) */
+    double k_min, k_minhi, k_kap, k_kaplo, ga, gb, inv_m; /* products of them, computed once */
     /* problem data */
     const double *p;       /* plant parameters */
     const double *yref;    /* y_d(t_{k+1}) .. y_d(t_{k+Np}) [m] */
@@ -173,6 +190,102 @@ static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double 
     return acc;
 }
 
+/* The reachable-set bound (docs/dvmpc7.md, "The reachable-set bound").  From the state x after s
+ * predicted samples, whatever modes follow, every predicted state stays in a box [ylo, yhi] x
+ * [vlo, vhi] x [pal, pah] x [pbl, pbh] that grows step by step: the pressures by the largest inflow
+ * (and compression) and the largest outflow (and expansion) the plant's reach_bounds allow, the
+ * velocity by the largest acceleration the pressure box and the friction bounds allow, the position
+ * by the velocity.  Returns 1 when no completion can satisfy (38) (the least V_end over the final box
+ * fails the test of dv_leaf), and sets *lb to a lower bound of the cost of the samples i_from..Np-1
+ * (each term at the point of its box nearest the reference).  When a bound cannot be kept (a chamber
+ * could be emptied within a step) it returns 0 with the terms summed so far. */
+/* an upper bound of a chamber's next predicted pressure over pressures in [pl, ph]: inflow at most
+ * m_in (m_in_hi at or above p_in), compression gc = gamma * area * (largest compressing speed) */
+static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv) {
+    const double pin = c->rc[DV_RC_PIN];
+    double u;
+    if (ph >= pin) {
+        u = ph + tv * (c->k_minhi + ph * gc);
+        if (pl < pin) {
+            double u2 = pin + tv * (c->k_min + pin * gc);
+            if (u2 > u) u = u2;
+        }
+    } else
+        u = ph + tv * (c->k_min + ph * gc);
+    return u * (1.0 + DV_RMARGIN) + DV_PMARGIN;
+}
+
+/* a lower bound of a chamber's next predicted pressure over pressures in [pl, ph]: outflow at most
+ * kappa * p (kappa_lo * p at or below p_out), expansion ge = gamma * area * (largest expanding speed);
+ * -1 when a chamber could be emptied within the step (no bound) */
+static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv) {
+    const double pout = c->rc[DV_RC_POUT];
+    double l, kh = 1.0 - tv * (c->k_kap + ge), kl = 1.0 - tv * (c->k_kaplo + ge);
+    if (!(kh >= 0.0 && kl >= 0.0)) return -1.0;
+    if (pl > pout)
+        l = pl * kh;
+    else {
+        l = pl * kl;
+        if (ph > pout) {
+            double l2 = pout * kh;
+            if (l2 < l) l = l2;
+        }
+    }
+    l = l * (1.0 - DV_RMARGIN) - DV_PMARGIN;
+    return l >= 0.0 ? l : -1.0;
+}
+
+static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_from, double *lb) {
+    const double *q = c->rc;
+    long long np = c->n_moves * c->n_delta, t;
+    double yhi = x[0], ylo = x[0], vhi = x[1], vlo = x[1], pah = x[2], pal = x[2], pbh = x[3], pbl = x[3];
+    double acc = 0.0, ts = c->ts, L = q[DV_RC_L];
+    *lb = 0.0;
+    if (!(x[0] >= 0.0 && x[0] <= L && x[2] >= 0.0 && x[3] >= 0.0 && x[1] == x[1])) return 0;
+    for (t = s; t < np; ++t) {
+        double ya = ylo > 0.0 ? ylo : 0.0, yb = yhi < L ? yhi : L;
+        /* ts / (least chamber volumes): the steps' pressure rates are divided by larger volumes */
+        double ta = ts / (q[DV_RC_AA] * ya + q[DV_RC_V0A]), tb = ts / (q[DV_RC_AB] * (L - yb) + q[DV_RC_V0B]);
+        double vp = vhi > 0.0 ? vhi : 0.0, vn = vlo < 0.0 ? -vlo : 0.0;
+        double up = (pah * q[DV_RC_AA] - pbl * q[DV_RC_AB] + q[DV_RC_FEXT] - q[DV_RC_FPOS]) * c->inv_m;
+        double dn = (pbh * q[DV_RC_AB] - pal * q[DV_RC_AA] - q[DV_RC_FEXT] - q[DV_RC_FNEG]) * c->inv_m;
+        double pah1 = dv_p_up(c, pah, pal, c->ga * vn, ta), pal1 = dv_p_lo(c, pal, pah, c->ga * vp, ta);
+        double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vp, tb), pbl1 = dv_p_lo(c, pbl, pbh, c->gb * vn, tb);
+        double yh = yhi + ts * vhi, yl = ylo + ts * vlo;
+        if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; return 0; }
+        pah = pah1; pal = pal1; pbh = pbh1; pbl = pbl1;
+        up = (up > 0.0 ? up : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
+        dn = (dn > 0.0 ? dn : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
+        yhi = yh > yhi ? yh : yhi;
+        ylo = yl < ylo ? yl : ylo;
+        if (yhi > L) yhi = L;
+        if (ylo < 0.0) ylo = 0.0;
+        if (yhi >= L && ylo <= 0.0) { *lb = acc; return 0; } /* the box spans the stroke: nothing more to gain */
+        vhi = vp + ts * up;
+        vlo = -vn - ts * dn;
+        if (t >= i_from) {
+            double r = c->yref[t], e, w = c->lambda1 * ((double)(t + 1) * c->ts);
+            if (r > yhi) e = (r - yhi) * 1e3;
+            else if (r < ylo) e = (r - ylo) * 1e3;
+            else e = 0.0;
+            acc += e * e + w * fabs(e);
+        }
+    }
+    *lb = acc;
+    if (!c->lyapunov) return 0;
+    {
+        double e, ed, v_end;
+        if (c->yref_end > yhi) e = (c->yref_end - yhi) * 1e3;
+        else if (c->yref_end < ylo) e = (c->yref_end - ylo) * 1e3;
+        else e = 0.0;
+        if (c->vref_end > vhi) ed = (c->vref_end - vhi) * 1e3;
+        else if (c->vref_end < vlo) ed = (c->vref_end - vlo) * 1e3;
+        else ed = 0.0;
+        v_end = e * e + c->d * (ed * ed);
+        return !(v_end < c->v_now) && !(v_end < c->v_threshold);
+    }
+}
+
 static void dv_leaf(dv_ctx *c, const double *x, double cost) {
     int feasible = 1;
     long long m;
@@ -196,9 +309,9 @@ static void dv_leaf(dv_ctx *c, const double *x, double cost) {
 
 /* the pruning bound of the running phase: the best cost of all leaves (unconstrained phase) or of the
  * feasible leaves (constrained phase); returns 0 when there is none yet */
-static int dv_bound(const dv_ctx *c, double *bound) {
+static int dv_bound(const dv_ctx *c, int cert, double *bound) {
     if (!c->prune) return 0;
-    if (c->phase == 0) { *bound = c->best_any_cost; return c->have_any; }
+    if (c->phase == 0 || (cert && c->have_any)) { *bound = c->best_any_cost; return c->have_any; }
     *bound = c->best_cost;
     return c->have_feasible;
 }
@@ -208,21 +321,30 @@ static int dv_before(const double *key, const long long *ks, long long prev, int
     return key[a] < key[b] || (key[a] == key[b] && ra < rb);
 }
 
-static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial) {
+static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial, int cert) {
     double xs[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], bound = 0.0;
     const long long ks[DV_MAX_MODES] = {1, 2, 3, 4, 5, 6, 7};
-    int alive[DV_MAX_MODES], order[DV_MAX_MODES], n = (int)c->n_modes, a, b, live = 0, has;
+    int alive[DV_MAX_MODES], order[DV_MAX_MODES], certs[DV_MAX_MODES], n = (int)c->n_modes, a, b, live = 0, has;
     int leaf = (m == c->n_moves - 1);
     if (c->stopped) return;
     if (c->budget > 0 && c->phase_nodes + n > c->budget) { c->stopped = 1; return; }
     for (a = 0; a < n; ++a) cs[a] = partial + c->psps * dv_switches(prev, ks[a]);
     c->nodes += n;
     c->phase_nodes += n;
-    has = dv_bound(c, &bound);
+    has = dv_bound(c, cert, &bound);
     dv_block(c, m, ks, n, x, cs, xs, alive, has && c->prune == 1, bound);
     for (a = 0; a < n; ++a) {
         if (!alive[a]) continue;
-        key[a] = (leaf || c->prune != 1) ? cs[a] : (cs[a] + dv_lookahead(c, m, ks[a], xs[a])) * (1.0 - DV_MARGIN);
+        certs[a] = cert;
+        if (leaf || c->prune != 1) key[a] = cs[a];
+        else {
+            double la = dv_lookahead(c, m, ks[a], xs[a]), lb = 0.0;
+            if (c->reach) {
+                long long s1 = (m + 1) * c->n_delta;
+                certs[a] = dv_reach(c, xs[a], s1, s1 + c->lookahead, &lb) || cert;
+            }
+            key[a] = (cs[a] + la + lb) * (1.0 - DV_MARGIN);
+        }
         order[live++] = a;
     }
     /* insertion sort by key; ties: keep the previous mode (no switch), then the lower mode */
@@ -232,10 +354,11 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
         }
     for (a = 0; a < live && !c->stopped; ++a) {
         int k = order[a];
-        if (dv_bound(c, &bound) && key[k] >= bound) break;
+        if (dv_bound(c, 0, &bound) && key[k] >= bound) break;
+        if (certs[k] && dv_bound(c, 1, &bound) && key[k] >= bound) continue;
         c->cur[m] = ks[k];
         if (leaf) dv_leaf(c, xs[k], cs[k]);
-        else dv_dfs(c, m + 1, ks[k], xs[k], cs[k]);
+        else dv_dfs(c, m + 1, ks[k], xs[k], cs[k], certs[k]);
     }
 }
 
@@ -258,7 +381,8 @@ static void dv_sequence(dv_ctx *c, const long long *seq, const double *x0) {
 }
 
 /* ints[12]: n_moves, n_delta, d_open, d_close, n_hist, lyapunov, prune, last_mode, n_modes,
- *           lookahead, budget (per phase), has_hint.
+ *           lookahead, budget (per phase), has_hint; with DV_REACH defined ints[13], the last one
+ *           1 to prune with the reachable-set bound (0: without it).
  * reals[8]: ts, lambda1, lambda2, d, v_threshold, v_now, yref_end, vref_end.
  * x0[4]: measured y, estimated v, measured pa, pb.  hist[n_hist]: modes applied at t_{k-n_hist}..t_{k-1}.
  * seq[n_moves]: in: the hint (when has_hint), out: the chosen modes.
@@ -275,7 +399,20 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
     long long i;
     c.n_moves = ints[0]; c.n_delta = ints[1]; c.d_open = ints[2]; c.d_close = ints[3];
     c.n_hist = ints[4]; c.lyapunov = ints[5]; c.prune = ints[6]; c.last_mode = ints[7];
-    c.n_modes = ints[8]; c.lookahead = ints[9]; c.budget = ints[10];
+    c.n_modes = ints[8]; c.lookahead = ints[9]; c.budget = ints[10]; c.reach = 0;
+#ifdef DV_REACH
+    /* ints[12]: 1 = prune with the reachable-set bound (the plant supplies dv_reach_consts) */
+    c.reach = ints[12];
+    if (c.reach) {
+        const casadi_real *arg[1];
+        casadi_real *res[1];
+        arg[0] = p; res[0] = c.rc;
+        dv_reach_consts(arg, res, c.iw, c.w, 0);
+        c.k_min = c.rc[DV_RC_K] * c.rc[DV_RC_MIN]; c.k_minhi = c.rc[DV_RC_K] * c.rc[DV_RC_MINHI];
+        c.k_kap = c.rc[DV_RC_K] * c.rc[DV_RC_KAP]; c.k_kaplo = c.rc[DV_RC_K] * c.rc[DV_RC_KAPLO];
+        c.ga = c.rc[DV_RC_G] * c.rc[DV_RC_AA]; c.gb = c.rc[DV_RC_G] * c.rc[DV_RC_AB]; c.inv_m = 1.0 / c.rc[DV_RC_M];
+    }
+#endif
     c.ts = reals[0]; c.lambda1 = reals[1]; c.lambda2 = reals[2]; c.d = reals[3]; c.v_threshold = reals[4];
     c.v_now = reals[5]; c.yref_end = reals[6]; c.vref_end = reals[7];
     if (c.n_moves < 1 || c.n_moves > DV_MAX_MOVES || c.n_delta < 1 || (c.n_modes != 3 && c.n_modes != 7) ||
@@ -295,13 +432,17 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
     }
     if (c.budget > 0 && c.budget < c.n_moves * c.n_modes) c.budget = c.n_moves * c.n_modes; /* one dive */
     c.phase = 1; c.phase_nodes = 0;
-    dv_dfs(&c, 0, c.last_mode, x0, 0.0);
+    {
+        double lb;
+        int cert0 = c.reach && c.prune == 1 && dv_reach(&c, x0, 0, c.n_moves * c.n_delta, &lb);
+        dv_dfs(&c, 0, c.last_mode, x0, 0.0, cert0);
+    }
     c.stopped_ever = c.stopped;
     if (c.stopped && !c.have_feasible) {
         /* the budget cut the search before any sequence satisfied (38): the fallback is the cheapest
          * of all sequences, found exactly by a search pruned on the best cost of all leaves */
         c.phase = 0; c.phase_nodes = 0; c.stopped = 0;
-        dv_dfs(&c, 0, c.last_mode, x0, 0.0);
+        dv_dfs(&c, 0, c.last_mode, x0, 0.0, 0);
         c.stopped_ever |= c.stopped;
     }
     if (c.have_feasible) {

@@ -1,0 +1,211 @@
+"""The reachable-set bound of the DVMPC search (docs/dvmpc7.md): the plants' flow and friction bounds,
+the boxes against predicted trajectories under arbitrary valve openings, and the exactness of the
+search where it prunes on the certificate — states built so that constraint (38) is just attainable
+or just unattainable, against enumeration, on the fast and the reference path, for both plants."""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pneumaopt.controllers.predictor import (CompiledSearch, ReachBound, ReferenceSearch, SearchProblem,
+                                             _horizon_fn, reach_constants, searcher)
+from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
+from pneumaopt.models import get_model
+from pneumaopt.params import load_plant
+from pneumaopt.valves import MODE_SETS, VALVE_TABLE, mode_switches
+
+from test_seven_modes import score_enumeration
+
+PLANTS = ("qi2019", "lin2021")
+S = DVMPC2Settings()
+
+
+def _bounds(name):
+    params = load_plant(name)
+    c = np.array(reach_constants(name)(params.to_vector())).ravel()
+    return params, dict(zip(("m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg"), c[9:]))
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_flow_and_friction_bounds_hold_on_dense_grids(name):
+    params, b = _bounds(name)
+    model, p = get_model(name), params.to_vector()
+    ps, p0 = params.p_supply, params.p_atm
+    grid = np.unique(np.concatenate([np.linspace(0.0, 1.6 * ps, 4001), [0.53 * ps, p0 / 0.53, p0, ps],
+                                     0.53 * ps * (1 + np.linspace(-1e-3, 1e-3, 41)),
+                                     p0 / 0.53 * (1 + np.linspace(-1e-3, 1e-3, 41))]))
+    for pc in grid:
+        m1, m2, m3, m4 = (float(v) for v in model.flows([0.3 * params.stroke, 0.0, pc, pc], p))
+        for mode in MODE_SETS[7]:
+            u = VALVE_TABLE[mode]
+            for net in (u[0] * m1 - u[1] * m2, u[2] * m3 - u[3] * m4):  # into chamber A, into chamber B
+                assert net <= b["m_in"]
+                assert pc < b["p_in"] or net <= b["m_in_hi"]
+                assert -net <= b["kappa"] * pc * (1 + 1e-12)
+                assert pc > b["p_out"] or -net <= b["kappa_lo"] * pc * (1 + 1e-12)
+    fsp, fsn = model.static_band(model.P)
+    f = ca.Function("f", [model.p, model.x], [model.friction_moving(model.x[1], 1, model.P),
+                                                                 -model.friction_moving(model.x[1], -1, model.P),
+                                                                 fsp, fsn])
+    for v in np.geomspace(1e-9, 10.0, 400):
+        fp, _, sp, sn = (float(a) for a in f(p, [0, v, 0, 0]))
+        _, fn, _, _ = (float(a) for a in f(p, [0, -v, 0, 0]))
+        assert fp >= b["f_lo_pos"] and fn >= b["f_lo_neg"] and sp >= b["f_lo_pos"] and sn >= b["f_lo_neg"]
+    # the bounds are not vacuous: the certificate has something to work with
+    assert b["m_in_hi"] <= b["m_in"] < np.inf and b["f_lo_pos"] > -np.inf
+
+
+def _states(name, n, seed):
+    """random states over the plant's stroke and pressure range, previews of steps of either sign"""
+    params = load_plant(name)
+    rng = np.random.default_rng(seed)
+    L, ps, p0 = params.stroke, params.p_supply, params.p_atm
+    out = []
+    for _ in range(n):
+        y = rng.uniform(0.05, 0.95) * L
+        x0 = np.array([y, rng.uniform(-1.0, 1.0) * (L / 0.6), rng.uniform(p0, ps), rng.uniform(p0, ps)])
+        out.append(x0)
+    return params, out
+
+
+def _problem(params, x0, target, n_moves, n_delta, v_threshold=S.v_threshold, jump_at=None, hist=(3, 3, 3, 3)):
+    np_ = n_moves * n_delta
+    jump_at = np_ // 3 if jump_at is None else jump_at
+    yref = np.where(np.arange(1, np_ + 1) > jump_at, target, float(x0[0]))
+    e0, ed0 = (float(x0[0]) - float(x0[0])) * 1e3, -float(x0[1]) * 1e3
+    return SearchProblem(n_moves, n_delta, 4, 1, 1e-3, S.lambda1, S.lambda2, S.d, v_threshold, True, True,
+                         np.asarray(x0, dtype=float), np.array(hist), yref, e0 * e0 + S.d * ed0 * ed0,
+                         float(target), 0.0, 7)
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
+    """Any valve openings, changed at every sample (more than any mode sequence can do): every
+    predicted state lies in the box of its step, the lower bound of the cost is below the cost,
+    and a certified state has no trajectory that satisfies (38)."""
+    params, states = _states(name, 12, seed=11)
+    # lin2021's 100 mm stroke is spanned by the boxes in ~35 samples: a shorter horizon there
+    (n_moves, n_delta), p = ((2, 32) if name == "qi2019" else (1, 24)), params.to_vector()
+    np_ = n_moves * n_delta
+    horizon = _horizon_fn(name, np_).map(40)
+    rng = np.random.default_rng(3)
+    certified = 0
+    for x0 in states:
+        target = float(np.clip(x0[0] + rng.choice([-1, 1]) * rng.uniform(0.05, 0.4) * params.stroke, 0, params.stroke))
+        pr = _problem(params, x0, target, n_moves, n_delta)
+        bound = ReachBound(reach_constants(name)(p), pr)
+        boxes = []
+        cert, lb = bound(x0, 0, 0, boxes)
+        # openings: 38 random ones and the two extreme modes held (the box's corners are reached first)
+        modes = np.concatenate([rng.integers(1, 8, size=(38, np_)), np.full((1, np_), 1), np.full((1, np_), 2)])
+        U = np.concatenate([VALVE_TABLE[m].T for m in modes], axis=1)
+        X = np.array(horizon(np.tile(x0[:, None], (1, 40)), U, np.tile(p[:, None], (1, 40)), np.full((1, 40), pr.ts)))
+        X = X.reshape(4, 40, np_)
+        for t, (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) in enumerate(boxes):
+            lo, hi = np.array([ylo, vlo, pal, pbl]), np.array([yhi, vhi, pah, pbh])
+            assert np.all(X[:, :, t] >= lo[:, None]) and np.all(X[:, :, t] <= hi[:, None]), (name, t)
+        e = (np.asarray(pr.yref) - X[0]) * 1e3
+        cost = (e ** 2 + pr.lambda1 * np.arange(1, np_ + 1) * pr.ts * np.abs(e)).sum(1)
+        assert np.all(lb <= cost)
+        if cert:
+            certified += 1
+            ee, eed = (pr.yref_end - X[0, :, -1]) * 1e3, (pr.vref_end - X[1, :, -1]) * 1e3
+            assert np.all(ee * ee + pr.d * eed * eed >= max(pr.v_now, pr.v_threshold))
+    assert certified > 0 and len(boxes) > 0
+
+
+def _enumerate(name, pr, p):
+    """every 7^Nm sequence through the horizon function (not the search's code), scored by
+    test_seven_modes.score_enumeration; also the least V_end over all sequences"""
+    np_ = pr.n_moves * pr.n_delta
+    seqs = np.array(list(itertools.product(MODE_SETS[7], repeat=pr.n_moves)))
+    full = np.concatenate([np.tile(np.asarray(pr.hist), (len(seqs), 1)), np.repeat(seqs, pr.n_delta, axis=1)], axis=1)
+    idx = len(pr.hist) + np.arange(np_)
+    U = VALVE_TABLE[full[:, idx - pr.d_open]] * VALVE_TABLE[full[:, idx - pr.d_close]]
+    X = np.array(_horizon_fn(name, np_).map(len(seqs))(pr.x0, np.concatenate(list(U.transpose(0, 2, 1)), axis=1),
+                                                         p, pr.ts)).reshape(4, len(seqs), np_)
+    prev = np.concatenate([np.full((len(seqs), 1), pr.last_mode), seqs], axis=1)
+    sw = np.array([sum(mode_switches(int(a), int(b)) for a, b in zip(r[:-1], r[1:])) for r in prev])
+    ee, eed = (pr.yref_end - X[0, :, -1]) * 1e3, (pr.vref_end - X[1, :, -1]) * 1e3
+    return score_enumeration(pr, seqs, X, sw), ee * ee + pr.d * eed * eed
+
+
+def _edge_cases(name, n, n_moves, n_delta, seed):
+    """States previewing a large reference step with V_threshold just above and just below the least
+    V_end any sequence reaches — (38) attainable by a few sequences only, or by none — and between
+    that least V_end and the one of the cheapest sequence, so that the cheapest feasible sequence is
+    not the cheapest of all.  A certificate that claimed too much would miss the feasible sequences
+    or prune the subtree of the cheapest feasible one."""
+    params, states = _states(name, n, seed)
+    p = params.to_vector()
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, x0 in enumerate(states):
+        x0 = x0.copy()
+        x0[1] *= 0.2
+        sign = 1 if x0[0] < 0.5 * params.stroke else -1
+        size = rng.uniform(0.1, 0.3) if k % 2 == 0 else rng.uniform(0.01, 0.04)  # unreachable or reachable
+        target = float(x0[0] + sign * size * params.stroke)
+        pr = _problem(params, x0, target, n_moves, n_delta, jump_at=rng.integers(0, n_moves * n_delta // 2))
+        pr = dataclasses.replace(pr, v_now=0.0)
+        (_, _, _, costs), v_end = _enumerate(name, dataclasses.replace(pr, v_threshold=0.0), p)
+        vmin, vopt = float(v_end.min()), float(v_end[np.argmin(costs)])
+        for vth in (vmin * (1 + 1e-6), vmin * (1 - 1e-6), np.sqrt(vmin * vopt)):
+            out.append(dataclasses.replace(pr, v_threshold=vth))
+    return params, out
+
+
+def _check(res, brute):
+    (seq, cost, feasible, costs) = brute
+    assert res.cost == pytest.approx(cost, rel=1e-9)
+    assert res.feasible == feasible and res.fallback == (not feasible) and not res.stopped
+    assert res.seq == seq or np.sum(np.abs(costs - cost) <= 1e-9 * cost) > 1
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_search_is_exact_where_38_is_just_attainable_or_just_not(name):
+    params, cases = _edge_cases(name, 4, 3, 16, seed=5 if name == "qi2019" else 6)
+    p = params.to_vector()
+    fast, ref = searcher(name), ReferenceSearch(name)
+    full = 7 + 49 + 343
+    feasible = fallback = not_cheapest = 0
+    pruned_on_certificate = 0
+    for k, pr in enumerate(cases):
+        brute, _ = _enumerate(name, pr, p)
+        a = fast.solve(pr, p)
+        _check(a, brute)
+        not_cheapest += a.feasible and a.cost > brute[3].min() * (1 + 1e-9)
+        feasible += a.feasible
+        fallback += a.fallback
+        if a.fallback:
+            pruned_on_certificate += a.nodes < full  # without the certificate a fallback predicts all
+        if k < 4:
+            b = ref.solve(pr, p)
+            assert (a.seq, a.nodes, a.fallback) == (b.seq, b.nodes, b.fallback)
+            _check(b, brute)
+    assert feasible > 0 and fallback > 0 and not_cheapest > 0 and pruned_on_certificate > 0
+
+
+def test_the_paper_size_search_is_exact_on_a_previewed_step_and_prunes_it(tmp_path):
+    """Nm 4, Ndelta 32 (2401 sequences): a state at rest previewing a 150 mm step, (38) unattainable,
+    and the same with V_threshold just above the least V_end (a few sequences feasible)."""
+    fast = searcher("qi2019")
+    if not isinstance(fast, CompiledSearch):
+        pytest.skip("no C compiler: the compiled search is not available")
+    params = load_plant("qi2019")
+    p = params.to_vector()
+    pr = dataclasses.replace(_problem(params, np.array([0.2, 0.0, 3.0e5, 3.0e5]), 0.35, 4, 32, jump_at=30),
+                             v_now=0.0)
+    brute, v_end = _enumerate("qi2019", pr, p)
+    vmin = float(v_end.min())
+    a = fast.solve(pr, p)
+    _check(a, brute)
+    assert a.fallback and a.nodes < 2800 // 4  # the certificate prunes most of the 2800 blocks
+    pr2 = dataclasses.replace(pr, v_threshold=vmin * (1 + 1e-6))
+    b = fast.solve(pr2, p)
+    _check(b, _enumerate("qi2019", pr2, p)[0])
+    assert b.feasible
