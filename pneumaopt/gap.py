@@ -14,7 +14,10 @@ constraint (38) of its mode plan on the predicted horizon
 (:func:`~pneumaopt.controllers.predictor.evaluate_plan`) — and compared with the best answer found
 for that state.  A free-switching cost above the blocked optimum marks a local Bonmin solution; they
 are counted.  Bonmin's status is kept per solve and failures are counted; a failure is never an
-exception in the report.
+exception in the report.  ``time_limit`` caps the wall time of each solve (building a solver for a new
+problem shape excluded; :mod:`pneumaopt.controllers.mimpc` says how the cap is held); a solve stopped
+by it is a failure with status ``time limit``, counted per method as ``time_limited``, and its answer
+(Bonmin's incumbent, if it had one) is still measured.
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ from .controllers.dvmpc2 import DVMPC2
 from .controllers.mimpc import MinlpSearch
 from .controllers.predictor import searcher, zoh_samples
 from . import atomic
-from .errors import DataError
+from .errors import ConfigError, DataError
 from .params import load_plant
 from .results import Result, StatusTable, jsonable
 from .scenarios import get_scenario
@@ -44,7 +47,8 @@ LABELS = {"dvmpc2": "DVMPC2 (sorted DFS)", "mb_bonmin": "Bonmin, move-blocked", 
 #: the status words of a :class:`GapReport` (a solver failure is counted, never a failed report)
 GAP_STATUS = StatusTable("gap report", {
     "ok": (True, "every solve of every state succeeded"),
-    "solver failures": (True, "some Bonmin/IPOPT solves failed; they are counted per method"),
+    "solver failures": (True, "some Bonmin/IPOPT solves failed or were stopped by the time limit; they are "
+                                "counted per method"),
 })
 
 
@@ -63,6 +67,11 @@ class GapReport(Result):
         return int(sum(r[m]["failed"] for r in self.rows for m in METHODS))
 
     @property
+    def time_limited(self) -> int:
+        """Solves stopped by the time limit, over every state and method (they are failures too)."""
+        return int(sum(r[m].get("time_limited", False) for r in self.rows for m in METHODS))
+
+    @property
     def status(self) -> str:
         return "solver failures" if self.failures else "ok"
 
@@ -73,7 +82,8 @@ class GapReport(Result):
     @property
     def message(self) -> str:
         return (f"{len(self.rows)} states, {len(METHODS)} methods"
-                + (f", {self.failures} failed solve(s)" if self.failures else ", every solve succeeded"))
+                + (f", {self.failures} failed solve(s)" if self.failures else ", every solve succeeded")
+                + (f" ({self.time_limited} stopped by the time limit)" if self.time_limited else ""))
 
     def to_dict(self) -> dict:
         """The report's figures as plain data (what ``pneumaopt gap --json`` prints)."""
@@ -91,6 +101,7 @@ class GapReport(Result):
                 "time_s_median": float(np.median(times)), "time_s_p95": float(np.percentile(times, 95)),
                 "speed_ratio_to_dvmpc2": float(np.median(times) / max(np.median(dv_times), 1e-12)),
                 "failures": int(sum(r[m]["failed"] for r in self.rows)),
+                "time_limited": int(sum(r[m].get("time_limited", False) for r in self.rows)),
             }
         out["free_switching_above_blocked"] = int(sum(
             r["fs_bonmin"]["cost"] > r["mb_bonmin"]["cost"] * (1 + 1e-6) and r["fs_bonmin"]["feasible"] >=
@@ -102,11 +113,12 @@ class GapReport(Result):
         lines = [f"Gap report: {s['states']} states from a closed-loop DVMPC2 run "
                  f"({s['settings']['plant']}, {s['settings']['scenario']}); gap = cost / best cost found - 1",
                  f"{'method':<26}{'gap med':>9}{'gap max':>9}{'best':>6}{'1st mode=':>10}{'(38) ok':>8}"
-                 f"{'t med [s]':>11}{'t p95 [s]':>11}{'x DVMPC2':>10}{'failed':>8}"]
+                 f"{'t med [s]':>11}{'t p95 [s]':>11}{'x DVMPC2':>10}{'failed':>8}{'t-limit':>8}"]
         for m, v in s["methods"].items():
             lines.append(f"{v['label']:<26}{v['gap_median']:>9.3g}{v['gap_max']:>9.3g}{v['best_count']:>6}"
                          f"{v['first_mode_agrees_with_dvmpc2']:>10}{v['feasible']:>8}{v['time_s_median']:>11.3g}"
-                         f"{v['time_s_p95']:>11.3g}{v['speed_ratio_to_dvmpc2']:>10.3g}{v['failures']:>8}")
+                         f"{v['time_s_p95']:>11.3g}{v['speed_ratio_to_dvmpc2']:>10.3g}{v['failures']:>8}"
+                         f"{v['time_limited']:>8}")
         lines.append(f"free-switching solutions above the move-blocked optimum (local Bonmin solutions): "
                      f"{s['free_switching_above_blocked']}")
         return "\n".join(lines)
@@ -162,18 +174,30 @@ def sample_problems(plant="qi2019", scenario="multistep", settings=None, samples
 
 
 def _entry(search, pr, p):
+    """One method's answer to one state; ``time_s`` is the wall time of the solve, building a solver for
+    a new problem shape excluded (``build_s``)."""
     t0 = time.perf_counter()
     res = search.solve(pr, p)
-    elapsed = time.perf_counter() - t0
+    build = float(getattr(res, "build_s", 0.0))  # building a solver for a new shape: once, not the solve
+    elapsed = time.perf_counter() - t0 - build
     return {"seq": list(res.seq), "cost": float(res.cost), "feasible": bool(res.feasible), "time_s": elapsed,
-            "status": getattr(res, "solver_status", "ok"), "failed": not getattr(res, "success", True)}
+            "build_s": build,
+            "result": getattr(res, "status", "ok"), "status": getattr(res, "solver_status", "ok"),
+            "failed": not getattr(res, "success", True), "time_limited": getattr(res, "status", "") == "time limit"}
 
 
 def gap_report(plant="qi2019", scenario="multistep", *, samples=8, time_limit=20.0, settings=None) -> GapReport:
     """Run the report (see module doc); ``time_limit`` [s] caps each Bonmin/IPOPT solve."""
-    params, problems = sample_problems(plant, scenario, settings, samples)
+    params = load_plant(plant)
+    ctrl = DVMPC2(params, settings)
+    hold = zoh_samples(params, ctrl.period)
+    np_ = ctrl.settings.n_moves * ctrl.settings.n_delta
+    if np_ % hold:  # checked before the closed-loop run, not after it
+        raise ConfigError(f"the free-switching problem needs the horizon n_moves*n_delta = {np_} samples to be a "
+                          f"multiple of the zero-order hold ({hold} samples on this plant); choose n_delta "
+                          f"(or n_moves) so that it is.")
+    params, problems = sample_problems(params, scenario, settings, samples)
     p = params.to_vector()
-    hold = zoh_samples(params, DVMPC2(params, settings).period)
     solvers = {"dvmpc2": searcher(params.MODEL),
                "mb_bonmin": MinlpSearch(params.MODEL, time_limit=time_limit),
                "fs_bonmin": MinlpSearch(params.MODEL, free_switching=True, hold=hold, time_limit=time_limit),

@@ -2,6 +2,7 @@
 free-switching problem against the move-blocked one, relaxation + rounding, solver failures."""
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -96,8 +97,42 @@ def test_sum_up_rounding():
 def test_solver_failure_is_a_status_not_an_exception(problems):
     starved = MinlpSearch("qi2019", time_limit=1e-9)
     res = starved.solve(problems[0], P)
-    assert isinstance(res.status, str) and res.status
+    assert res.status == "time limit" and not res.success
     assert len(res.seq) == problems[0].n_moves
+
+
+@pytest.fixture(scope="module")
+def full_size_problem():
+    """A horizon problem at the paper's size (Nm 4, Ndelta 32): Bonmin needs seconds on it."""
+    return sample_problems("qi2019", "multistep", None, 3)[1][1]
+
+
+@pytest.mark.parametrize("kind", ["free-switching", "relaxed"])
+def test_a_solve_stops_at_its_time_limit_and_says_so(full_size_problem, kind):
+    import time
+
+    pr = full_size_problem
+    limit = 0.1  # far below what the solvers need here (about 1-10 s)
+    search = MinlpSearch("qi2019", free_switching=kind == "free-switching", relaxed=kind == "relaxed",
+                         time_limit=limit)
+    t0 = time.perf_counter()
+    res = search.solve(pr, P)
+    wall = time.perf_counter() - t0
+    # the limit is wall time of the solve (building the solver for a new shape excluded); the
+    # overshoot is killing the solver's process and evaluating the answer: milliseconds, 1 s allowed
+    assert res.solve_s <= limit + 1.0 and wall - res.build_s <= limit + 1.0, (res.solve_s, wall, res.build_s)
+    assert res.status == "time limit" and not res.success and res.time_limit == limit
+    assert "time limit" in res.solver_status or "WallTime" in res.solver_status
+    assert res.to_dict()["status"] == "time limit"
+    # the answer is still a valid sequence, measured on the common yardstick
+    n = pr.n_moves * pr.n_delta // res.slot
+    assert len(res.seq) == n and set(res.seq) <= {1, 2, 3}
+    cost, feasible = evaluate_plan("qi2019", pr, np.repeat(res.seq, res.slot), P)
+    assert res.cost == cost and res.feasible == feasible
+    # given the time it needs, the same solve converges (the flag is the limit, not the problem)
+    if kind == "relaxed":
+        again = MinlpSearch("qi2019", relaxed=True, time_limit=60.0).solve(pr, P)
+        assert again.status in ("solved", "solved without lyapunov") and again.success
 
 
 def test_mimpc_runs_as_a_controller_on_a_short_run():
@@ -128,3 +163,63 @@ def test_gap_report_on_a_small_sample(tmp_path):
     assert summary["methods"]["dvmpc2"]["gap_max"] <= summary["methods"]["mb_bonmin"]["gap_max"] + 1e-9
     assert (tmp_path / "gap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp_path / "gap.json").read_text())["summary"]["states"] == 2
+
+
+def test_gap_report_over_seven_modes_through_the_command_line(tmp_path):
+    """`pneumaopt gap --modes 7` end to end on a short horizon (Nm 2, Ndelta 8: 49 move-blocked
+    sequences): the seven-mode search must equal exhaustive enumeration on every sampled state and
+    never be beaten by Bonmin or the rounded relaxation in its own space."""
+    import json
+    import subprocess
+    import sys
+
+    from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
+    from pneumaopt.gap import METHODS
+    from test_seven_modes import _brute_force  # the enumeration written out apart from the search
+
+    samples, limit = 4, 3.0
+    proc = subprocess.run([sys.executable, "-m", "pneumaopt.cli", "gap", "--modes", "7", "--samples", str(samples),
+                           "--n-moves", "2", "--n-delta", "8", "--time-limit", str(limit), "--out", str(tmp_path),
+                           "--json"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)                        # stdout holds the one JSON object only
+    doc = json.loads((tmp_path / "gap.json").read_text())
+    assert doc["summary"] == summary and summary["states"] == samples == len(doc["rows"])
+    assert summary["settings"]["dvmpc2"]["modes"] == 7 and summary["settings"]["time_limit_s"] == limit
+    assert (summary["settings"]["dvmpc2"]["n_moves"], summary["settings"]["dvmpc2"]["n_delta"]) == (2, 8)
+    assert set(summary["methods"]) == set(METHODS)
+    for v in summary["methods"].values():
+        assert {"gap_median", "gap_max", "best_count", "feasible", "time_s_median", "failures",
+                "time_limited"} <= set(v) and 0 <= v["time_limited"] <= v["failures"] <= samples
+    # the same states, rebuilt here (the closed-loop run is deterministic) and enumerated
+    settings = DVMPC2Settings.from_dict({"modes": 7, "n_moves": 2, "n_delta": 8})
+    _, problems = sample_problems("qi2019", "multistep", settings, samples)
+    single_valve = 0
+    for row, pr in zip(doc["rows"], problems):
+        assert row["x0"] == pytest.approx(list(pr.x0), rel=1e-12, abs=1e-15)
+        seq, cost, feasible, _ = _brute_force(dataclasses.replace(pr, hint=None, budget=0), 7)
+        dv = row["dvmpc2"]
+        assert dv["cost"] == pytest.approx(cost, rel=1e-9) and dv["feasible"] == feasible, (row, seq, cost)
+        assert set(dv["seq"]) <= set(range(1, 8)) and len(dv["seq"]) == 2
+        single_valve += max(seq) > 3
+        for m in ("mb_bonmin", "mb_relaxed"):           # move-blocked answers: never better than the search
+            r = row[m]
+            assert len(r["seq"]) == 2 and set(r["seq"]) <= set(range(1, 8))
+            assert (not dv["feasible"], dv["cost"]) <= (not r["feasible"], r["cost"] * (1 + 1e-9)), (m, row)
+            if r["result"] in ("solved", "solved without lyapunov"):
+                assert r["cost"] == pytest.approx(cost, rel=1e-9), (m, row)  # found the optimum too
+            assert r["time_s"] <= limit + 1.0                   # the limit holds (1 s for stopping)
+        fs = row["fs_bonmin"]
+        assert len(fs["seq"]) == 4 and fs["time_s"] <= limit + 1.0
+    # the optimum uses a single-valve mode somewhere: a three-mode search could not have matched it
+    assert single_valve >= 1
+
+
+def test_gap_horizon_that_free_switching_cannot_slice_exits_2():
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "pneumaopt.cli", "gap", "--n-moves", "1", "--n-delta", "7"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "multiple of the zero-order hold" in proc.stderr and "n_delta" in proc.stderr

@@ -16,8 +16,17 @@ def add_arguments(g) -> None:
     g.add_argument("--plant", default="qi2019", help="preset name or plant TOML (default qi2019)")
     g.add_argument("--scenario", default="multistep", help="scenario of the closed-loop run (default multistep)")
     g.add_argument("--samples", type=int, default=8, help="states to sample (default 8)")
-    g.add_argument("--time-limit", type=float, default=20.0, help="wall-time cap of one Bonmin/IPOPT solve [s]")
+    g.add_argument("--time-limit", type=float, default=20.0,
+                   help="wall-time cap of one Bonmin/IPOPT solve [s] (both attempts, with and without constraint "
+                        "(38); building a solver excluded); a solve stopped by it is counted as 'time limit' "
+                        "(default 20)")
     g.add_argument("--modes", type=int, default=3, help="mode set of DVMPC2 and the MINLPs: 3 or 7 (default 3)")
+    g.add_argument("--n-moves", type=int, default=None, metavar="NM",
+                   help="DVMPC2's number of move blocks in the run and the horizon problems (default the "
+                        "paper's 4); smaller horizons solve much faster")
+    g.add_argument("--n-delta", type=int, default=None, metavar="ND",
+                   help="samples per move block (default the paper's 32); NM*ND must be a multiple of the "
+                        "zero-order hold (4 samples on qi2019) for the free-switching problem")
     g.add_argument("--out", default=None, metavar="DIR", help="write gap.json and the gap distribution gap.png")
     g.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
@@ -30,7 +39,9 @@ def run(args) -> int:
         raise DataError(f"pneumaopt gap: --samples must be >= 1 and --time-limit > 0, got {args.samples} and "
                         f"{args.time_limit}")
     from ..controllers.dvmpc2 import DVMPC2Settings
-    settings = DVMPC2Settings.from_dict({"modes": args.modes}, where="pneumaopt gap --modes")
+    given = {"modes": args.modes, "n_moves": args.n_moves, "n_delta": args.n_delta}
+    settings = DVMPC2Settings.from_dict({k: v for k, v in given.items() if v is not None},
+                                        where="pneumaopt gap --modes/--n-moves/--n-delta")
     rep = gap_report(args.plant, args.scenario, samples=args.samples, time_limit=args.time_limit, settings=settings)
     if args.out:
         rep.write(out_path(Path(args.out) / "gap.json").parent)

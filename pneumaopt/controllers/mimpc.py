@@ -39,6 +39,29 @@ problem infeasible even when DVMPC2 holds a feasible sequence (``warm_start=Fals
 Every returned sequence is re-evaluated with :func:`~pneumaopt.controllers.predictor.evaluate_plan`
 so costs of all solvers compare on one yardstick.
 
+Time limit
+----------
+``time_limit`` [s] is the wall time of one :meth:`MinlpSearch.solve`, both attempts (with and
+without (38)) together; building a solver for a new problem shape (seconds, once per process and
+shape) is not counted, and is reported as ``build_s``.  Bonmin's own limits cannot hold it: its
+``time_limit`` is CPU time checked between nodes, while a single NLP of a dive heuristic or of a node
+runs on unchecked (free-switching solves given 5 s ran 23-117 s, one of them mostly in a 527-iteration IPOPT
+solve of the DiveMIPFractional heuristic), and on a loaded machine CPU time runs slower than the
+clock.  CasADi's iteration callback is not called by this Bonmin build, so nothing can stop it from
+inside.  So:
+
+* Bonmin's ``time_limit`` and IPOPT's ``max_wall_time`` (each NLP inside Bonmin, or the relaxation)
+  are set to :data:`OWN_LIMIT_SHARE` of the limit, so that the solver usually stops itself in time
+  and hands back its best integer point (``LIMIT_EXCEEDED`` with an incumbent);
+* the solve runs in a forked child process that is killed at the limit if it has not answered
+  (POSIX; without ``fork`` it runs in this process under the solver's own limits only).
+
+A solve therefore returns within the limit plus the time to kill the child and evaluate the answer
+(milliseconds; the tests allow 1 s).  A solve stopped by the limit has status ``time limit`` (not a
+success): its sequence is the solver's incumbent when it had one (``solver_status`` says so), else
+the last iterate rounded, else the applied mode kept.  The attempt without (38) is made only when the
+first attempt ended before the limit without a point satisfying it.
+
 Speed: seconds per solve (see ``pneumaopt gap``) — a reference, not a real-time controller.
 """
 from __future__ import annotations
@@ -47,6 +70,9 @@ import contextlib
 import ctypes
 import dataclasses
 import os
+import pickle
+import select
+import signal
 import sys
 import time
 from functools import lru_cache
@@ -81,7 +107,8 @@ class MIMPCSettings(DVMPC2Settings):
                                   low=0, high=1, integer=True)
     relaxed: int = setting(0, "1", "choice", "1: NLP relaxation + sum-up rounding instead of Bonmin",
                            low=0, high=1, integer=True)
-    time_limit: float = setting(60.0, "s", "choice", "wall-time limit of one solve", low=0, strict=True)
+    time_limit: float = setting(60.0, "s", "choice", "wall-time limit of one solve (both attempts)", low=0,
+                                strict=True)
 
 
 #: the status words of a :class:`MinlpResult`
@@ -89,20 +116,33 @@ MINLP_STATUS = StatusTable("MINLP solve", {
     "solved": (True, "the solver converged with every constraint asked"),
     "solved without lyapunov": (True, "the solver converged only once the Lyapunov constraint was dropped"),
     "not solved": (False, "no solve converged: the last iterate rounded, or the applied mode kept"),
+    "time limit": (False, "stopped by the time limit before convergence: the solver's best integer point if it had "
+                          "one, else the last iterate rounded, else the applied mode kept (not proven optimal)"),
 })
+
+#: the share of a solve's time limit given to the solver's own limits (Bonmin's ``time_limit``,
+#: IPOPT's ``max_wall_time``): the solver usually stops itself, with its incumbent, before the child
+#: process running it is killed at the limit (see the module doc)
+OWN_LIMIT_SHARE = 0.8
+#: a Bonmin objective at or above this means it had no integer point (it reports DBL_MAX)
+_NO_INCUMBENT = 1e300
 
 
 @dataclasses.dataclass(frozen=True)
 class MinlpResult(SearchResult, Result):
     """A :class:`SearchResult` (``seq`` per slot, ``cost`` evaluated on the common yardstick) plus
     ``status`` (a word of :data:`MINLP_STATUS`), ``solver_status`` (the solvers' return statuses,
-    "; " between attempts), ``solve_s`` [s] and ``objective`` (the solver's own)."""
+    "; " between attempts), ``solve_s`` [s] (wall time of the solve, building excluded), ``build_s``
+    [s] (building solvers for a new problem shape, 0 when cached), ``time_limit`` [s] and
+    ``objective`` (the solver's own)."""
 
     status: str = "solved"
     solver_status: str = ""
     solve_s: float = 0.0
     objective: float = float("nan")
     slot: int = 1
+    build_s: float = 0.0
+    time_limit: float = float("inf")
 
     STATUS: ClassVar[StatusTable] = MINLP_STATUS
 
@@ -117,7 +157,7 @@ class MinlpResult(SearchResult, Result):
     def to_dict(self) -> dict:
         return {**self.result_fields(), "seq": list(self.seq), "cost": self.cost, "feasible": self.feasible,
                 "fallback": self.fallback, "solver_status": self.solver_status, "solve_s": self.solve_s,
-                "objective": self.objective, "slot": self.slot}
+                "objective": self.objective, "slot": self.slot, "build_s": self.build_s, "time_limit": self.time_limit}
 
     def format(self) -> str:
         return f"modes {list(self.seq)}, cost {self.cost:.4g}, (38) {'holds' if self.feasible else 'violated'}: " \
@@ -192,13 +232,85 @@ def _solver(model_name, n_slots, slot, d_open, d_close, n_hist, relaxed: bool, w
     nlp = dict(pb["nlp"])
     if not with_lyapunov:
         nlp["g"] = nlp["g"][:-1]
+    own = OWN_LIMIT_SHARE * time_limit  # the solver's own limits (module doc)
     if relaxed:
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_cpu_time": time_limit,
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_wall_time": own,
                 "ipopt.hessian_approximation": "limited-memory"}
         return ca.nlpsol("mimpc_relaxed", "ipopt", nlp, opts)
     opts = dict(_QUIET, discrete=pb["discrete"])
-    opts.update({"bonmin.time_limit": time_limit, "bonmin.hessian_approximation": "limited-memory"})
+    # bonmin.time_limit: Cbc's CPU-time check between nodes; bonmin.max_wall_time: IPOPT's limit
+    # of every NLP solved inside Bonmin (nodes, strong branching, heuristics)
+    opts.update({"bonmin.time_limit": own, "bonmin.max_wall_time": own,
+                 "bonmin.hessian_approximation": "limited-memory"})
     return ca.nlpsol("mimpc_bonmin", "bonmin", nlp, opts)
+
+
+#: the IPOPT and Bonmin return statuses that mean a time limit stopped the solve
+_TIME_STATUSES = ("LIMIT_EXCEEDED", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+
+
+def _solve_in_child(solver, args: dict, timeout: float) -> "dict | None":
+    """``solver(**args)`` in a forked child process, given at most ``timeout`` seconds of wall time.
+
+    Returns ``{"x", "f", "return_status", "success"}`` (or ``{"error"}`` when the solver raised), or
+    None when the child had not answered by then (it is killed).  Ctrl-C or SIGTERM in this process
+    kills the child too.  The child writes nothing on this process's standard output."""
+    read_fd, write_fd = os.pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:  # the child: solve, send the answer, leave without running any Python exit code
+        code = 0
+        try:
+            os.close(read_fd)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent answers signals (and kills us)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)                              # Bonmin's node log
+            try:
+                sol = solver(**args)
+                stats = solver.stats()
+                out = {"x": np.array(sol["x"], dtype=float).ravel(), "f": float(sol["f"]),
+                       "return_status": str(stats.get("return_status", "unknown")),
+                       "success": bool(stats.get("success", False))}
+            except Exception as exc:
+                out = {"error": f"{type(exc).__name__}: {exc}".splitlines()[0][:200]}
+            data = pickle.dumps(out)
+            view = memoryview(data)
+            while view:
+                view = view[os.write(write_fd, view):]
+        except BaseException:
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    chunks, done = [], False
+    deadline = time.monotonic() + max(0.0, timeout)
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            ready, _, _ = select.select([read_fd], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(read_fd, 1 << 16)
+            if not chunk:
+                done = True
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(read_fd)
+        if not done:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    if not done:
+        return None
+    try:
+        return pickle.loads(b"".join(chunks))
+    except Exception:  # the child died mid-answer (e.g. a crash in compiled code)
+        return {"error": "the solver process ended without an answer"}
 
 
 _LIBC = ctypes.CDLL(None)
@@ -259,6 +371,7 @@ class MinlpSearch:
         return np_ // self.hold, self.hold
 
     def solve(self, pr: SearchProblem, p) -> MinlpResult:
+        """Solve the horizon problem ``pr`` within ``time_limit`` seconds of wall time (module doc)."""
         n_slots, slot = self._shape(pr)
         nm = pr.n_modes
         t0 = time.perf_counter()
@@ -277,30 +390,47 @@ class MinlpSearch:
         lbx = np.concatenate([np.zeros(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, -np.inf)])
         ubx = np.concatenate([np.ones(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, np.inf)])
         statuses, modes, objective, last_w = [], None, float("nan"), None
-        fallback = False
+        fallback = timed_out = False
+        build_s = 0.0
         for with_lyapunov in ((True, False) if pr.lyapunov else (False,)):
             lbg, ubg = (pb["lbg"], pb["ubg"]) if with_lyapunov else (pb["lbg"][:-1], pb["ubg"][:-1])
+            tb = time.perf_counter()
             try:
-                # building the solver prints IPOPT's banner, solving Bonmin's log; Bonmin (Cbc) installs
-                # a SIGINT handler of its own, keeps it, and answers Ctrl-C with USER_INTERRUPT
-                with _silenced(), interrupt.foreign(("USER_INTERRUPT",)) as caught:
+                with _silenced():  # building prints IPOPT's banner
                     solver = _solver(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist),
                                      self.relaxed, with_lyapunov, self.time_limit, nm)
-                    sol = solver(x0=x0, p=pv, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-                    stats = solver.stats()
-                    caught(stats.get("return_status", ""))
-            except RuntimeError as exc:  # a solver error is a status, never an exception in the loop
+            except RuntimeError as exc:
                 interrupt.check()
                 statuses.append(f"error: {exc}".splitlines()[0][:120])
                 continue
-            # Bonmin/IPOPT turn Ctrl-C into a return status: an interrupt, never a failed solve
-            interrupt.check()
-            statuses.append(str(stats.get("return_status", "unknown")))
-            last_w = np.array(sol["x"][:nm * n_slots]).reshape(n_slots, nm)
-            if solver_succeeded(stats):
+            build_s += time.perf_counter() - tb
+            left = self.time_limit - (time.perf_counter() - t0 - build_s)
+            if left <= 0:
+                timed_out = True
+                statuses.append("not started: time limit")
+                break
+            args = dict(x0=x0, p=pv, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            out = self._run(solver, args, left)
+            if out is None:
+                timed_out = True
+                statuses.append(f"stopped at the time limit ({self.time_limit:g} s)")
+                break
+            if "error" in out:
+                statuses.append(f"error: {out['error']}"[:120])
+                continue
+            status_word = out["return_status"]
+            x = out["x"]
+            timed_out = status_word in _TIME_STATUSES
+            incumbent = not self.relaxed and out["f"] < _NO_INCUMBENT
+            statuses.append(status_word + ((" (incumbent)" if incumbent else " (no integer point)")
+                                           if timed_out and not self.relaxed else ""))
+            last_w = x[:nm * n_slots].reshape(n_slots, nm)
+            if solver_succeeded(out) or (timed_out and incumbent):
                 modes = sum_up_rounding(last_w) if self.relaxed else np.argmax(last_w, axis=1) + 1
-                objective = float(sol["f"])
+                objective = out["f"]
                 fallback = pr.lyapunov and not with_lyapunov
+                break
+            if timed_out:
                 break
         solved = modes is not None
         if not solved:
@@ -311,11 +441,34 @@ class MinlpSearch:
                 modes = sum_up_rounding(w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12))
             else:  # nothing usable: keep the applied mode, flagged
                 modes = np.full(n_slots, pr.last_mode)
-        solve_s = time.perf_counter() - t0
+        solve_s = time.perf_counter() - t0 - build_s
         cost, feasible = evaluate_plan(self.model_name, pr, np.repeat(modes, slot), p)
-        status = "not solved" if not solved else ("solved without lyapunov" if fallback else "solved")
+        status = ("time limit" if timed_out else "not solved" if not solved
+                  else "solved without lyapunov" if fallback else "solved")
         return MinlpResult(tuple(int(m) for m in modes), cost, feasible, 0, fallback, status=status,
-                           solver_status="; ".join(statuses), solve_s=solve_s, objective=objective, slot=slot)
+                           solver_status="; ".join(statuses), solve_s=solve_s, objective=objective, slot=slot,
+                           build_s=build_s, time_limit=self.time_limit)
+
+    def _run(self, solver, args: dict, left: float) -> "dict | None":
+        """One solver call given ``left`` seconds: in a child process that is killed at the limit
+        (POSIX), else in this process under the solver's own limits."""
+        if hasattr(os, "fork"):
+            out = _solve_in_child(solver, args, left)
+            interrupt.check()
+            return out
+        try:
+            # solving prints Bonmin's log; Bonmin (Cbc) installs a SIGINT handler of its own, keeps
+            # it, and answers Ctrl-C with USER_INTERRUPT
+            with _silenced(), interrupt.foreign(("USER_INTERRUPT",)) as caught:
+                sol = solver(**args)
+                stats = solver.stats()
+                caught(stats.get("return_status", ""))
+        except RuntimeError as exc:  # a solver error is a status, never an exception in the loop
+            interrupt.check()
+            return {"error": str(exc).splitlines()[0][:200]}
+        interrupt.check()
+        return {"x": np.array(sol["x"], dtype=float).ravel(), "f": float(sol["f"]),
+                "return_status": str(stats.get("return_status", "unknown")), "success": bool(stats.get("success"))}
 
 
 class MIMPC(ModeMPC):
