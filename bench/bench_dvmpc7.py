@@ -9,7 +9,10 @@
    at the masses 2.14, 3.36 and 0.95 kg (the controller keeps the nominal model), for: three modes;
    seven modes (the exact search); seven modes with a node budget (flagged safety net); the plain
    sorted DFS over seven modes (children predicted whole, no bound, no incumbent).  Median, p99, max,
-   the predicted blocks per search (median, max) and the steps per status.
+   the steps above 1 ms, the predicted blocks per search (median, p99, max; the searches above 300
+   blocks; median and max of the fallback searches) and the steps per status.  For the variants
+   without a budget also the search's own time on the recorded problems, the least of three solves
+   of each (what is left when the preemptions of a shared machine are removed).
 
     nice -n 10 python bench/bench_dvmpc7.py [--states 200] [--budget 200]
 
@@ -103,7 +106,7 @@ def closed_loop(mass, settings, plain=False):
     params = QI.replace(mass=mass)
     sc = get_scenario("multistep")
     ctrl = DVMPC2(QI, settings)
-    nodes, problems = [], []
+    nodes, problems, fallback_nodes = [], [], []
     inner = Plain(ctrl._search) if plain else ctrl._search
 
     class Recorder:
@@ -112,6 +115,8 @@ def closed_loop(mass, settings, plain=False):
         def solve(self, pr, p):
             r = inner.solve(pr, p)
             nodes.append(r.nodes)
+            if r.fallback:
+                fallback_nodes.append(r.nodes)
             problems.append(pr)
             return r
 
@@ -122,9 +127,33 @@ def closed_loop(mass, settings, plain=False):
     m = res.metrics()
     return {"mass_kg": mass, "calls": int(us.size), "step_us_median": float(np.median(us)),
             "step_us_p99": float(np.percentile(us, 99)), "step_us_max": float(us.max()),
-            "nodes_median": float(np.median(nodes)), "nodes_max": int(max(nodes)),
+            "steps_over_1ms": int(np.sum(us > 1000.0)),
+            "nodes_median": float(np.median(nodes)), "nodes_p99": float(np.percentile(nodes, 99)),
+            "nodes_max": int(max(nodes)), "searches_over_300_nodes": int(np.sum(np.array(nodes) > 300)),
+            "fallback_nodes_median_max": [float(np.median(fallback_nodes)), int(max(fallback_nodes))]
+            if fallback_nodes else None,
             "statuses": dict(collections.Counter(res.statuses)),
             "metrics": {k: float(m[k]) for k in ("itae", "rmse", "os", "sps")}}, problems
+
+
+def ctrl_search(settings):
+    return DVMPC2(QI, settings)._search
+
+
+def replay(search, problems, repeats=3):
+    """The search's own time on the recorded problems of a run, the least of ``repeats`` solves of each:
+    the preemptions of a shared machine removed (they are what the step maxima mostly measure)."""
+    us = []
+    for pr in problems:
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            search.solve(pr, P)
+            best = min(best, time.perf_counter() - t0)
+        us.append(best * 1e6)
+    us = np.array(us)
+    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
+            "over_1ms": int(np.sum(us > 1000.0)), "over_600us": int(np.sum(us > 600.0)), "searches": int(us.size)}
 
 
 def main():
@@ -152,14 +181,23 @@ def main():
                 ("dvmpc2, 7 modes (exact)", DVMPC2Settings(modes=7), False),
                 (f"dvmpc2, 7 modes, budget {args.budget}", DVMPC2Settings(modes=7, node_budget=args.budget), False),
                 ("plain sorted DFS, 7 modes", DVMPC2Settings(modes=7), True)]
-    print(f"{'variant':<30} {'mass':>5} {'median':>8} {'p99':>8} {'max':>8} {'nodes med/max':>14}  statuses")
+    print(f"{'variant':<30} {'mass':>5} {'median':>8} {'p99':>8} {'max':>8} {'>1ms':>5} {'nodes med/p99/max':>18} "
+          f"{'>300':>5} {'fallback med/max':>16}  statuses")
     for name, settings, plain in variants:
         for mass in MASSES:
             row, problems = closed_loop(mass, settings, plain)
             row["variant"] = name
             out["timing"].append(row)
+            fb = row["fallback_nodes_median_max"] or [0, 0]
             print(f"{name:<30} {mass:>5.2f} {row['step_us_median']:>8.1f} {row['step_us_p99']:>8.1f} "
-                  f"{row['step_us_max']:>8.1f} {row['nodes_median']:>6.0f}/{row['nodes_max']:<7d} {row['statuses']}")
+                  f"{row['step_us_max']:>8.1f} {row['steps_over_1ms']:>5d} {row['nodes_median']:>6.0f}/"
+                  f"{row['nodes_p99']:>5.0f}/{row['nodes_max']:<5d} {row['searches_over_300_nodes']:>5d} "
+                  f"{fb[0]:>7.0f}/{fb[1]:<7d}  {row['statuses']}")
+            if not plain and settings.node_budget == 0:
+                row["replayed_search_us"] = replay(ctrl_search(settings), problems)
+                r = row["replayed_search_us"]
+                print(f"    search alone, min of 3 replays per state [us]: median {r['median']:.1f}, p99 {r['p99']:.1f}, "
+                      f"max {r['max']:.1f}, above 1 ms {r['over_1ms']}, above 600 us {r['over_600us']}")
             if name.endswith("(exact)"):
                 pick = np.unique(np.linspace(0, len(problems) - 1, args.closed_loop_states).round().astype(int))
                 sel = [dataclasses.replace(problems[i], budget=0) for i in pick]

@@ -99,7 +99,7 @@ def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
         pr = _problem(params, x0, target, n_moves, n_delta)
         bound = ReachBound(reach_constants(name)(p), pr)
         boxes = []
-        cert, lb = bound(x0, 0, 0, boxes)
+        cert, lb, _ = bound(x0, 0, 0, boxes=boxes)
         # openings: 38 random ones and the two extreme modes held (the box's corners are reached first)
         modes = np.concatenate([rng.integers(1, 8, size=(38, np_)), np.full((1, np_), 1), np.full((1, np_), 2)])
         U = np.concatenate([VALVE_TABLE[m].T for m in modes], axis=1)

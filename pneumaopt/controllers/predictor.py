@@ -222,9 +222,10 @@ class ReachBound:
     operation; the proof is in docs/dvmpc7.md).  ``consts``: :func:`reach_constants` at the plant's
     parameters; ``pr``: the horizon problem.
 
-    ``bound(x, s, i_from)`` -> (certified, lb): from the state ``x`` after ``s`` predicted samples,
-    every completion's predicted states stay in boxes that grow step by step; ``certified`` when no
-    completion can satisfy (38), ``lb`` a lower bound of the cost of samples ``i_from`` .. Np−1.
+    ``bound(x, s, i_from, i_tail)`` -> (certified, lb, tail): from the state ``x`` after ``s``
+    predicted samples, every completion's predicted states stay in boxes that grow step by step;
+    ``certified`` when no completion can satisfy (38), ``lb`` and ``tail`` lower bounds of the cost of
+    samples ``i_from`` .. Np−1 and ``i_tail`` .. Np−1.
     ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step."""
 
     RMARGIN, PMARGIN = 1e-9, 1e-3  # DV_RMARGIN, DV_PMARGIN
@@ -269,7 +270,7 @@ class ReachBound:
         lo = lo * (1.0 - RM) - PM
         return lo if lo >= 0.0 else -1.0
 
-    def __call__(self, x, s, i_from, boxes=None):
+    def __call__(self, x, s, i_from, i_tail=None, boxes=None):
         pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
         ts, yref, weights = pr.ts, self.yref, self.weights
         y0, v0, pa0, pb0 = (float(v) for v in x[:4])
@@ -277,9 +278,10 @@ class ReachBound:
         vhi = vlo = v0
         pah = pal = pa0
         pbh = pbl = pb0
-        acc = 0.0
+        acc = tl = 0.0
+        i_tail = self.np_ if i_tail is None else i_tail
         if not (y0 >= 0.0 and y0 <= L and pa0 >= 0.0 and pb0 >= 0.0 and v0 == v0):
-            return False, 0.0
+            return False, 0.0, 0.0
         for t in range(s, self.np_):
             ya = ylo if ylo > 0.0 else 0.0
             yb = yhi if yhi < L else L
@@ -292,7 +294,7 @@ class ReachBound:
             pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vp, tb), self.p_lo(pbl, pbh, self.GB * vn, tb)
             yh, yl = yhi + ts * vhi, ylo + ts * vlo
             if not (pal1 >= 0.0 and pbl1 >= 0.0):
-                return False, acc
+                return False, acc, tl
             pah, pal, pbh, pbl = pah1, pal1, pbh1, pbl1
             up = (up if up > 0.0 else 0.0) * (1.0 + RM) + RM
             dn = (dn if dn > 0.0 else 0.0) * (1.0 + RM) + RM
@@ -303,22 +305,26 @@ class ReachBound:
             if ylo < 0.0:
                 ylo = 0.0
             if yhi >= L and ylo <= 0.0:
-                return False, acc
+                return False, acc, tl
             vhi = vp + ts * up
             vlo = -vn - ts * dn
             if boxes is not None:
                 boxes.append((ylo, yhi, vlo, vhi, pal, pah, pbl, pbh))
-            if t >= i_from:
+            if t >= i_from or t >= i_tail:
                 r = yref[t]
                 e = (r - yhi) * 1e3 if r > yhi else (r - ylo) * 1e3 if r < ylo else 0.0
-                acc += e * e + weights[t] * abs(e)
+                term = e * e + weights[t] * abs(e)
+                if t >= i_from:
+                    acc += term
+                if t >= i_tail:
+                    tl += term
         if not pr.lyapunov:
-            return False, acc
+            return False, acc, tl
         r, rv = float(pr.yref_end), float(pr.vref_end)
         e = (r - yhi) * 1e3 if r > yhi else (r - ylo) * 1e3 if r < ylo else 0.0
         ed = (rv - vhi) * 1e3 if rv > vhi else (rv - vlo) * 1e3 if rv < vlo else 0.0
         v_end = e * e + pr.d * (ed * ed)
-        return (not (v_end < pr.v_now)) and (not (v_end < pr.v_threshold)), acc
+        return (not (v_end < pr.v_now)) and (not (v_end < pr.v_threshold)), acc, tl
 
 
 class ReferenceSearch:
@@ -366,13 +372,21 @@ class ReferenceSearch:
                           for i in range(start, start + count)])
             return np.array(self._block_fn(count)(x0, U.T, p, pr.ts))
 
-        def block(m, mode, x0, c, bound):
-            """the key after block m (from key c), the end state, and whether it stays below bound"""
+        def dead(key, rest, bound):
+            """csrc/dvmpc_search.c dv_dead"""
+            return key >= bound or (rest > 0.0 and (key + rest) * (1.0 - 1e-12) >= bound)
+
+        def block(m, mode, x0, c, bound, rest=0.0):
+            """the key after block m (from key c), the end state, and whether it stays alive (dv_dead)"""
+            if bound is not None and dead(c, rest, bound):
+                return c, None, False
             X = predict(m, mode, x0, m * nd, nd)
             for j in range(nd):
                 e = (yref[m * nd + j] - float(X[0, j])) * 1e3
                 c += e * e + weights[m * nd + j] * abs(e)
-            return c, X[:, -1], bound is None or c < bound
+                if bound is not None and dead(c, rest, bound):
+                    return c, None, False
+            return c, X[:, -1], True
 
         def lookahead(m, mode, x1):
             start = (m + 1) * nd
@@ -409,7 +423,7 @@ class ReferenceSearch:
             inc = st["any"] if (st["phase"] == 0 or (cert and st["any"] is not None)) else st["best"]
             return None if inc is None else inc[0]
 
-        def dfs(m, prev, x, partial, cert):
+        def dfs(m, prev, x, partial, cert, rest):
             if st["stopped"]:
                 return
             if budget > 0 and st["phase_nodes"] + len(modes) > budget:
@@ -421,22 +435,23 @@ class ReferenceSearch:
             is_leaf = m == nm - 1
             kids = {}
             for k in modes:
-                c, xk, alive = block(m, k, x, partial + psps * _switches(prev, k), bound if pr.prune == 1 else None)
+                c, xk, alive = block(m, k, x, partial + psps * _switches(prev, k), bound if pr.prune == 1 else None,
+                                     rest)
                 if alive:
                     if is_leaf or pr.prune != 1:
-                        kids[k] = (c, c, xk, cert)
+                        kids[k] = (c, c, xk, cert, 0.0)
                     else:
-                        la, lb, ck = lookahead(m, k, xk), 0.0, cert
+                        la, lb, ck, rk = lookahead(m, k, xk), 0.0, cert, 0.0
                         if use_reach:
                             s1 = (m + 1) * nd
-                            ok, lb = rc(xk, s1, s1 + look)
+                            ok, lb, rk = rc(xk, s1, s1 + look, s1 + nd)
                             ck = ok or cert
-                        kids[k] = (c, (c + la + lb) * (1.0 - 1e-12), xk, ck)
+                        kids[k] = (c, (c + la + lb) * (1.0 - 1e-12), xk, ck, rk)
             # cheapest key first; ties: keep the previous mode (no switch), then the lower mode
             for k in sorted(kids, key=lambda k: (kids[k][1], k != prev, k)):
                 if st["stopped"]:
                     break
-                c, key, xk, ck = kids[k]
+                c, key, xk, ck, rk = kids[k]
                 bound = bound_now()
                 if bound is not None and key >= bound:
                     break
@@ -447,7 +462,7 @@ class ReferenceSearch:
                 if is_leaf:
                     leaf(xk, c)
                 else:
-                    dfs(m + 1, k, xk, c, ck)
+                    dfs(m + 1, k, xk, c, ck, rk)
 
         x0 = np.asarray(pr.x0, dtype=float)
         if pr.hint is not None:
@@ -463,11 +478,12 @@ class ReferenceSearch:
         # before any feasible leaf: the cheapest of all (see csrc/dvmpc_search.c)
         st.update(phase=1, phase_nodes=0)
         use_reach = rc is not None and pr.prune == 1
-        dfs(0, pr.last_mode, x0, 0.0, use_reach and rc(x0, 0, np_)[0])
+        cert0, _, rest0 = rc(x0, 0, np_, nd) if use_reach else (False, 0.0, 0.0)
+        dfs(0, pr.last_mode, x0, 0.0, cert0, rest0)
         stopped = st["stopped"]
         if st["stopped"] and st["best"] is None:
             st.update(phase=0, phase_nodes=0, stopped=False)
-            dfs(0, pr.last_mode, x0, 0.0, False)
+            dfs(0, pr.last_mode, x0, 0.0, False, 0.0)
             stopped = stopped or st["stopped"]
         if st["best"] is not None:
             return SearchResult(st["best"][1], float(st["best"][0]), True, st["nodes"], False, stopped)

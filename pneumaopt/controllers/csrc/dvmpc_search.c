@@ -123,20 +123,26 @@ static long long dv_mode_at(const dv_ctx *c, long long i, long long m, long long
     return b < m ? c->cur[b] : mode;
 }
 
+/* a candidate whose running key (plus `rest`, a lower bound of the cost of the samples after its
+ * block, with the rounding margin of the keys) reaches the bound stops being predicted */
+static int dv_dead(double key, double rest, double bound) {
+    return key >= bound || (rest > 0.0 && (key + rest) * (1.0 - DV_MARGIN) >= bound);
+}
+
 /* Predict block m for the candidate modes ks[0..n-1] from state x0, together.  cs[j] enters as
  * the key before the block (partial cost + switching term) and leaves as the key after it; a
- * candidate whose key reaches `bound` (when use_bound) is dropped: alive[j] = 0.  xs[j] gets the
+ * candidate whose key reaches `bound` (when use_bound; dv_dead) is dropped: alive[j] = 0.  xs[j] gets the
  * state at the end of the block.  Candidates share a prediction while their states and delayed
  * valve patterns agree (shared pieces are bit-identical computations). */
 static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const double *x0, double *cs,
-                     double (*xs)[4], int *alive, int use_bound, double bound) {
+                     double (*xs)[4], int *alive, int use_bound, double bound, double rest) {
     double buf[2][DV_MAX_MODES][4];
     int sid[DV_MAX_MODES], nsid[DV_MAX_MODES], a, b, j_alive = 0;
     long long pat[DV_MAX_MODES], i0 = m * c->n_delta, j;
     double err[DV_MAX_MODES];
     int cur_buf = 0;
     for (a = 0; a < n; ++a) {
-        alive[a] = !(use_bound && cs[a] >= bound);
+        alive[a] = !(use_bound && dv_dead(cs[a], rest, bound));
         sid[a] = 0;
         j_alive += alive[a];
     }
@@ -164,7 +170,7 @@ static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const d
             if (!alive[a]) continue;
             sid[a] = nsid[a];
             cs[a] += err[a];
-            if (use_bound && cs[a] >= bound) alive[a] = 0;
+            if (use_bound && dv_dead(cs[a], rest, bound)) alive[a] = 0;
             j_alive += alive[a];
         }
         cur_buf = nb;
@@ -196,8 +202,8 @@ static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double 
  * (and compression) and the largest outflow (and expansion) the plant's reach_bounds allow, the
  * velocity by the largest acceleration the pressure box and the friction bounds allow, the position
  * by the velocity.  Returns 1 when no completion can satisfy (38) (the least V_end over the final box
- * fails the test of dv_leaf), and sets *lb to a lower bound of the cost of the samples i_from..Np-1
- * (each term at the point of its box nearest the reference).  When a bound cannot be kept (a chamber
+ * fails the test of dv_leaf), and sets *lb and *tail to lower bounds of the cost of the samples
+ * i_from..Np-1 and i_tail..Np-1 (each term at the point of its box nearest the reference).  When a bound cannot be kept (a chamber
  * could be emptied within a step) it returns 0 with the terms summed so far. */
 /* an upper bound of a chamber's next predicted pressure over pressures in [pl, ph]: inflow at most
  * m_in (m_in_hi at or above p_in), compression gc = gamma * area * (largest compressing speed) */
@@ -235,12 +241,14 @@ static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double t
     return l >= 0.0 ? l : -1.0;
 }
 
-static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_from, double *lb) {
+static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_from, long long i_tail, double *lb,
+                    double *tail) {
     const double *q = c->rc;
     long long np = c->n_moves * c->n_delta, t;
     double yhi = x[0], ylo = x[0], vhi = x[1], vlo = x[1], pah = x[2], pal = x[2], pbh = x[3], pbl = x[3];
-    double acc = 0.0, ts = c->ts, L = q[DV_RC_L];
+    double acc = 0.0, tl = 0.0, ts = c->ts, L = q[DV_RC_L];
     *lb = 0.0;
+    *tail = 0.0;
     if (!(x[0] >= 0.0 && x[0] <= L && x[2] >= 0.0 && x[3] >= 0.0 && x[1] == x[1])) return 0;
     for (t = s; t < np; ++t) {
         double ya = ylo > 0.0 ? ylo : 0.0, yb = yhi < L ? yhi : L;
@@ -252,7 +260,7 @@ static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_f
         double pah1 = dv_p_up(c, pah, pal, c->ga * vn, ta), pal1 = dv_p_lo(c, pal, pah, c->ga * vp, ta);
         double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vp, tb), pbl1 = dv_p_lo(c, pbl, pbh, c->gb * vn, tb);
         double yh = yhi + ts * vhi, yl = ylo + ts * vlo;
-        if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; return 0; }
+        if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; *tail = tl; return 0; }
         pah = pah1; pal = pal1; pbh = pbh1; pbl = pbl1;
         up = (up > 0.0 ? up : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
         dn = (dn > 0.0 ? dn : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
@@ -260,18 +268,21 @@ static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_f
         ylo = yl < ylo ? yl : ylo;
         if (yhi > L) yhi = L;
         if (ylo < 0.0) ylo = 0.0;
-        if (yhi >= L && ylo <= 0.0) { *lb = acc; return 0; } /* the box spans the stroke: nothing more to gain */
+        if (yhi >= L && ylo <= 0.0) { *lb = acc; *tail = tl; return 0; } /* the box spans the stroke */
         vhi = vp + ts * up;
         vlo = -vn - ts * dn;
-        if (t >= i_from) {
-            double r = c->yref[t], e, w = c->lambda1 * ((double)(t + 1) * c->ts);
+        if (t >= i_from || t >= i_tail) {
+            double r = c->yref[t], e, term, w = c->lambda1 * ((double)(t + 1) * c->ts);
             if (r > yhi) e = (r - yhi) * 1e3;
             else if (r < ylo) e = (r - ylo) * 1e3;
             else e = 0.0;
-            acc += e * e + w * fabs(e);
+            term = e * e + w * fabs(e);
+            if (t >= i_from) acc += term;
+            if (t >= i_tail) tl += term;
         }
     }
     *lb = acc;
+    *tail = tl;
     if (!c->lyapunov) return 0;
     {
         double e, ed, v_end;
@@ -321,8 +332,8 @@ static int dv_before(const double *key, const long long *ks, long long prev, int
     return key[a] < key[b] || (key[a] == key[b] && ra < rb);
 }
 
-static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial, int cert) {
-    double xs[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], bound = 0.0;
+static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial, int cert, double rest) {
+    double xs[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], rests[DV_MAX_MODES], bound = 0.0;
     const long long ks[DV_MAX_MODES] = {1, 2, 3, 4, 5, 6, 7};
     int alive[DV_MAX_MODES], order[DV_MAX_MODES], certs[DV_MAX_MODES], n = (int)c->n_modes, a, b, live = 0, has;
     int leaf = (m == c->n_moves - 1);
@@ -332,16 +343,17 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
     c->nodes += n;
     c->phase_nodes += n;
     has = dv_bound(c, cert, &bound);
-    dv_block(c, m, ks, n, x, cs, xs, alive, has && c->prune == 1, bound);
+    dv_block(c, m, ks, n, x, cs, xs, alive, has && c->prune == 1, bound, rest);
     for (a = 0; a < n; ++a) {
         if (!alive[a]) continue;
         certs[a] = cert;
+        rests[a] = 0.0;
         if (leaf || c->prune != 1) key[a] = cs[a];
         else {
             double la = dv_lookahead(c, m, ks[a], xs[a]), lb = 0.0;
             if (c->reach) {
                 long long s1 = (m + 1) * c->n_delta;
-                certs[a] = dv_reach(c, xs[a], s1, s1 + c->lookahead, &lb) || cert;
+                certs[a] = dv_reach(c, xs[a], s1, s1 + c->lookahead, s1 + c->n_delta, &lb, &rests[a]) || cert;
             }
             key[a] = (cs[a] + la + lb) * (1.0 - DV_MARGIN);
         }
@@ -358,7 +370,7 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
         if (certs[k] && dv_bound(c, 1, &bound) && key[k] >= bound) continue;
         c->cur[m] = ks[k];
         if (leaf) dv_leaf(c, xs[k], cs[k]);
-        else dv_dfs(c, m + 1, ks[k], xs[k], cs[k], certs[k]);
+        else dv_dfs(c, m + 1, ks[k], xs[k], cs[k], certs[k], rests[k]);
     }
 }
 
@@ -372,7 +384,7 @@ static void dv_sequence(dv_ctx *c, const long long *seq, const double *x0) {
     for (m = 0; m < c->n_moves; ++m) {
         cs[0] += c->psps * dv_switches(prev, seq[m]);
         c->nodes += 1;
-        dv_block(c, m, seq + m, 1, x, cs, xs, alive, 0, 0.0);
+        dv_block(c, m, seq + m, 1, x, cs, xs, alive, 0, 0.0, 0.0);
         c->cur[m] = seq[m];
         memcpy(x, xs[0], sizeof x);
         prev = seq[m];
@@ -433,16 +445,16 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
     if (c.budget > 0 && c.budget < c.n_moves * c.n_modes) c.budget = c.n_moves * c.n_modes; /* one dive */
     c.phase = 1; c.phase_nodes = 0;
     {
-        double lb;
-        int cert0 = c.reach && c.prune == 1 && dv_reach(&c, x0, 0, c.n_moves * c.n_delta, &lb);
-        dv_dfs(&c, 0, c.last_mode, x0, 0.0, cert0);
+        double lb = 0.0, rest0 = 0.0;
+        int cert0 = c.reach && c.prune == 1 && dv_reach(&c, x0, 0, c.n_moves * c.n_delta, c.n_delta, &lb, &rest0);
+        dv_dfs(&c, 0, c.last_mode, x0, 0.0, cert0, rest0);
     }
     c.stopped_ever = c.stopped;
     if (c.stopped && !c.have_feasible) {
         /* the budget cut the search before any sequence satisfied (38): the fallback is the cheapest
          * of all sequences, found exactly by a search pruned on the best cost of all leaves */
         c.phase = 0; c.phase_nodes = 0; c.stopped = 0;
-        dv_dfs(&c, 0, c.last_mode, x0, 0.0, 0);
+        dv_dfs(&c, 0, c.last_mode, x0, 0.0, 0, 0.0);
         c.stopped_ever |= c.stopped;
     }
     if (c.have_feasible) {
