@@ -209,3 +209,20 @@ def test_the_paper_size_search_is_exact_on_a_previewed_step_and_prunes_it(tmp_pa
     b = fast.solve(pr2, p)
     _check(b, _enumerate("qi2019", pr2, p)[0])
     assert b.feasible
+
+
+def test_a_plant_that_replaces_a_law_the_proof_reads_gets_no_certificate(monkeypatch):
+    from pneumaopt.controllers import predictor
+    from pneumaopt.models.qi2019 import Qi2019Model
+
+    class Stiffer(Qi2019Model):
+        def volumes(self, y, P):  # not the law dv_reach bounds the pressures with
+            va, vb = super().volumes(y, P)
+            return 0.5 * va, 0.5 * vb
+
+    monkeypatch.setattr(predictor, "get_model", lambda name: Stiffer() if name == "stiffer" else get_model(name))
+    predictor.reach_constants.cache_clear()
+    try:
+        assert predictor.reach_constants("stiffer") is None and predictor.reach_constants("qi2019") is not None
+    finally:
+        predictor.reach_constants.cache_clear()

@@ -171,12 +171,15 @@ def reach_constants(model_name: str) -> ca.Function | None:
     (:data:`REACH_CONSTANTS`; ``k`` = γ·R·T), built from the plant model's geometry and its
     :meth:`~pneumaopt.models.base.PlantModel.reach_bounds`; ``None`` when the plant supplies no
     bounds (the search then prunes without the certificate, as before)."""
+    from ..models.base import GAMMA, R_AIR, PlantModel
     model = get_model(model_name)
     P = model.P
     bounds = model.reach_bounds(P)
-    if bounds is None:
+    # the bound's proof reads the chamber, force and friction laws of the base class: a plant that
+    # replaces one of them gets no certificate (the search stays exact without it)
+    shared = ("volumes", "net_force", "pressure_rates", "friction_eq19", "_rhs")
+    if bounds is None or any(getattr(type(model), f) is not getattr(PlantModel, f) for f in shared):
         return None
-    from ..models.base import GAMMA, R_AIR
     out = [P["area_a"], P["area_b"], P["v_dead_a"], P["v_dead_b"], P["stroke"], P["mass"], P["f_ext"],
            GAMMA * R_AIR * P["temperature"], ca.SX(GAMMA)] + [bounds[k] for k in REACH_CONSTANTS[9:]]
     return ca.Function("dv_reach_consts", [model.p], [ca.vertcat(*out)], ["p"], ["c"])
