@@ -4,8 +4,10 @@ SPS <= 15 with the same budget, then the table at the three masses with tuned an
 
     nice -n 10 python bench/bench_compare_tuned.py [--budget 60] [--workers 2] [--out OUT]
 
-Prints the wall time (target: under 10 minutes with 2 workers at 60 evaluations each), the tuned
-table and the claims; writes bench/results_compare_tuned.json with the machine and its load average.
+Prints the wall time (target: under 10 minutes with 2 workers at 60 evaluations each), the CPU
+seconds of this process and all its workers (independent of the load, unlike the wall time), the
+tuned table and the claims; writes bench/results_compare_tuned.json with the machine and its load
+average.  Run it under ``nice -n 10`` on a shared machine.
 """
 from __future__ import annotations
 
@@ -35,14 +37,20 @@ def main():
     info["loadavg_start"] = os.getloadavg()
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="compare_tuned_"))
     t0 = time.perf_counter()
+    c0 = os.times()
     res = compare_tuned("qi2019", out=out, budget=args.budget, backend=args.backend, workers=args.workers)
     wall = time.perf_counter() - t0
+    c1 = os.times()
+    # this process and every worker and job process it started (all have ended and been waited for)
+    cpu = sum(getattr(c1, k) - getattr(c0, k) for k in ("user", "system", "children_user", "children_system"))
     info["loadavg_end"] = os.getloadavg()
     print(res.format())
     print(f"\nwall time {wall:.0f} s ({wall / 60:.1f} min) with {args.workers} workers, {args.budget} evaluations "
-          f"per controller; load average {info['loadavg_start']} -> {info['loadavg_end']}; files in {out}")
+          f"per controller; {cpu:.0f} CPU s; load average {info['loadavg_start']} -> {info['loadavg_end']}; "
+          f"files in {out}")
     table = res.tables["table2_qi2019"]
     doc = {"machine": info, "budget": args.budget, "workers": args.workers, "backend": args.backend, "wall_s": wall,
+           "cpu_s": cpu,
            "rows": table.rows[["controller", "settings", "mass_kg", "itae", "rmse", "os", "sps", "itae_paper",
                                "os_paper", "sps_paper"]].to_dict(orient="records"),
            "orderings": [o.to_dict() for o in table.orderings]}

@@ -402,7 +402,7 @@ def _figure(panels: list[tuple[str, list[RunResult]]], path: Path, title: str) -
 def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers: Sequence[str] = TABLE2_CONTROLLERS,
                plant="qi2019", scenario: str = "multistep", sensors: str = "ideal", seed: int = 0,
                out=None, native: bool | None = None, configs: "Mapping[str, ControllerConfig] | None" = None,
-               settings_label: str = "defaults") -> TableResult:
+               settings_label: str = "defaults", run=run_scenario) -> TableResult:
     """Qi, Bone & Zhang 2019, Table 2 in simulation: each controller at each mass on ``multistep``.
 
     The controllers are built from the nominal plant (``plant`` as loaded, 2.14 kg for the preset);
@@ -412,7 +412,8 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
 
     ``controllers`` are row labels: registered names or :data:`VARIANTS` (``"dvmpc2-7"``); ``configs``
     (label -> config) replaces a label's default settings, and ``settings_label`` names them in the
-    ``settings`` column ("defaults", "tuned").
+    ``settings`` column ("defaults", "tuned").  ``run`` runs one case (``run_scenario``'s signature;
+    ``compare --tuned`` passes one that serves runs it made ahead).
     """
     import pandas as pd
 
@@ -425,8 +426,7 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
     cfgs = {label: config_for(label, configs) for label in controllers}
     for mass in masses:
         for label in controllers:
-            runs.append(run_scenario(plant, cfgs[label], scenario, mass=mass, sensors=sensors, seed=seed,
-                                     native=native))
+            runs.append(run(plant, cfgs[label], scenario, mass=mass, sensors=sensors, seed=seed, native=native))
             labels.append(label)
     records = []
     for label, run in zip(labels, runs):
@@ -481,13 +481,13 @@ def run_table2(*, masses: Sequence[float] = MASS_VARIANTS["qi2019"], controllers
 def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Sequence[str] = TABLE3_SCENARIOS,
                paper_settings: bool = True, plant="lin2021", sensors: str = "ideal", seed: int = 0, out=None,
                native: bool | None = None, configs: "Mapping[str, ControllerConfig] | None" = None,
-               settings_label: str = "defaults") -> TableResult:
+               settings_label: str = "defaults", run=run_scenario) -> TableResult:
     """Lin et al. 2021, Table 3 in simulation: each controller on ``step30`` (rise time, overshoot %, SSE)
     and on the sines (RMSE, max and mean |e|), on the nominal plant (1.2 kg for the preset).
 
     ``paper_settings``: add SMC-DS rows with the settings Lin et al. 2021 used for its sines (module docs).
     With ``out`` writes ``table3_lin2021.csv``, ``table3_lin2021.png`` and the run logs under
-    ``logs/table3_lin2021/``.
+    ``logs/table3_lin2021/``.  ``run`` runs one case, as in :func:`run_table2`.
     """
     import pandas as pd
 
@@ -505,7 +505,7 @@ def run_table3(*, controllers: Sequence[str] = TABLE3_CONTROLLERS, scenarios: Se
                 label, values = SINE_PAPER_SETTINGS[scn]
                 cases.append((f"{name}-paper_{scn}", scn, label,
                               ControllerConfig(name, cfg.settings.replace(**values), {}, f"{name} ({label})")))
-    runs = [run_scenario(plant, cfg, scn, sensors=sensors, seed=seed, native=native) for _, scn, _, cfg in cases]
+    runs = [run(plant, cfg, scn, sensors=sensors, seed=seed, native=native) for _, scn, _, cfg in cases]
     records = []
     for (key, scn, label, cfg), run in zip(cases, runs):
         cols = _run_columns(run)

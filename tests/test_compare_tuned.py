@@ -53,3 +53,25 @@ def test_compare_tuned_bad_requests_exit_2_with_one_line(tmp_path, capsys, argv,
     assert run(["compare", "--table", "lin2021", "--tuned", *argv, *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_compare_tuned_on_a_shared_pool_gives_the_jobs_one_after_the_other(tmp_path):
+    """--workers 2 runs every job at once on one shared pool (tuning.compare module doc); the tuned
+    settings, every journal and every metric equal those of the jobs run one after the other."""
+    from tuning.compare import compare_tuned
+
+    timing = ("wall_s", "throughput", "step_us_median", "step_us_p99", "step_us_max")
+    outs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        res = compare_tuned("lin2021", out=out, budget=4, backend="nomad", workers=workers)
+        rows = res.tables["table3_lin2021"].rows.drop(columns=list(timing))
+        tuned = {p.name: load_controller(p).settings for p in sorted((out / "tuned").rglob("*.toml"))}
+        journals = {p.parent.name: sorted((r["index"], r["key"], r["status"], r.get("objective"))
+                                          for r in map(json.loads, p.read_text().splitlines()))
+                    for p in sorted((out / "tuning").rglob("journal.jsonl"))}
+        outs[workers] = (rows, tuned, journals)
+    (rows1, tuned1, journals1), (rows2, tuned2, journals2) = outs[1], outs[2]
+    assert tuned1 == tuned2 and tuned1 and journals1 == journals2 and len(journals1) == 4
+    assert all(len(j) == 4 for j in journals1.values())
+    assert rows1.equals(rows2), rows1.compare(rows2)

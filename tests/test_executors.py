@@ -29,3 +29,24 @@ def test_dask_executor():
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         _contract(DaskExecutor(cluster.scheduler_address, contract.EVALUATOR, timeout=TIMEOUT))
+
+
+def test_shared_pool_serves_several_jobs_at_once():
+    """Two jobs (client processes) on one pool of two workers: each gets its own outcomes, in its task
+    order, with failures and timeouts as outcomes; a job process that dies is an answer, not a hang."""
+    from tuning.pool import SharedPool
+
+    pool = SharedPool(2)
+    try:
+        ids = [pool.client(contract.pool_client, (TIMEOUT,), priority=p, name=f"job{p}") for p in (1, 0)]
+        dead = pool.client(_die, (), name="dying")
+        done = pool.serve()
+    finally:
+        pool.close()
+    assert [done[i] for i in ids] == [("done", "ok")] * 2, done
+    assert done[dead][0] == "error" and "dying" in done[dead][1]
+
+
+def _die(conn):
+    import os
+    os._exit(3)

@@ -19,6 +19,17 @@ weights, threshold and d; DVMPC1 tunes its horizon.  SMC7's three thresholds are
 ranges so that every point is nested.  A controller whose search finds no feasible point keeps its
 default settings, labelled so.
 
+Scheduling (``workers`` ≥ 2): every tuning job of the tables runs at once, each in a process of its
+own (NOMAD keeps its random generator per process), and all their evaluations go to one pool of
+``workers`` worker processes (:class:`tuning.pool.SharedPool`), the waiting tasks of the longest job
+first (:data:`PRIORITY`).  So no worker idles while any job has a task waiting — a job alone keeps
+two workers busy only during the blocks NOMAD fills — and the workers, started once, keep what they
+built (compiled searches, CasADi functions) across jobs.  Meanwhile this process runs the tables
+with the default settings, then each controller's tuned runs as soon as its job ends.  The results
+do not depend on any of this: each job's search sees the same outcomes in the same blocks (the
+points NOMAD asks for depend only on the job and its seed), every run is the same deterministic
+simulation wherever it runs.  With ``workers`` = 1 the jobs run one after the other in this process.
+
 Files under ``--out``: ``tuning/<table>/<label>.job.toml`` (each job) and ``tuning/<table>/<label>/``
 (its journal, history, summary), the tuned
 configs ``tuned/<table>/<label>.toml``, and the combined tables ``<table>_tuned.csv`` (rows with
@@ -27,6 +38,8 @@ configs ``tuned/<table>/<label>.toml``, and the combined tables ``<table>_tuned.
 from __future__ import annotations
 
 import dataclasses
+import queue
+import threading
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -37,7 +50,7 @@ from pneumaopt.compare import (TABLE2_EXTENDED, TABLE3_EXTENDED, TABLES, Compare
 from pneumaopt.controllers.base import ControllerConfig, parse_controller_toml
 from pneumaopt.errors import ConfigError, suggest
 from pneumaopt.provenance import provenance
-from pneumaopt.run import require_controllers, sensor_model
+from pneumaopt.run import require_controllers, run_scenario, sensor_model
 
 from .job import parse_job
 from .runner import tune
@@ -98,29 +111,121 @@ class TunedEntry:
     result: Any
 
 
+#: the order in which a shared pool serves the jobs' waiting tasks (lower first): the longest job
+#: first, so that it is not left running alone at the end.  CPU seconds of each job at 60
+#: evaluations on qi2019 (bench/bench_compare_tuned.py's profile): DVMPC2 with seven modes 124,
+#: DVMPC2 28, SMC7 24, MBC7 10, DVMPC1 9, SMC3 8; on lin2021 the model-based MBC7 before the rest
+PRIORITY: Mapping[str, int] = {"dvmpc2-7": 0, "dvmpc2": 1, "smc7": 2, "mbc7": 3, "dvmpc1": 4, "smc3": 5,
+                               "smc-ds": 6, "pid-ds": 7, "pid-pwm": 8}
+
+
+def tune_label(table: str, label: str, out: Path, *, budget: int = 60, backend: str = "nomad", workers: int = 1,
+               seed: int = 0, progress: bool = False, executor=None) -> TunedEntry:
+    """Tune controller ``label`` of ``table`` with the table's job (module doc); ``executor`` as in
+    :func:`tuning.runner.tune`."""
+    from pneumaopt import atomic
+    text = job_text(table, label, budget=budget, backend=backend, seed=seed)
+    folder = out / "tuning" / table / label
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    job_file = folder.parent / f"{label}.job.toml"   # beside the tuning folder, which tune owns
+    atomic.write_text(job_file, text)
+    job = parse_job(text, where=str(job_file))
+    if callable(executor):                          # a factory given the job (its timeout)
+        executor = executor(job)
+    res = tune(job, folder, workers=workers, progress=progress, plot=False, executor=executor)
+    if res.success:
+        cfg = parse_controller_toml(Path(res.files["tuned"]).read_text(encoding="utf-8"), res.files["tuned"])
+        cfg = ControllerConfig(cfg.name, cfg.settings, cfg.provenance, f"{label} (tuned)")
+        dest = out / "tuned" / table / f"{label}.toml"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        atomic.write_text(dest, cfg.to_toml())
+        return TunedEntry(label, cfg, True, res)
+    return TunedEntry(label, config_for(label), False, res)
+
+
 def tune_table(table: str, out: Path, *, budget: int = 60, backend: str = "nomad", workers: int = 1,
                seed: int = 0, progress: bool = False) -> dict[str, TunedEntry]:
-    """Tune every controller of ``table`` ("table2" or "table3") with the table's job (module doc)."""
-    entries = {}
-    for label in JOBS[table]["controllers"]:
-        text = job_text(table, label, budget=budget, backend=backend, seed=seed)
-        folder = out / "tuning" / table / label
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        job_file = folder.parent / f"{label}.job.toml"   # beside the tuning folder, which tune owns
-        from pneumaopt import atomic
-        atomic.write_text(job_file, text)
-        job = parse_job(text, where=str(job_file))
-        res = tune(job, folder, workers=workers, progress=progress, plot=False)
-        if res.success:
-            cfg = parse_controller_toml(Path(res.files["tuned"]).read_text(encoding="utf-8"), res.files["tuned"])
-            cfg = ControllerConfig(cfg.name, cfg.settings, cfg.provenance, f"{label} (tuned)")
-            dest = out / "tuned" / table / f"{label}.toml"
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            atomic.write_text(dest, cfg.to_toml())
-            entries[label] = TunedEntry(label, cfg, True, res)
-        else:
-            entries[label] = TunedEntry(label, config_for(label), False, res)
-    return entries
+    """Tune every controller of ``table`` ("table2" or "table3") with the table's job, one after the
+    other (module doc)."""
+    return {label: tune_label(table, label, out, budget=budget, backend=backend, workers=workers, seed=seed,
+                              progress=progress) for label in JOBS[table]["controllers"]}
+
+
+def _tune_in_pool(conn, table, label, out, budget, backend, seed, workers) -> TunedEntry:
+    """A client process of the shared pool: tune ``label`` with its evaluations on the pool."""
+    from .pool import RemoteExecutor
+    return tune_label(table, label, Path(out), budget=budget, backend=backend, workers=workers, seed=seed,
+                      executor=lambda job: RemoteExecutor(conn, None, job.timeout, workers))
+
+
+class RunCache:
+    """``run_scenario`` that keeps each run it made, so that a table can be assembled from runs made
+    ahead (the same call gives the same, deterministic run)."""
+
+    def __init__(self):
+        self._runs: dict[str, Any] = {}
+
+    def __call__(self, plant, controller, scenario="multistep", **kw):
+        key = repr((str(plant), controller, str(scenario), sorted(kw.items())))
+        if key not in self._runs:
+            self._runs[key] = run_scenario(plant, controller, scenario, **kw)
+        return self._runs[key]
+
+
+def _table_kw(table: str) -> dict:
+    return {"paper_settings": False, "scenarios": ("step30",)} if table == "table3" else {}
+
+
+def _tune_shared(wanted, folder: Path, *, budget, backend, workers, sensors, seed, cache: RunCache):
+    """Every job of the ``wanted`` tables at once on one shared pool (module doc); meanwhile the
+    default tables and each tuned controller's runs are made here.  Returns (entries per table,
+    default table per table)."""
+    from pneumaopt import interrupt
+    from pneumaopt.errors import SolverError
+    from .pool import SharedPool
+
+    pool = SharedPool(workers)
+    answered: "queue.Queue[int]" = queue.Queue()
+    pool.on_answer = lambda cid, value: answered.put(cid)
+    owner: dict[int, tuple[str, str]] = {}
+    server = None
+    try:
+        jobs = [(t, label) for t in wanted for label in JOBS[t]["controllers"]]
+        for t, label in sorted(jobs, key=lambda j: PRIORITY.get(j[1], len(PRIORITY))):
+            cid = pool.client(_tune_in_pool, (t, label, str(folder), budget, backend, seed, workers),
+                              priority=PRIORITY.get(label, len(PRIORITY)), name=f"tune-{t}-{label}")
+            owner[cid] = (t, label)
+        server = threading.Thread(target=pool.serve, name="pneumaopt-pool", daemon=True)
+        server.start()
+        runner = {"table2": run_table2, "table3": run_table3}
+        defaults = {t: runner[t](controllers=JOBS[t]["controllers"], sensors=sensors, seed=seed, run=cache,
+                                 **_table_kw(t)) for t in wanted}
+        entries: dict[str, dict[str, TunedEntry]] = {t: {} for t in wanted}
+        while sum(len(e) for e in entries.values()) < len(owner):
+            try:
+                cid = answered.get(timeout=0.5)
+            except queue.Empty:
+                interrupt.check()
+                if not server.is_alive() and answered.empty():
+                    raise SolverError("compare --tuned: the worker pool stopped before every tuning job answered.")
+                continue
+            t, label = owner[cid]
+            kind, value = pool.done[cid]
+            if kind != "done":
+                if value.startswith("Interrupted"):
+                    raise interrupt.Interrupted(interrupt.requested() or "SIGINT")
+                raise SolverError(f"compare --tuned: tuning {label} ({t}) failed: {value}")
+            entries[t][label] = value
+            # its tuned runs now, while the other jobs go on (the table takes them from the cache)
+            runner[t](controllers=[label], configs={label: value.config}, settings_label="tuned", sensors=sensors,
+                      seed=seed, run=cache, **_table_kw(t))
+    finally:
+        pool.stop()
+        if server is not None:
+            server.join()
+        pool.close()
+    ordered = {t: {label: entries[t][label] for label in JOBS[t]["controllers"]} for t in wanted}
+    return ordered, defaults
 
 
 def _merge(tuned: TableResult, default: TableResult, entries: Mapping[str, TunedEntry], folder: Path | None,
@@ -166,14 +271,24 @@ def compare_tuned(table: str = "all", *, out=None, budget: int = 60, backend: st
     for t in wanted:
         require_controllers([base_name(c) for c in JOBS[t]["controllers"]])
     tables = {}
+    cache = RunCache()
+    shared = None
+    if int(workers) > 1:
+        shared = _tune_shared(wanted, folder, budget=budget, backend=backend, workers=int(workers), sensors=sensors,
+                              seed=seed, cache=cache)
     for t in wanted:
-        entries = tune_table(t, folder, budget=budget, backend=backend, workers=workers, seed=seed, progress=progress)
+        if shared is None:
+            entries = tune_table(t, folder, budget=budget, backend=backend, workers=workers, seed=seed,
+                                 progress=progress)
+        else:
+            entries = shared[0][t]
         configs = {k: e.config for k, e in entries.items()}
         runner = run_table2 if t == "table2" else run_table3
-        kw = {"paper_settings": False, "scenarios": ("step30",)} if t == "table3" else {}
         ctrls = JOBS[t]["controllers"]
-        tuned = runner(controllers=ctrls, configs=configs, settings_label="tuned", sensors=sensors, seed=seed, **kw)
-        default = runner(controllers=ctrls, sensors=sensors, seed=seed, **kw)
+        tuned = runner(controllers=ctrls, configs=configs, settings_label="tuned", sensors=sensors, seed=seed,
+                       run=cache, **_table_kw(t))
+        default = shared[1][t] if shared is not None else runner(controllers=ctrls, sensors=sensors, seed=seed,
+                                                                  **_table_kw(t))
         merged = _merge(tuned, default, entries, folder, budget, backend)
         tables[merged.name] = merged
     return CompareResult(tables, provenance("pneumaopt compare --tuned", table=table, budget=int(budget),

@@ -281,3 +281,247 @@ def make_executor(workers: int, scheduler: str | None, evaluator=None, timeout: 
     if workers > 1:
         return ProcessExecutor(workers, evaluator, timeout)
     return SerialExecutor(evaluator, timeout)
+
+
+# ---- one pool of workers shared by several tuning jobs running at once --------------------------
+
+def _shared_worker_main(conn) -> None:
+    """A worker of a :class:`SharedPool`: each message carries its evaluator with the task."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        import pneumaopt.run  # noqa: F401
+    except Exception:
+        pass
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        key, evaluator, t = msg
+        conn.send(("start", key))
+        conn.send((key, run_task(evaluator, t)))
+
+
+def _client_main(conn, target, args) -> None:
+    """A client process of a :class:`SharedPool`: ``target(executor_conn, *args)``; its return value
+    (or the error it raised, as text) goes back to the pool's owner."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the owner handles Ctrl-C and SIGTERM: it closes
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # our connection, and the job stops as interrupted
+    try:
+        out = ("done", target(conn, *args))
+    except BaseException as exc:  # noqa: BLE001 - reported to the owner, which raises it
+        out = ("error", f"{type(exc).__name__}: {exc}"[:2000])
+    try:
+        conn.send(out)
+    except (OSError, BrokenPipeError):
+        pass
+
+
+class RemoteExecutor:
+    """The executor of a job running in a client process of a :class:`SharedPool`: ``map`` sends the
+    tasks to the pool and returns their outcomes in task order (``on_done`` as each finishes).
+    ``workers`` is the pool's size (the job's results do not depend on it)."""
+
+    def __init__(self, conn, evaluator=None, timeout: float | None = None, workers: int = 1):
+        if evaluator is not None and not isinstance(evaluator, str):
+            from pneumaopt.errors import ConfigError
+            raise ConfigError("a shared worker pool takes an evaluator as a 'module:function' string only.")
+        self.conn, self.evaluator, self.timeout, self.workers = conn, evaluator, timeout, int(workers)
+        self._batch = 0
+
+    def map(self, tasks: Sequence[Mapping[str, Any]], on_done: OnDone | None = None) -> list[dict[str, Any]]:
+        from pneumaopt import interrupt
+        self._batch += 1
+        results: list[Any] = [None] * len(tasks)
+        left = len(tasks)
+        try:
+            self.conn.send(("map", self._batch, [(self.evaluator, dict(t), self.timeout) for t in tasks]))
+            while left:
+                kind, batch, i, res = self.conn.recv()
+                if kind != "result" or batch != self._batch:
+                    continue
+                results[i] = res
+                left -= 1
+                if on_done is not None:
+                    on_done(i, res)
+        except (EOFError, OSError):  # the pool's owner stopped (Ctrl-C or SIGTERM there)
+            raise interrupt.Interrupted(interrupt.requested() or "SIGINT") from None
+        return results
+
+    def close(self) -> None:
+        pass
+
+
+class SharedPool:
+    """``n`` local worker processes shared by client processes, each running a job of its own (see
+    :func:`tuning.compare.compare_tuned`): every task any client sends goes to whichever worker is
+    free, the waiting tasks of the client with the lower ``priority`` number first (then in the
+    order they came), so that no worker idles while any job has a task waiting.
+
+    The per-task timeout is each client's (counted from the moment a worker starts the task); a task
+    past it, or one whose worker dies, comes back failed and the worker is replaced, as in
+    :class:`ProcessExecutor`.  :meth:`serve` runs the pool until every client has answered; it may run
+    in a thread of the owner (the owner's main thread doing other work meanwhile).
+    """
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self._ctx = mp.get_context("spawn")
+        self._procs: list[Any] = [None] * self.n
+        self._conns: list[Any] = [None] * self.n
+        for k in range(self.n):
+            self._start(k)
+        self._clients: dict[int, dict[str, Any]] = {}
+        self._pending: list[tuple] = []      # (priority, arrival, client, batch, index, evaluator, task, timeout)
+        self._arrivals = 0
+        self._stop = threading.Event()
+        self.done: dict[int, Any] = {}       # client -> ("done", value) or ("error", text)
+        self.on_answer: Callable[[int, Any], None] | None = None
+
+    def _start(self, k: int) -> None:
+        parent, child = self._ctx.Pipe(duplex=True)
+        p = self._ctx.Process(target=_shared_worker_main, args=(child,), daemon=True, name=f"pneumaopt-pool-worker-{k}")
+        p.start()
+        child.close()
+        self._procs[k], self._conns[k] = p, parent
+
+    def _restart(self, k: int) -> None:
+        with_suppressed_close(self._conns[k])
+        p = self._procs[k]
+        if p.is_alive():
+            p.kill()
+        p.join(5)
+        self._start(k)
+
+    def client(self, target, args: tuple, priority: float = 0.0, name: str = "client") -> int:
+        """Start a client process running ``target(conn, *args)`` (a picklable top-level function whose
+        jobs use ``RemoteExecutor(conn, ...)``); returns its id."""
+        parent, child = self._ctx.Pipe(duplex=True)
+        p = self._ctx.Process(target=_client_main, args=(child, target, args), daemon=True, name=f"pneumaopt-{name}")
+        p.start()
+        child.close()
+        cid = len(self._clients)
+        self._clients[cid] = {"proc": p, "conn": parent, "priority": float(priority), "name": name}
+        return cid
+
+    def stop(self) -> None:
+        """Ask :meth:`serve` to return at once (the owner was interrupted)."""
+        self._stop.set()
+
+    def _answer(self, cid: int, value) -> None:
+        self.done[cid] = value
+        with_suppressed_close(self._clients[cid]["conn"])
+        if self.on_answer is not None:
+            self.on_answer(cid, value)
+
+    def serve(self) -> dict[int, Any]:
+        """Run until every client has answered (or :meth:`stop`); returns :attr:`done`."""
+        import heapq
+        busy: dict[int, list] = {}           # worker -> [client, batch, index, start or None, timeout]
+        while len(self.done) < len(self._clients) and not self._stop.is_set():
+            for k in range(self.n):          # hand waiting tasks to idle workers, best priority first
+                while k not in busy and self._pending:
+                    _, _, cid, batch, i, evaluator, t, timeout = heapq.heappop(self._pending)
+                    if cid in self.done:
+                        continue
+                    try:
+                        self._conns[k].send(((cid, batch, i), evaluator, t))
+                    except (OSError, BrokenPipeError):
+                        self._restart(k)
+                        self._conns[k].send(((cid, batch, i), evaluator, t))
+                    busy[k] = [cid, batch, i, None, timeout]
+            live = {cid: c for cid, c in self._clients.items() if cid not in self.done}
+            waits = [c["conn"] for c in live.values()] + [c["proc"].sentinel for c in live.values()]
+            waits += [self._conns[k] for k in busy] + [self._procs[k].sentinel for k in busy]
+            now = time.monotonic()
+            deadlines = [b[3] + b[4] for b in busy.values() if b[3] is not None and b[4] is not None]
+            wait_s = 0.5 if not deadlines else max(0.0, min(min(deadlines) - now, 0.5))
+            ready = set(wait(waits, wait_s))
+            now = time.monotonic()
+            for cid, c in live.items():      # requests and answers of the clients
+                if c["conn"] in ready:
+                    try:
+                        msg = c["conn"].recv()
+                    except (EOFError, OSError):
+                        msg = None
+                    if msg is None:
+                        code = c["proc"].exitcode
+                        c["proc"].join(5)
+                        self._answer(cid, ("error", f"the job process {c['name']} ended without an answer "
+                                                    f"(exit code {c['proc'].exitcode if code is None else code})"))
+                    elif msg[0] == "map":
+                        _, batch, items = msg
+                        for i, (evaluator, t, timeout) in enumerate(items):
+                            self._arrivals += 1
+                            heapq.heappush(self._pending, (c["priority"], self._arrivals, cid, batch, i, evaluator,
+                                                           t, timeout))
+                    else:
+                        self._answer(cid, msg)
+                        c["proc"].join(5)
+                elif c["proc"].sentinel in ready and cid not in self.done:
+                    if c["conn"].poll():
+                        continue             # its answer is still in the pipe: read it next round
+                    self._answer(cid, ("error", f"the job process {c['name']} died (exit code {c['proc'].exitcode})"))
+            for k in list(busy):             # outcomes, deaths and timeouts of the workers
+                cid, batch, i, start, timeout = busy[k]
+                conn, proc = self._conns[k], self._procs[k]
+                res = None
+                if conn in ready:
+                    try:
+                        key, res = conn.recv()
+                    except (EOFError, OSError):
+                        key, res = None, None
+                    if key == "start":
+                        busy[k][3] = time.monotonic()
+                        continue
+                    if res is None:
+                        code = proc.exitcode
+                        self._restart(k)
+                        res = _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
+                elif proc.sentinel in ready:
+                    code = proc.exitcode
+                    self._restart(k)
+                    res = _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
+                elif timeout is not None and start is not None and now - start >= timeout:
+                    self._restart(k)
+                    res = _failed(f"timeout: the evaluation took longer than {timeout:g} s", f"pid {proc.pid}",
+                                  now - start)
+                if res is not None:
+                    del busy[k]
+                    if cid not in self.done:
+                        try:
+                            self._clients[cid]["conn"].send(("result", batch, i, res))
+                        except (OSError, BrokenPipeError):
+                            pass
+        return self.done
+
+    def close(self) -> None:
+        """Stop the clients still running (their jobs stop as interrupted) and the workers."""
+        for cid, c in self._clients.items():
+            with_suppressed_close(c["conn"])
+        for c in self._clients.values():
+            c["proc"].join(10)
+            if c["proc"].is_alive():
+                c["proc"].kill()
+                c["proc"].join(2)
+        for k in range(self.n):
+            try:
+                self._conns[k].send(None)
+            except (OSError, BrokenPipeError):
+                pass
+        for k in range(self.n):
+            p = self._procs[k]
+            p.join(2)
+            if p.is_alive():
+                p.kill()
+                p.join(2)
+
+
+def with_suppressed_close(conn) -> None:
+    try:
+        conn.close()
+    except OSError:
+        pass

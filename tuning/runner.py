@@ -240,7 +240,7 @@ def _check_folder(job: Job, out: Path) -> bool:
 
 def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: str | None = None,
          evaluator: "Callable | str | None" = None, progress: bool = True, seconds: float | None = None,
-         plot: bool = True) -> TuneResult:
+         plot: bool = True, executor=None) -> TuneResult:
     """Run (or resume) ``job`` writing into folder ``out``.
 
     workers   : local worker processes (default: the job's); ``scheduler`` a Dask scheduler address
@@ -249,6 +249,8 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
                 "module:function"; see :mod:`tuning.evaluate`) — for testing the machinery
     progress  : draw the progress bar on stderr; ``seconds`` overrides the job's wall-time budget
     plot      : write ``convergence.png``
+    executor  : run the tasks on this executor instead of one made from ``workers`` / ``scheduler``
+                (e.g. a :class:`~tuning.pool.RemoteExecutor` of a pool shared with other jobs)
     """
     out = Path(out)
     t0 = time.monotonic()
@@ -262,7 +264,10 @@ def tune(job: Job, out: "str | Path", *, workers: int | None = None, scheduler: 
     if nworkers < 1:
         raise ConfigError(f"--workers must be >= 1, got {nworkers}.")
     bar = Progress(job, enabled=progress)
-    executor = make_executor(nworkers, scheduler or job.scheduler, evaluator, job.timeout)
+    if executor is None:
+        executor = make_executor(nworkers, scheduler or job.scheduler, evaluator, job.timeout)
+    else:
+        nworkers = int(getattr(executor, "workers", nworkers))
     problem = Problem(job, journal, executor, progress=bar.update, seconds=seconds)
     stopped_by = None
     with interrupt.handling():              # Ctrl-C and SIGTERM alike, also when called as a library

@@ -30,7 +30,8 @@ def add_arguments(c) -> None:
     c.add_argument("--budget", type=int, default=60, metavar="N", help="evaluations per controller with --tuned "
                                                                        "(default 60)")
     c.add_argument("--backend", default="nomad", metavar="B", help="tuning backend with --tuned (default nomad)")
-    c.add_argument("--workers", type=int, default=1, metavar="N", help="tuning worker processes with --tuned")
+    c.add_argument("--workers", type=int, default=1, metavar="N", help="tuning worker processes with --tuned; "
+                   "with 2 or more, every tuning job runs at once on one pool of N workers (same results)")
 
 
 def _written_since(out, started: float) -> list[str]:

@@ -53,3 +53,15 @@ def check_timeout(executor, timeout: float) -> None:
     out = _map(executor, [{"i": 3}, {"i": 1, "sleep": 3.0 * timeout}])
     assert out[0]["status"] == "ok" and out[0]["metrics"]["square"] == 9.0
     assert out[1]["status"] == "failed" and "timeout" in out[1]["reason"], out[1]
+
+
+def pool_client(conn, timeout: float) -> str:
+    """A client process of a ``tuning.pool.SharedPool``: the three checks above through its
+    ``RemoteExecutor`` (the pool's workers run the tasks of every client at once); returns "ok" or
+    raises (the pool reports the error to its owner)."""
+    from tuning.pool import RemoteExecutor
+    ex = RemoteExecutor(conn, EVALUATOR, timeout, workers=2)
+    check_results_in_task_order(ex)
+    check_failure_is_an_outcome(ex)
+    check_timeout(ex, timeout)
+    return "ok"
