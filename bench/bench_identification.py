@@ -11,13 +11,18 @@ Reports wall time and the relative error of every parameter against the truth
 (``data/truth_bench.toml``) for both.
 
     python bench/bench_identification.py --check-data [--seeds 10] [--chains declared,butter2,...]
+                                         [--departures stribeck1.5,lugre] [--no-model-form]
 
 fits the same 13 parameters on logs this project's models did not make (:mod:`identification.altplant`:
 a 10 s clamped valve test and a 12 s free-piston run of random 5-120 ms mode blocks, 22 s in all),
 once per sensor chain (seed 0), and over ``--seeds`` noise seeds on the declared chain: the
 coverage of the truth by the reported standard errors (the share of seeds in which each key lies
-within 3 of them of the truth, or is named undetermined).  Its figures go under ``check_data`` in
-the same results file, beside the others.
+within 3 of them of the truth, or is named undetermined), beside the coverage the uncorrected
+estimate would have with the statistical errors alone (``coverage_uncorrected_statistical``: what
+the fit reported before its model-form step, :mod:`identification.modelform`); ``--departures``
+adds ``--seeds`` fits of each named departure of the plant (``departures``).  The wall times
+include the model-form step (``model_form_s_median`` of it).  Its figures go under ``check_data``
+in the same results file, beside the others.
 """
 from __future__ import annotations
 
@@ -89,61 +94,106 @@ def scipy_single_shooting(base, free, start: dict, bounds: dict, exps, budget_s:
     return {k: float(v) for k, v in zip(free, x * scale)}, time.perf_counter() - t0, evals[0], status
 
 
-def _check_fit(chain: str, noise_seed: int) -> dict:
+#: departures of the check plant whose coverage can be measured too (--departures)
+DEPARTURES = {"stribeck1.8": {"stribeck_exponent": 1.8}, "stribeck1.5": {"stribeck_exponent": 1.5}, "lugre": {"lugre": True},
+              "polytropic1.25": {"polytropic": 1.25}}
+
+
+def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form: bool = True) -> dict:
     from identification import altplant
     truth = altplant.truth()
-    logs = altplant.check_logs(chain, noise_seed=noise_seed)
+    dep = altplant.Departures(**DEPARTURES[departure]) if departure != "none" else None
+    logs = altplant.check_logs(chain, noise_seed=noise_seed, departures=dep)
     t0 = time.perf_counter()
-    res = identify("qi2019", logs, "valve,friction", options=FitOptions())
+    res = identify("qi2019", logs, "valve,friction", options=FitOptions(model_form=model_form))
     wall = time.perf_counter() - t0
     named = set(res.unidentified) | {k for c in res.undetermined_combinations for k in c["keys"]}
-    row = {"chain": chain, "noise_seed": noise_seed, "status": res.status, "solver_status": res.solver_status,
-           "success": bool(res.success),
+    form = res.model_form
+    raw = form.get("uncorrected", res.x)
+    row = {"chain": chain, "departure": departure, "noise_seed": noise_seed, "status": res.status,
+           "solver_status": res.solver_status, "success": bool(res.success),
            "iterations": res.nit, "stage_iterations": [st["iterations"] for st in res.provenance["stages"]],
-           "wall_s": wall, "rel_error": rel_errors(res.x, truth),
+           "model_form": {"applied": bool(form.get("applied")), "iterations": form.get("iterations"),
+                          "status": form.get("status"), "s": res.timings.get("model_form_s"),
+                          "reason": form.get("reason"),
+                          "rel_bias": {k: form["bias"][k] / abs(getattr(truth, k)) for k in res.free}
+                          if form.get("applied") else None},
+           "wall_s": wall, "rel_error": rel_errors(res.x, truth), "rel_error_uncorrected": rel_errors(raw, truth),
            "rel_stderr": {k: res.stderr[k] / abs(getattr(truth, k)) for k in res.free},
+           "rel_stderr_stat": {k: res.stderr_stat[k] / abs(getattr(truth, k)) for k in res.free},
            "z": {k: (res.x[k] - getattr(truth, k)) / res.stderr[k] for k in res.free},
+           "z_uncorrected_stat": {k: (raw[k] - getattr(truth, k)) / res.stderr_stat[k] for k in res.free},
            "undetermined": sorted(named), "combinations": [c["keys"] for c in res.undetermined_combinations],
            "sensor": {k: v for k, v in res.sensor.items() if k != "lag_corr"},
            "nrmse": {v["name"]: v["nrmse"] for v in res.validation}}
     row["covered"] = {k: bool(abs(row["z"][k]) <= 3.0 or k in named) for k in res.free}
-    print(f"{chain:<11} seed {noise_seed}: {res.status}, {res.nit} it, {wall:.1f} s; worst |z| "
-          f"{max(abs(z) for z in row['z'].values()):.1f}; undetermined {sorted(named)}", flush=True)
+    print(f"{chain:<11} {departure:<12} seed {noise_seed}: {res.status}, {res.nit} it (+{form.get('iterations')} "
+          f"model-form), {wall:.1f} s; worst |z| {max(abs(z) for z in row['z'].values()):.1f}; "
+          f"undetermined {sorted(named)}", flush=True)
     for k in res.free:
-        print(f"  {k:<10} error {100 * row['rel_error'][k]:+7.2f} %  se {100 * row['rel_stderr'][k]:6.2f} %  "
-              f"z {row['z'][k]:+6.2f}{'' if row['covered'][k] else '  NOT COVERED'}", flush=True)
+        print(f"  {k:<10} error {100 * row['rel_error'][k]:+7.2f} % (uncorrected "
+              f"{100 * row['rel_error_uncorrected'][k]:+7.2f} %)  se {100 * row['rel_stderr'][k]:6.2f} % (stat. "
+              f"{100 * row['rel_stderr_stat'][k]:6.2f} %)  z {row['z'][k]:+6.2f}"
+              f"{'' if row['covered'][k] else '  NOT COVERED'}", flush=True)
     return row
 
 
+def _coverage(cover: list[dict], keys) -> dict:
+    return {"seeds": len(cover), "rows": cover,
+            "coverage": {k: float(np.mean([r["covered"][k] for r in cover])) for k in keys},
+            "coverage_within_3se": {k: float(np.mean([abs(r["z"][k]) <= 3.0 for r in cover])) for k in keys},
+            "coverage_uncorrected_statistical": {k: float(np.mean([abs(r["z_uncorrected_stat"][k]) <= 3.0
+                                                                   for r in cover])) for k in keys},
+            "mean_rel_error": {k: float(np.mean([r["rel_error"][k] for r in cover])) for k in keys},
+            "mean_rel_error_uncorrected": {k: float(np.mean([r["rel_error_uncorrected"][k] for r in cover]))
+                                           for k in keys},
+            "sd_rel_error": {k: float(np.std([r["rel_error"][k] for r in cover])) for k in keys},
+            "median_rel_stderr": {k: float(np.median([r["rel_stderr"][k] for r in cover])) for k in keys},
+            "median_rel_stderr_stat": {k: float(np.median([r["rel_stderr_stat"][k] for r in cover])) for k in keys},
+            "wall_s_median": float(np.median([r["wall_s"] for r in cover])),
+            "iterations_median": float(np.median([r["iterations"] for r in cover]))}
+
+
 def _summary(rows: list[dict]) -> dict:
-    cover = [r for r in rows if r["chain"] == "declared"]
+    plain = [r for r in rows if r["departure"] == "none"]
+    cover = [r for r in plain if r["chain"] == "declared"]
     keys = list(rows[0]["z"])
+    forms = [r["model_form"]["s"] for r in rows if r["model_form"]["applied"]]
     out = {"logs": "identification.altplant: 10 s clamped valve test + 12 s free-piston run (22 s, 1 kHz)",
-           "chains": [r for r in rows if r["chain"] != "declared" or r["noise_seed"] == 0],
+           "chains": [r for r in plain if r["chain"] != "declared" or r["noise_seed"] == 0],
            "coverage_chain": "declared", "coverage_seeds": len(cover), "coverage_rows": cover,
            "wall_s_median": float(np.median([r["wall_s"] for r in rows])),
            "iterations_median": float(np.median([r["iterations"] for r in rows])),
+           "model_form_s_median": float(np.median(forms)) if forms else None,
+           "model_form_iterations_median": float(np.median([r["model_form"]["iterations"] for r in rows
+                                                            if r["model_form"]["applied"]])) if forms else None,
            "converged": int(sum(r["success"] for r in rows)), "fits": len(rows)}
     if cover:
-        out["coverage"] = {k: float(np.mean([r["covered"][k] for r in cover])) for k in keys}
-        out["coverage_within_3se"] = {k: float(np.mean([abs(r["z"][k]) <= 3.0 for r in cover])) for k in keys}
-        out["mean_rel_error"] = {k: float(np.mean([r["rel_error"][k] for r in cover])) for k in keys}
-        out["sd_rel_error"] = {k: float(np.std([r["rel_error"][k] for r in cover])) for k in keys}
-        out["median_rel_stderr"] = {k: float(np.median([r["rel_stderr"][k] for r in cover])) for k in keys}
+        c = _coverage(cover, keys)
+        c.pop("rows")
+        c.pop("seeds")
+        out.update(c)
+    deps = sorted({r["departure"] for r in rows} - {"none"})
+    out["departures"] = {d: dict(_coverage([r for r in rows if r["departure"] == d], keys),
+                                 plant=DEPARTURES[d]) for d in deps}
     return out
 
 
-def check_data(chains, seeds: int, save=None) -> dict:
+def check_data(chains, seeds: int, save=None, departures=(), model_form: bool = True) -> dict:
     """The fits in the order: seed 0 of each chain's first two, the declared chain's other seeds,
-    the rest of the chains; ``save(summary)`` after each fit (a long run keeps what it did)."""
-    plan = [(c, 0) for c in chains[:3]] + [("declared", s) for s in range(1, seeds)] + [(c, 0) for c in chains[3:]]
+    the rest of the chains, then ``seeds`` noise seeds of each departure of the plant (declared
+    chain); ``save(summary)`` after each fit (a long run keeps what it did)."""
+    plan = [(c, 0, "none") for c in chains[:3]] + [("declared", s, "none") for s in range(1, seeds)] + \
+        [(c, 0, "none") for c in chains[3:]] + [("declared", s, d) for d in departures for s in range(seeds)]
     rows = []
-    for c, s in plan:
-        rows.append(_check_fit(c, s))
+    for c, s, d in plan:
+        rows.append(_check_fit(c, s, d, model_form))
         if save:
             save(_summary(rows))
     out = _summary(rows)
     print("coverage (within 3 SE or named):", {k: round(v, 2) for k, v in out.get("coverage", {}).items()})
+    for d, c in out["departures"].items():
+        print(f"coverage with {d}:", {k: round(v, 2) for k, v in c["coverage"].items()})
     return out
 
 
@@ -154,19 +204,35 @@ def main(argv=None) -> int:
     ap.add_argument("--check-data", action="store_true", help="only the fits on the check plant's logs")
     ap.add_argument("--seeds", type=int, default=10, help="noise seeds of the coverage figures")
     ap.add_argument("--chains", default="declared,delay2ms,butter2,cutoff-30%,discrete1,cutoff+30%,delay1ms")
+    ap.add_argument("--departures", default="", help="comma-separated departures of the check plant to measure the "
+                                                     f"coverage of too ({', '.join(DEPARTURES)}), --seeds each")
+    ap.add_argument("--no-model-form", action="store_true", help="fit without the model-form step (as before it)")
     args = ap.parse_args(argv)
     if args.check_data:
         out_path = Path(args.out)
 
         def save(summary):
             doc = json.loads(out_path.read_text()) if out_path.is_file() else {}
+            # chains this run did not fit keep their rows from the run before, marked as such
+            old = doc.get("check_data", {})
+            ran = {r["chain"] for r in summary["chains"]}
+            kept = [dict(r, measured=old.get("date", "before")) for r in old.get("chains", []) + old.get("chains_kept", [])
+                    if r["chain"] not in ran and not r.get("model_form", {}).get("applied")]
+            if kept:
+                summary["chains_kept"] = kept
+                summary["chains_kept_note"] = ("rows of chains this run did not fit, from the run of their 'measured' "
+                                               "date (without the model-form step when they have no model_form)")
             summary["date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
             summary["machine"] = {"platform": platform.platform(), "python": platform.python_version(),
                                   "cpus": os.cpu_count(), "load_average": list(os.getloadavg())}
             doc["check_data"] = summary
             out_path.write_text(json.dumps(doc, indent=2, sort_keys=True, default=float))
 
-        check_data(args.chains.split(","), args.seeds, save)
+        deps = [d for d in args.departures.split(",") if d]
+        for d in deps:
+            if d not in DEPARTURES:
+                ap.error(f"--departures: unknown departure {d!r}; expected {', '.join(DEPARTURES)}")
+        check_data(args.chains.split(","), args.seeds, save, deps, not args.no_model_form)
         print(f"wrote {out_path}")
         return 0
     truth = load_plant(ROOT / "data" / "truth_bench.toml")

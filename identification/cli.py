@@ -19,6 +19,7 @@ from pneumaopt.params import load_plant
 from pneumaopt.results import jsonable
 
 from .fit import identify
+from .problem import FitOptions
 from .report import write_report
 
 
@@ -42,6 +43,12 @@ def add_arguments(i) -> None:
     i.add_argument("--profile", default=None, metavar="KEYS",
                    help="comma-separated free keys: profile-likelihood 95 %% intervals (re-fits with each key "
                         "held on a grid), in the JSON and, with --report, as figures")
+    i.add_argument("--no-model-form", action="store_true",
+                   help="skip the model-form step (by default, when a stick-slip friction key is free and a log has "
+                        "the piston free, the exact simulator's noise-free replay of the logs with the fitted "
+                        "parameters is refitted: the shift is the fit model's own bias at reversals without a rest; "
+                        "the estimate is corrected by it and its size joins the standard errors as a model-form "
+                        "term). Without it the errors are statistical only and the fit takes about a third less time")
     i.add_argument("--out", required=True, help="fitted plant TOML")
     i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
     i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
@@ -51,7 +58,8 @@ def run(args) -> int:
     out = out_path(args.out, suffix=".toml", what="the fitted plant is a TOML file")
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
-    result = identify(args.plant, args.log, args.free, locked=args.locked, pressure_cutoff=args.pressure_cutoff,
+    result = identify(args.plant, args.log, args.free, options=FitOptions(model_form=not args.no_model_form),
+                      locked=args.locked, pressure_cutoff=args.pressure_cutoff,
                       profile=args.profile or (),
                       progress=lambda phrase: print(f"identify: {phrase}", file=sys.stderr, flush=True))
     for n in result.notices:  # what was assumed about the logs: on stderr whatever the format

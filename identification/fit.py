@@ -28,6 +28,7 @@ from pneumaopt.simulation import Simulator
 from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log
 from .identifiability import describe, friction_bands, poor_combinations
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
+from . import modelform
 from .problem import LAG_KEY, Z_SCALE, FitOptions, MultipleShooting
 from .starts import friction_starts, pressure_delay_estimate, valve_starts
 
@@ -43,6 +44,10 @@ MAX_NRMSE = 0.25
 #: an unmodelled pressure filter [s] above this, found in the residuals, is reported (a tenth of the
 #: 95 Hz filter of the paper's bench)
 MIN_REPORTED_LAG = 5e-4
+#: the model-form correction is not applied when the exact-simulator replay of the corrected
+#: parameters misses the logs by more than this NRMSE and three times the uncorrected one (the
+#: corrected and uncorrected replays of the check plant's 22 s logs: 0.29 % and 0.16 %)
+MODEL_FORM_NRMSE = 0.05
 #: correlation magnitude above which a pair counts as not separately identified
 MAX_CORR = 0.99
 #: share of a key's information from its prior above which the prior holds the key (provenance)
@@ -71,7 +76,12 @@ class IdentificationResult(Result):
     free         : the fitted keys
     x            : key -> fitted value [SI]
     start        : key -> starting value [SI]
-    stderr       : key -> standard error [SI] (block sandwich: robust to correlated residuals)
+    stderr       : key -> standard error [SI]: the statistical one (block sandwich: robust to correlated
+                   residuals) and, where the model-form step ran, the fit model's bias, ``√(stat² + bias²)``
+    stderr_stat  : key -> the statistical part of ``stderr`` [SI]
+    model_form   : the model-form step (:mod:`identification.modelform`): ``applied``; ``bias``,
+                   ``stderr_model`` per key [SI]; ``uncorrected`` the estimate before the correction;
+                   the refit's ``status``, ``iterations``; or the ``reason`` it was not made
     stderr_white : key -> the purely statistical standard error (independent residuals assumed)
     corr         : (nf, nf) correlation matrix in ``free`` order
     unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
@@ -120,6 +130,8 @@ class IdentificationResult(Result):
     undetermined_combinations: list = dataclasses.field(default_factory=list)
     friction_bands: list = dataclasses.field(default_factory=list)
     cov_scaled: Any = dataclasses.field(default=None, repr=False)
+    stderr_stat: dict = dataclasses.field(default_factory=dict)
+    model_form: dict = dataclasses.field(default_factory=dict)
     solver_status: str = ""
 
     STATUS = FIT_STATUS
@@ -131,7 +143,8 @@ class IdentificationResult(Result):
     def to_dict(self) -> dict:
         """The fit as plain data (what ``pneumaopt identify --json`` prints, with ``written``)."""
         return {**self.result_fields(), "solver_status": self.solver_status, "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
-                "stderr": self.stderr, "stderr_white": self.stderr_white,
+                "stderr": self.stderr, "stderr_white": self.stderr_white, "stderr_stat": self.stderr_stat,
+                "model_form": self.model_form,
                 "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
                 "unidentified": self.unidentified, "warnings": self.warnings, "notices": self.notices,
@@ -143,10 +156,18 @@ class IdentificationResult(Result):
     def format(self) -> str:
         """The message, the fitted parameters with their standard errors, the validation, the profile
         intervals and the warnings."""
-        lines = [self.message, f"{'parameter':<11} {'start':>12} {'fitted':>12} {'std. error':>11} {'rel.':>8}"]
+        form = self.model_form.get("stderr_model", {}) if self.model_form.get("applied") else {}
+        head = f"{'parameter':<11} {'start':>12} {'fitted':>12} {'std. error':>11} {'rel.':>8}"
+        lines = [self.message, head + (f" {'of it model-form':>17}" if form else "")]
         for k in self.free:
             rel = self.stderr[k] / abs(self.x[k]) if self.x[k] else math.inf
-            lines.append(f"{k:<11} {self.start[k]:>12.5g} {self.x[k]:>12.5g} {self.stderr[k]:>11.3g} {rel:>8.2%}")
+            row = f"{k:<11} {self.start[k]:>12.5g} {self.x[k]:>12.5g} {self.stderr[k]:>11.3g} {rel:>8.2%}"
+            if form:
+                row += f" {form.get(k, 0.0):>17.3g}"
+            lines.append(row)
+        if form:
+            lines.append("model-form: the estimate is corrected by the fit model's own bias (the exact simulator's "
+                         "replay of the logs refitted), and its size is part of the standard error")
         lines.append("validation replay (exact simulator), NRMSE:")
         for row in self.validation:
             n = row["nrmse"]
@@ -557,6 +578,35 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     se_all = se_all * widen
     cov_s = cov_s * np.outer(widen, widen)
     timings["covariance_s"] = time.perf_counter() - t0
+    # -- the fit model's own bias on these logs (identification.modelform): corrected, and counted
+    # as a model-form standard error beside the statistical one
+    se_stat_all = se_all.copy()
+    form: dict[str, Any] = {"applied": False}
+    if options.model_form and modelform.applies(free_keys, exps):
+        if not success:
+            form["reason"] = "the fit did not converge"
+        else:
+            say("the fit model's bias: the exact simulator's replay of the logs refitted")
+            t0 = time.perf_counter()
+            b, binfo = modelform.estimate(prob, theta, bounds, priors,
+                                          1.0 / (2.0 * np.pi * theta[-1]) if prob.fit_lag else None,
+                                          np.sqrt(np.maximum(cov_info["var_curv"][:prob.np_], 0.0)))
+            if b is None:
+                form["reason"] = binfo["reason"]
+            else:
+                theta_c, cov_s, se_all, form = _apply_model_form(prob, theta, b, cov_s, se_all, binfo)
+                fitted_c = base.replace(**{k: float(v) for k, v in zip(free_keys, theta_c)})
+                # the corrected parameters must still explain the logs through the exact simulator
+                cut = 1.0 / (2.0 * np.pi * theta[-1]) if prob.fit_lag else None
+                worst_c, worst_u = (_worst_nrmse(validate(p, exps, cut)[0]) for p in (fitted_c, fitted))
+                if worst_c > max(MODEL_FORM_NRMSE, 3.0 * worst_u):
+                    form["corrected"] = []
+                    form["reason"] = (f"the exact-simulator replay of the corrected parameters misses the logs by "
+                                      f"NRMSE {worst_c:.0%} (the fitted ones by {worst_u:.1%}): the bias estimate is not "
+                                      f"trusted as a correction, the estimate is left uncorrected")
+                else:
+                    theta, fitted = theta_c, fitted_c
+            timings["model_form_s"] = time.perf_counter() - t0
     nk = len(free_keys)
     se, se_white, corr = se_all[:nk], se_white_all[:nk], corr_all[:nk, :nk]
     sensor = _sensor_report(prob, theta, se_all, corr_all, declared, free_keys)
@@ -577,15 +627,34 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     stderr = {k: float(s) for k, s in zip(free_keys, se)}
     stderr_white = {k: float(s) for k, s in zip(free_keys, se_white)}
     unident, warns = [], list(log_notes)
+    bias = form.get("bias", {})
     for i, k in enumerate(free_keys):
         rel = se[i] / abs(theta[i]) if theta[i] != 0 else np.inf
         partners = [free_keys[j] for j in range(len(free_keys)) if j != i and abs(corr[i, j]) > MAX_CORR]
         if not np.isfinite(rel) or rel > MAX_REL_SE or partners:
             unident.append(k)
+            if not partners and abs(bias.get(k, 0.0)) > se_stat_all[i]:
+                warns.append(
+                    f"parameter '{k}' is not determined by these logs: the fit model's own approximations (the "
+                    f"friction branch at reversals without a rest) shift it by {abs(bias[k]) / abs(theta[i]):.0%}, "
+                    f"more than the data's statistical error ({se_stat_all[i] / abs(theta[i]):.1%}); "
+                    + (f"the value is corrected for that shift, but only to within its size. "
+                       if k in form.get("corrected", ()) else "the value is not corrected (the shift is too large "
+                       "to be a first-order correction). ")
+                    + f"Add a log whose strokes end in rests (pneumaopt design proposes one), or keep '{k}' fixed.")
+                continue
             why = (f"relative standard error {rel:.0%}" if np.isfinite(rel) else "no information") if not partners \
                 else f"correlation > {MAX_CORR} with {', '.join(partners)}"
             warns.append(f"parameter '{k}' is not identified by these logs ({why}); keep it fixed or add "
                          f"experiments that excite it.")
+    if form.get("reason") and form["applied"]:
+        warns.append(f"model-form: {form['reason']}; the standard errors include the bias's size. The logs excite "
+                     f"the fit model where it departs from the plant's law: add a log whose strokes end in rests "
+                     f"(pneumaopt design proposes one) or fix the keys named undetermined.")
+    elif form.get("reason"):
+        warns.append(f"the fit model's own bias was not estimated ({form['reason']}); the standard errors are "
+                     f"statistical only, and on motion with many reversals without a rest the +y friction can "
+                     f"be off by several of them.")
     # -- profile likelihoods of the chosen keys
     profiles = []
     if profile:
@@ -670,6 +739,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         prov["prior"] = {k: {"mean": m, "sd": sd, "share": round(share[k], 6)} for k, (m, sd) in priors.items()}
         prov["held_by_prior"] = [k for k in free_keys if k in priors and share[k] > PRIOR_HOLDS]
         prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
+    prov["model_form"] = {k: v for k, v in form.items() if k not in ("names",)}
+    if form["applied"]:
+        prov["method"] += ("; the fit model's bias estimated by refitting the exact simulator's noise-free replay "
+                           "with the fitted parameters, the estimate corrected by it and |bias| counted as a "
+                           "model-form standard error ([uncertainty] = sqrt(statistical^2 + model_form^2))")
     if info.get("delay_grid_samples") is not None:
         prov["delay_grid_samples"] = info["delay_grid_samples"]
     word = "converged" if success else ("not explained" if not_explained else "not converged")
@@ -682,7 +756,42 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 provenance=prov, stderr_white=stderr_white, notices=notices, profiles=profiles,
                                 stderr_curv={k: float(np.sqrt(x)) for k, x in zip(free_keys, cov_info["var_curv"])},
                                 sensor=sensor, stderr_blocks=se_blocks, cov_scaled=cov_s,
-                                undetermined_combinations=undetermined, friction_bands=bands)
+                                undetermined_combinations=undetermined, friction_bands=bands,
+                                stderr_stat={k: float(se_stat_all[i]) for i, k in enumerate(free_keys)},
+                                model_form=form)
+
+
+def _worst_nrmse(rows) -> float:
+    """The largest validation NRMSE of any signal of any log (inf when a replay failed)."""
+    if not all(row["success"] for row in rows):
+        return math.inf
+    return max((x for row in rows for x in row["nrmse"].values() if x is not None and np.isfinite(x)), default=0.0)
+
+
+def _apply_model_form(prob: MultipleShooting, theta, b, cov_s, se_all, binfo):
+    """The estimate corrected by the fit model's bias ``b`` (plant keys; clipped to their bounds),
+    the covariance with ``b·bᵀ`` added (scaled; the combinations and the friction bands are judged
+    on it), the total standard errors ``√(SE² + b²)`` and the record of it
+    (:mod:`identification.modelform`).  The correlations stay the data's: ``b·bᵀ`` alone would make
+    every key the bias dominates correlate ±1 with the others, which says nothing about the logs."""
+    names = binfo["names"]
+    npk = prob.np_
+    raw = np.asarray(theta, dtype=float).copy()
+    new = raw.copy()
+    # a shift of more than half the value is not a correction to first order: such a key keeps its
+    # estimate (and is named undetermined, its error then exceeding half its value)
+    ok = np.abs(b[:npk]) <= MAX_REL_SE * np.abs(raw[:npk])
+    new[:npk] = np.where(ok, np.clip(raw[:npk] - b[:npk], prob.bounds[:npk, 0], prob.bounds[:npk, 1]), raw[:npk])
+    b_s = b / prob.scale
+    cov = cov_s + np.outer(b_s, b_s)
+    se_tot = np.sqrt(se_all ** 2 + b ** 2)
+    form = {"applied": True, "corrected": [k for k, c in zip(names[:npk], ok) if c],
+            "bias": {k: float(x) for k, x in zip(names, b)},
+            "stderr_model": {k: float(abs(x)) for k, x in zip(names, b)},
+            "stderr_statistical": {k: float(x) for k, x in zip(names, se_all)},
+            "uncorrected": {k: float(x) for k, x in zip(names[:npk], raw[:npk])},
+            **{k: v for k, v in binfo.items() if k != "names"}}
+    return new, cov, se_tot, form
 
 
 def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:

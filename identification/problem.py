@@ -77,6 +77,11 @@ class FitOptions:
                   parameters held at their starts: the first parameter step then starts from continuous trajectories
                   that follow the data, not from node velocities differentiated from the position
                   (from those, friction starts 10-20 % off sent a Coulomb friction to zero)
+    model_form  : estimate the fit model's own bias (its friction-branch approximations at reversals
+                  without a rest) by refitting the exact simulator's noise-free replay of the logs,
+                  report the corrected estimate and count the bias as a model-form standard error
+                  (:mod:`identification.modelform`); only where it matters: a stick-slip friction key
+                  free and a log with the piston free
     threads     : worker threads for the integration
     verbose     : print IPOPT's iteration log
     """
@@ -95,6 +100,7 @@ class FitOptions:
     sensor_lag: bool = True
     sensor_delay: bool = True
     nodes_first: bool = True
+    model_form: bool = True
     threads: int = 2
     verbose: bool = False
 
