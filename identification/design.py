@@ -15,7 +15,8 @@ piston away from the end stops.
   It is divided by the fitted file's ``stderr_inflation`` (the ratio of the reported block-sandwich
   variances to the curvature-only ones in the fit that made the file: residuals are correlated, so
   a sample carries less information than white noise would), and added to the information the
-  earlier logs hold, ``diag(1/SE²)`` from ``[uncertainty]`` (the file keeps no correlations).
+  earlier logs hold, ``diag(1/SE²)`` from ``[uncertainty]`` (the file keeps no correlations; where
+  the fit counted a model-form term, the statistical part of its errors, ``[provenance.model_form]``).
   Keys are in relative units (``θ/θ̂``), so the criterion ``log det`` does not depend on units.
 * **Search.**  Greedy, block by block: from the state the sequence has reached, every candidate
   block — a pulse of mode 1 or 2 lasting one of :data:`PULSE_MS`, then the valves closed for one of
@@ -324,7 +325,14 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     units = pred.unit[pred.cols_d]
     # the earlier logs' information, relative units (an infinite error: none; a tiny floor keeps
     # log det finite before the new experiment adds any)
-    I0 = np.diag(np.maximum((units / np.array([unc[k] for k in keys])) ** 2, 1e-8))
+    # the earlier logs' information: the statistical part of the errors where the fit also counted
+    # its model-form term (identification.modelform: a bias is not information; the stop margins
+    # above take the whole error)
+    mf = prov.get("model_form", {}) if isinstance(prov.get("model_form", {}), dict) else {}
+    stat = mf.get("stderr_statistical", {}) if isinstance(mf.get("stderr_statistical", {}), dict) else {}
+    se_info = np.array([float(stat[k]) if isinstance(stat.get(k), (int, float)) and stat[k] > 0 else unc[k]
+                        for k in keys])
+    I0 = np.diag(np.maximum((units / se_info) ** 2, 1e-8))
     sel = np.concatenate([np.arange(6), 6 + pred.cols_d])
     Ts = pred.Ts
     n_total = int(round(duration / Ts))

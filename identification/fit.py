@@ -778,9 +778,10 @@ def _apply_model_form(prob: MultipleShooting, theta, b, cov_s, se_all, binfo):
     npk = prob.np_
     raw = np.asarray(theta, dtype=float).copy()
     new = raw.copy()
-    # a shift of more than half the value is not a correction to first order: such a key keeps its
-    # estimate (and is named undetermined, its error then exceeding half its value)
-    ok = np.abs(b[:npk]) <= MAX_REL_SE * np.abs(raw[:npk])
+    # a shift of more than half the value is not a correction to first order, and a key the logs do
+    # not determine (statistical error above half its value) has no bias to speak of: such a key
+    # keeps its estimate (and is named undetermined, its error then exceeding half its value)
+    ok = (np.abs(b[:npk]) <= MAX_REL_SE * np.abs(raw[:npk])) & (se_all[:npk] <= MAX_REL_SE * np.abs(raw[:npk]))
     new[:npk] = np.where(ok, np.clip(raw[:npk] - b[:npk], prob.bounds[:npk, 0], prob.bounds[:npk, 1]), raw[:npk])
     b_s = b / prob.scale
     cov = cov_s + np.outer(b_s, b_s)
