@@ -92,3 +92,22 @@ def test_where_the_step_applies():
     assert not modelform.applies(("c_fill", "tau_open", "mass"), [locked, free])  # no stick-slip key
     assert not modelform.applies(("damping",), [free])  # lin2021's viscous law has no branches
     assert FitOptions().model_form and not FitOptions(model_form=False).model_form
+
+
+def test_the_command_line_can_skip_the_step(tmp_path, capsys):
+    # identify --no-model-form: the fit's errors are statistical only, and the JSON says the step was
+    # not made (a 1.5 s free-piston run of the check plant, friction free, the valve keys known)
+    import json
+    from pneumaopt.cli import main
+    from pneumaopt.logs import write_log
+    T = A.truth()
+    plant = tmp_path / "plant.toml"
+    plant.write_text(T.to_toml())
+    free = A.check_logs("declared", valve_s=0.5, free_s=1.5, seed=37)[1]
+    log = write_log(tmp_path / "free.csv", free.to_columns(), meta=dict(free.meta))
+    code = main(["identify", "--plant", str(plant), "--log", str(log), "--free", "friction", "--no-model-form",
+                 "--out", str(tmp_path / "fit.toml"), "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code in (0, 1) and doc["model_form"] == {"applied": False}
+    assert doc["stderr"] == doc["stderr_stat"]
+    assert "model_form" in read_plant(tmp_path / "fit.toml").provenance
