@@ -49,8 +49,19 @@ def main():
           f"per controller; {cpu:.0f} CPU s; load average {info['loadavg_start']} -> {info['loadavg_end']}; "
           f"files in {out}")
     table = res.tables["table2_qi2019"]
+    jobs = {}  # where the time went, per tuning job (from its journal and summary)
+    for summary in sorted((out / "tuning" / "table2").glob("*/summary.json")):
+        recs = [json.loads(line) for line in (summary.parent / "journal.jsonl").read_text().splitlines() if line]
+        walls = sorted(r["wall_s"] for r in recs)
+        jobs[summary.parent.name] = {"evaluations": len(recs), "eval_wall_s_sum": sum(walls),
+                                     "eval_wall_s_median": walls[len(walls) // 2] if walls else None,
+                                     "eval_wall_s_max": walls[-1] if walls else None,
+                                     "job_wall_s": json.loads(summary.read_text())["wall_s"]}
+        print(f"{summary.parent.name:>10}: {len(recs)} evaluations, {sum(walls):.0f} s of evaluation wall time "
+              f"(median {jobs[summary.parent.name]['eval_wall_s_median']:.2f} s), job wall "
+              f"{jobs[summary.parent.name]['job_wall_s']:.0f} s")
     doc = {"machine": info, "budget": args.budget, "workers": args.workers, "backend": args.backend, "wall_s": wall,
-           "cpu_s": cpu,
+           "cpu_s": cpu, "jobs": jobs,
            "rows": table.rows[["controller", "settings", "mass_kg", "itae", "rmse", "os", "sps", "itae_paper",
                                "os_paper", "sps_paper"]].to_dict(orient="records"),
            "orderings": [o.to_dict() for o in table.orderings]}

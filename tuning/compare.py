@@ -113,8 +113,9 @@ class TunedEntry:
 
 #: the order in which a shared pool serves the jobs' waiting tasks (lower first): the longest job
 #: first, so that it is not left running alone at the end.  CPU seconds of each job at 60
-#: evaluations on qi2019 (bench/bench_compare_tuned.py's profile): DVMPC2 with seven modes 124,
-#: DVMPC2 28, SMC7 24, MBC7 10, DVMPC1 9, SMC3 8; on lin2021 the model-based MBC7 before the rest
+#: evaluations on qi2019, measured with jobs one after the other at 5aa4c98 (before the faster
+#: seven-mode search): DVMPC2 with seven modes 124, DVMPC2 28, SMC7 24, MBC7 10, DVMPC1 9 (28
+#: evaluations: NOMAD stops on its integer mesh), SMC3 8; on lin2021 the model-based MBC7 first
 PRIORITY: Mapping[str, int] = {"dvmpc2-7": 0, "dvmpc2": 1, "smc7": 2, "mbc7": 3, "dvmpc1": 4, "smc3": 5,
                                "smc-ds": 6, "pid-ds": 7, "pid-pwm": 8}
 
