@@ -11,8 +11,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pneumaopt.controllers.predictor import (CompiledSearch, ReachBound, ReferenceSearch, SearchProblem,
-                                             _horizon_fn, reach_constants, searcher)
+from pneumaopt.controllers.predictor import (CompiledSearch, ReferenceSearch, SearchProblem, _horizon_fn,
+                                             reach_bound, reach_constants, searcher)
 from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
 from pneumaopt.models import get_model
 from pneumaopt.params import load_plant
@@ -27,7 +27,8 @@ S = DVMPC2Settings()
 def _bounds(name):
     params = load_plant(name)
     c = np.array(reach_constants(name)(params.to_vector())).ravel()
-    return params, dict(zip(("m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg"), c[9:]))
+    keys = ("m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg", "slope_pos", "slope_neg")
+    return params, dict(zip(keys, c[9:]))
 
 
 @pytest.mark.parametrize("name", PLANTS)
@@ -51,10 +52,19 @@ def test_flow_and_friction_bounds_hold_on_dense_grids(name):
     f = ca.Function("f", [model.p, model.x], [model.friction_moving(model.x[1], 1, model.P),
                                                                  -model.friction_moving(model.x[1], -1, model.P),
                                                                  fsp, fsn])
-    for v in np.geomspace(1e-9, 10.0, 400):
+    vs = np.concatenate([np.geomspace(1e-9, 10.0, 400), np.linspace(1e-3, 2.0, 2000)])
+    vs.sort()
+    prev = None
+    for v in vs:
         fp, _, sp, sn = (float(a) for a in f(p, [0, v, 0, 0]))
         _, fn, _, _ = (float(a) for a in f(p, [0, -v, 0, 0]))
         assert fp >= b["f_lo_pos"] and fn >= b["f_lo_neg"] and sp >= b["f_lo_pos"] and sn >= b["f_lo_neg"]
+        if prev is not None:  # the slopes the velocity step's monotonicity rests on
+            dv = v - prev[0]
+            assert fp - prev[1] <= b["slope_pos"] * dv * (1 + 1e-9) + 1e-12
+            assert fn - prev[2] <= b["slope_neg"] * dv * (1 + 1e-9) + 1e-12
+        prev = (v, fp, fn)
+    assert 1e-3 * max(b["slope_pos"], b["slope_neg"]) < params.mass  # the friction law is used at 1 ms
     # the bounds are not vacuous: the certificate has something to work with
     assert b["m_in_hi"] <= b["m_in"] < np.inf and b["f_lo_pos"] > -np.inf
 
@@ -97,7 +107,8 @@ def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
     for x0 in states:
         target = float(np.clip(x0[0] + rng.choice([-1, 1]) * rng.uniform(0.05, 0.4) * params.stroke, 0, params.stroke))
         pr = _problem(params, x0, target, n_moves, n_delta)
-        bound = ReachBound(reach_constants(name)(p), pr)
+        bound = reach_bound(name, pr, p)
+        assert bound.friction is not None  # the friction law at the boxes' speeds, not the constant bound
         boxes = []
         cert, lb, _ = bound(x0, 0, 0, boxes=boxes)
         # openings: 38 random ones and the two extreme modes held (the box's corners are reached first)

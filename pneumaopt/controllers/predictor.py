@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import math
 from functools import lru_cache
 from importlib import resources
 
@@ -162,7 +163,8 @@ def position_lag(model: PlantModel) -> int:
 
 #: the order of the reachable-set bound's constants (``csrc/dvmpc_search.c``, enum DV_RC_*)
 REACH_CONSTANTS = ("area_a", "area_b", "v_dead_a", "v_dead_b", "stroke", "mass", "f_ext", "k", "gamma",
-                   "m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg")
+                   "m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg", "slope_pos",
+                   "slope_neg", "fs_pos", "fs_neg")
 
 
 @lru_cache(maxsize=None)
@@ -180,9 +182,20 @@ def reach_constants(model_name: str) -> ca.Function | None:
     shared = ("volumes", "net_force", "pressure_rates", "friction_eq19", "_rhs")
     if bounds is None or any(getattr(type(model), f) is not getattr(PlantModel, f) for f in shared):
         return None
+    fsp, fsn = model.static_band(P)
     out = [P["area_a"], P["area_b"], P["v_dead_a"], P["v_dead_b"], P["stroke"], P["mass"], P["f_ext"],
-           GAMMA * R_AIR * P["temperature"], ca.SX(GAMMA)] + [bounds[k] for k in REACH_CONSTANTS[9:]]
+           GAMMA * R_AIR * P["temperature"], ca.SX(GAMMA)] + [bounds[k] for k in REACH_CONSTANTS[9:-2]] + [fsp, fsn]
     return ca.Function("dv_reach_consts", [model.p], [ca.vertcat(*out)], ["p"], ["c"])
+
+
+@lru_cache(maxsize=None)
+def reach_friction(model_name: str) -> ca.Function:
+    """``dv_friction(v, p) -> f``: the friction opposing motion at v[0] > 0 (``friction_moving(v, +1)``)
+    and at v[1] < 0 (``−friction_moving(v, −1)``) [N], for the reachable-set bound's velocity step."""
+    model = get_model(model_name)
+    v = ca.SX.sym("v", 2)
+    f = ca.vertcat(model.friction_moving(v[0], 1, model.P), -model.friction_moving(v[1], -1, model.P))
+    return ca.Function("dv_friction", [v, model.p], [f], ["v", "p"], ["f"])
 
 
 def lookahead_samples(lag: int, d_open: int, d_close: int) -> int:
@@ -220,6 +233,44 @@ def evaluate_plan(model_name: str, pr: SearchProblem, plan, p) -> tuple[float, b
     return cost, bool(not pr.lyapunov or v_end < pr.v_now or v_end < pr.v_threshold)
 
 
+VMARGIN = 1e-9  # DV_VMARGIN [m/s]
+
+_PY_OPS = {ca.OP_ADD: "{0} + {1}", ca.OP_SUB: "{0} - {1}", ca.OP_MUL: "{0} * {1}", ca.OP_DIV: "{0} / {1}",
+           ca.OP_NEG: "-{0}", ca.OP_EXP: "_exp({0})", ca.OP_SQ: "{0} * {0}", ca.OP_SQRT: "_sqrt({0})",
+           ca.OP_TWICE: "2.0 * {0}", ca.OP_FABS: "abs({0})", ca.OP_FMIN: "({0} if {0} <= {1} else {1})",
+           ca.OP_FMAX: "({0} if {0} >= {1} else {1})", ca.OP_LT: "float({0} < {1})", ca.OP_LE: "float({0} <= {1})",
+           ca.OP_EQ: "float({0} == {1})", ca.OP_NE: "float({0} != {1})", ca.OP_NOT: "float(not {0})",
+           ca.OP_AND: "float(bool({0}) and bool({1}))", ca.OP_OR: "float(bool({0}) or bool({1}))",
+           ca.OP_IF_ELSE_ZERO: "({1} if {0} else 0.0)", ca.OP_ASSIGN: "{0}"}
+
+
+def _python_function(f: ca.Function):
+    """A plain-Python evaluation of a scalar SX function with vector inputs, instruction for
+    instruction as CasADi's generated C evaluates it (the same IEEE operations and libm calls), for the
+    reference path's inner loop where a CasADi call per evaluation would dominate; ``None`` when the
+    function uses an operation not translated here (the caller then calls ``f`` itself)."""
+    lines, outs = [], {}
+    for k in range(f.n_instructions()):
+        op, i, o = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_CONST:
+            lines.append(f"w{o[0]} = {float(f.instruction_constant(k))!r}")
+        elif op == ca.OP_INPUT:
+            lines.append(f"w{o[0]} = a{i[0]}[{i[1]}]")
+        elif op == ca.OP_OUTPUT:
+            outs[(o[0], o[1])] = f"w{i[0]}"
+            lines.append(f"r{o[0]}_{o[1]} = w{i[0]}")
+        elif op in _PY_OPS:
+            lines.append(f"w{o[0]} = " + _PY_OPS[op].format(*(f"w{a}" for a in i)))
+        else:
+            return None
+    ret = ", ".join(f"r{j}_{n}" for j in range(f.n_out()) for n in range(f.nnz_out(j)))
+    src = (f"def _f({', '.join(f'a{j}' for j in range(f.n_in()))}):\n    "
+           + "\n    ".join(lines) + f"\n    return ({ret},)\n")
+    env = {"_exp": math.exp, "_sqrt": math.sqrt}
+    exec(compile(src, f"<{f.name()}>", "exec"), env)
+    return env["_f"]
+
+
 class ReachBound:
     """The reachable-set bound of the search (``dv_reach`` of ``csrc/dvmpc_search.c``, operation for
     operation; the proof is in docs/dvmpc7.md).  ``consts``: :func:`reach_constants` at the plant's
@@ -233,10 +284,13 @@ class ReachBound:
 
     RMARGIN, PMARGIN = 1e-9, 1e-3  # DV_RMARGIN, DV_PMARGIN
 
-    def __init__(self, consts, pr: SearchProblem):
+    def __init__(self, consts, pr: SearchProblem, friction=None):
         c = [float(v) for v in np.asarray(consts, dtype=float).ravel()]
         (self.AA, self.AB, self.V0A, self.V0B, self.L, self.M, self.FEXT, K, G, MIN, self.PIN, MINHI, KAP,
-         self.POUT, KAPLO, self.FPOS, self.FNEG) = c
+         self.POUT, KAPLO, self.FPOS, self.FNEG, SPOS, SNEG, self.FSP, self.FSN) = c
+        # the friction law at the boxes' extreme speeds when the velocity step is monotone (dv_solve)
+        self.friction = friction if (friction is not None and pr.ts * SPOS <= self.M * (1.0 - 1e-9)
+                                     and pr.ts * SNEG <= self.M * (1.0 - 1e-9)) else None
         self.K_MIN, self.K_MINHI, self.K_KAP, self.K_KAPLO = K * MIN, K * MINHI, K * KAP, K * KAPLO
         self.GA, self.GB, self.INV_M = G * self.AA, G * self.AB, 1.0 / self.M
         self.pr = pr
@@ -273,6 +327,30 @@ class ReachBound:
         lo = lo * (1.0 - RM) - PM
         return lo if lo >= 0.0 else -1.0
 
+    def velocity_step(self, vhi, vlo, fup, fdn, ts):
+        """dv_vstep: the next velocity box from [vlo, vhi] and the net force bounds (fup upwards, fdn
+        downwards), with the friction law at the box's extreme speeds"""
+        RM, inv_m = self.RMARGIN, self.INV_M
+        ra, rb = (fup - self.FSP) * inv_m, (fdn - self.FSN) * inv_m
+        ra = ra * (1.0 + RM) + RM if ra > 0.0 else 0.0
+        rb = rb * (1.0 + RM) + RM if rb > 0.0 else 0.0
+        nvhi, nvlo = ts * ra, -(ts * rb)
+        if vhi > 0.0 or vlo < 0.0:
+            fp, fn = self.friction([vhi if vhi > 0.0 else 0.0, vlo if vlo < 0.0 else 0.0])
+            if vhi > 0.0:
+                a = (fup - fp) * inv_m
+                a = a + RM * (abs(fup) + abs(fp)) * inv_m + RM
+                h = vhi + ts * a
+                h = h + RM * abs(h) + VMARGIN
+                nvhi = h if h > nvhi else nvhi
+            if vlo < 0.0:
+                a = (fdn - fn) * inv_m
+                a = a + RM * (abs(fdn) + abs(fn)) * inv_m + RM
+                h = vlo - ts * a
+                h = h - RM * abs(h) - VMARGIN
+                nvlo = h if h < nvlo else nvlo
+        return nvhi, nvlo
+
     def __call__(self, x, s, i_from, i_tail=None, boxes=None):
         pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
         ts, yref, weights = pr.ts, self.yref, self.weights
@@ -291,16 +369,23 @@ class ReachBound:
             ta, tb = ts / (AA * ya + self.V0A), ts / (AB * (L - yb) + self.V0B)
             vp = vhi if vhi > 0.0 else 0.0
             vn = -vlo if vlo < 0.0 else 0.0
-            up = (pah * AA - pbl * AB + self.FEXT - self.FPOS) * self.INV_M
-            dn = (pbh * AB - pal * AA - self.FEXT - self.FNEG) * self.INV_M
+            fup = pah * AA - pbl * AB + self.FEXT
+            fdn = pbh * AB - pal * AA - self.FEXT
+            if self.friction is not None:
+                nvhi, nvlo = self.velocity_step(vhi, vlo, fup, fdn, ts)
+            else:
+                up = (fup - self.FPOS) * self.INV_M
+                dn = (fdn - self.FNEG) * self.INV_M
             pah1, pal1 = self.p_up(pah, pal, self.GA * vn, ta), self.p_lo(pal, pah, self.GA * vp, ta)
             pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vp, tb), self.p_lo(pbl, pbh, self.GB * vn, tb)
             yh, yl = yhi + ts * vhi, ylo + ts * vlo
             if not (pal1 >= 0.0 and pbl1 >= 0.0):
                 return False, acc, tl
             pah, pal, pbh, pbl = pah1, pal1, pbh1, pbl1
-            up = (up if up > 0.0 else 0.0) * (1.0 + RM) + RM
-            dn = (dn if dn > 0.0 else 0.0) * (1.0 + RM) + RM
+            if self.friction is None:
+                up = (up if up > 0.0 else 0.0) * (1.0 + RM) + RM
+                dn = (dn if dn > 0.0 else 0.0) * (1.0 + RM) + RM
+                nvhi, nvlo = vp + ts * up, -vn - ts * dn
             yhi = yh if yh > yhi else yhi
             ylo = yl if yl < ylo else ylo
             if yhi > L:
@@ -309,8 +394,7 @@ class ReachBound:
                 ylo = 0.0
             if yhi >= L and ylo <= 0.0:
                 return False, acc, tl
-            vhi = vp + ts * up
-            vlo = -vn - ts * dn
+            vhi, vlo = nvhi, nvlo
             if boxes is not None:
                 boxes.append((ylo, yhi, vlo, vhi, pal, pah, pbl, pbh))
             if t >= i_from or t >= i_tail:
@@ -330,6 +414,27 @@ class ReachBound:
         return (not (v_end < pr.v_now)) and (not (v_end < pr.v_threshold)), acc, tl
 
 
+@lru_cache(maxsize=None)
+def _friction_py(model_name: str):
+    return _python_function(reach_friction(model_name))
+
+
+def reach_bound(model_name: str, pr: SearchProblem, p) -> "ReachBound | None":
+    """The search's reachable-set bound for a horizon problem at the plant parameters ``p``, with the
+    friction law evaluated as ``dv_friction`` does; ``None`` when the plant supplies no bounds."""
+    consts = reach_constants(model_name)
+    if consts is None:
+        return None
+    pl = [float(a) for a in np.asarray(p, dtype=float).ravel()]
+    py = _friction_py(model_name)
+    if py is not None:
+        fric = lambda v: py(v, pl)  # noqa: E731
+    else:
+        fr = reach_friction(model_name)
+        fric = lambda v: tuple(float(a) for a in np.array(fr(v, pl)).ravel())  # noqa: E731
+    return ReachBound(consts(pl), pr, fric)
+
+
 class ReferenceSearch:
     """The search in Python over CasADi functions (one CasADi call per predicted block), with the
     decisions and the order of floating-point accumulation of the C search."""
@@ -340,8 +445,7 @@ class ReferenceSearch:
         self.model = get_model(model_name)
         self.step = build_pred_step(self.model)
         self.lag = position_lag(self.model)
-        fn = reach_constants(model_name)
-        self._reach_fn = fn
+        self._name = model_name
         self._blocks = {}
 
     def _block_fn(self, n):
@@ -403,7 +507,7 @@ class ReferenceSearch:
                 acc += e * e + weights[start + j] * abs(e)
             return acc
 
-        rc = None if self._reach_fn is None else ReachBound(self._reach_fn(p), pr)
+        rc = reach_bound(self._name, pr, p)
 
         def leaf(x, cost):
             feasible = True
@@ -566,7 +670,7 @@ def _c_source(model_name: str) -> str:
     fns = search_functions(model_name)
     reach = reach_constants(model_name)
     if reach is not None:
-        fns = fns + [reach]
+        fns = fns + [reach, reach_friction(model_name)]
     return (generate_source(fns, f"{model_name}_pred") + "\n" + ("#define DV_REACH 1\n" if reach is not None else "")
             + search_source(fns))
 

@@ -118,7 +118,14 @@ class PlantModel:
         ``p_out``    [Pa]          and at most ``kappa_lo``·p when p ≤ p_out;
         ``f_lo_pos`` [N]           the friction opposing motion in +y (``friction_moving(v, +1)``
                                    for v > 0) and the band ``fs_pos`` are at least f_lo_pos,
-        ``f_lo_neg`` [N]           likewise in −y (``−friction_moving(v, −1)`` for v < 0, ``fs_neg``).
+        ``f_lo_neg`` [N]           likewise in −y (``−friction_moving(v, −1)`` for v < 0, ``fs_neg``);
+        ``slope_pos`` [N·s/m]      the opposing friction ``friction_moving(v, +1)`` grows by at most
+                                   slope_pos·(v2 − v1) from v1 to v2 > v1 > 0 (its slope is ≤ slope_pos),
+        ``slope_neg`` [N·s/m]      likewise ``−friction_moving(v, −1)`` as |v| grows, v < 0.
+
+        The search uses the friction law itself at the extreme speeds of its boxes when
+        ``Ts·slope < mass`` (the step's velocity update is then non-decreasing in the velocity),
+        else the constant bounds f_lo.
 
         Each plant proves its bounds in its docstring; ``tests/test_dvmpc_reach.py`` checks them on
         dense grids of pressures and velocities."""

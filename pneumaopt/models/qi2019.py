@@ -80,7 +80,9 @@ class Qi2019Model(PlantModel):
         Below the discharging law's choke pressure p_out = P0/0.53 (≤ Ps) only the unchoked
         discharging flow leaves: kappa_lo = c_dis.
         Friction in +y for v > 0: Fc + (Fs − Fc)·exp(−(v/vs)²) + Cv·v ≥ min(Fs, Fc) when Cv ≥ 0
-        (else no bound: −inf), and the breakaway band is Fs: f_lo_pos = min(Fs, Fc); the same in −y."""
+        (else no bound: −inf), and the breakaway band is Fs: f_lo_pos = min(Fs, Fc); the same in −y.
+        Slope: Cv + (Fc − Fs)·2·(v/vs²)·exp(−(v/vs)²); the Stribeck part rises only when Fc > Fs, and
+        2·x·exp(−x²) ≤ sqrt(2)·exp(−1/2): slope ≤ max(Cv, 0) + max(Fc − Fs, 0)·sqrt(2)·exp(−1/2)/vs."""
         ps, p0 = P["p_supply"], P["p_atm"]
         m_in = ca.fmax(ca.fmax(P["c_choked"] * ps, P["c_fill"] * ca.sqrt(ps)), P["c_dis"] * p0)
         kappa = ca.fmax(ca.fmax(P["c_choked"], P["c_dis"]), P["c_fill"] / ca.sqrt(ps))
@@ -91,8 +93,11 @@ class Qi2019Model(PlantModel):
         kappa_lo = ca.if_else(p_out <= ps, ca.fmin(P["c_dis"], kappa), kappa)
         f_pos = ca.if_else(P["cv_pos"] >= 0, ca.fmin(P["fs_pos"], P["fc_pos"]), -ca.inf)
         f_neg = ca.if_else(P["cv_neg"] >= 0, ca.fmin(P["fs_neg"], P["fc_neg"]), -ca.inf)
+        k = ca.sqrt(2.0) * ca.exp(-0.5)
+        s_pos = ca.fmax(P["cv_pos"], 0) + ca.fmax(P["fc_pos"] - P["fs_pos"], 0) * k / P["vs_pos"]
+        s_neg = ca.fmax(P["cv_neg"], 0) + ca.fmax(P["fc_neg"] - P["fs_neg"], 0) * k / P["vs_neg"]
         return dict(m_in=m_in, p_in=p_in, m_in_hi=m_in_hi, kappa=kappa, p_out=p_out, kappa_lo=kappa_lo,
-                    f_lo_pos=f_pos, f_lo_neg=f_neg)
+                    f_lo_pos=f_pos, f_lo_neg=f_neg, slope_pos=s_pos, slope_neg=s_neg)
 
     def flow_discontinuities(self, P):
         # choke ratio of the filling law (forward, reverse) and of the discharging law (forward, reverse)

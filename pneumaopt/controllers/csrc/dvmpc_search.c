@@ -58,7 +58,10 @@
 #define DV_PMARGIN 1e-3
 /* the constants of the reachable-set bound, in the order of predictor.reach_constants */
 enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, DV_RC_K, DV_RC_G, DV_RC_MIN,
-       DV_RC_PIN, DV_RC_MINHI, DV_RC_KAP, DV_RC_POUT, DV_RC_KAPLO, DV_RC_FPOS, DV_RC_FNEG, DV_RC_N };
+       DV_RC_PIN, DV_RC_MINHI, DV_RC_KAP, DV_RC_POUT, DV_RC_KAPLO, DV_RC_FPOS, DV_RC_FNEG, DV_RC_SPOS, DV_RC_SNEG,
+       DV_RC_FSP, DV_RC_FSN, DV_RC_N };
+/* the velocity bound is widened by this much per step [m/s] besides DV_RMARGIN */
+#define DV_VMARGIN 1e-9
 
 /* valve bits of the modes: v1 = 8, v2 = 4, v3 = 2, v4 = 1 (index 0 unused) */
 static const unsigned char dv_bits[8] = {0, 9, 6, 0, 8, 1, 4, 2};
@@ -71,6 +74,7 @@ typedef struct {
     double ts, lambda1, lambda2, d, v_threshold, psps;
     double rc[DV_RC_N];    /* the plant's constants of the reachable-set bound (dv_reach_consts) */
     double k_min, k_minhi, k_kap, k_kaplo, ga, gb, inv_m; /* products of them, computed once */
+    int fric;              /* the friction law at the boxes' speeds (Ts * slope < mass), else f_lo */
     /* problem data */
     const double *p;       /* plant parameters */
     const double *yref;    /* y_d(t_{k+1}) .. y_d(t_{k+Np}) [m] */
@@ -241,7 +245,44 @@ static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double t
     return l >= 0.0 ? l : -1.0;
 }
 
-static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_from, long long i_tail, double *lb,
+#ifdef DV_REACH
+/* the next velocity box from [vlo, vhi] and the largest net forces fup (upwards) and fdn (downwards):
+ * at rest the breakaway band, moving the friction law at the box's extreme speeds (the velocity step
+ * v + Ts*(F - Ff(v))/M is non-decreasing in v when Ts * slope < M; docs/dvmpc7.md) */
+static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, double *nvhi, double *nvlo) {
+    const double *q = c->rc;
+    double ts = c->ts, ra = (fup - q[DV_RC_FSP]) * c->inv_m, rb = (fdn - q[DV_RC_FSN]) * c->inv_m;
+    ra = ra > 0.0 ? ra * (1.0 + DV_RMARGIN) + DV_RMARGIN : 0.0;
+    rb = rb > 0.0 ? rb * (1.0 + DV_RMARGIN) + DV_RMARGIN : 0.0;
+    *nvhi = ts * ra;
+    *nvlo = -(ts * rb);
+    if (vhi > 0.0 || vlo < 0.0) {
+        double v[2], f[2], a, h;
+        const casadi_real *arg[2];
+        casadi_real *res[1];
+        v[0] = vhi > 0.0 ? vhi : 0.0;
+        v[1] = vlo < 0.0 ? vlo : 0.0;
+        arg[0] = v; arg[1] = c->p; res[0] = f;
+        dv_friction(arg, res, c->iw, c->w, 0);
+        if (vhi > 0.0) {
+            a = (fup - f[0]) * c->inv_m;
+            a = a + DV_RMARGIN * (fabs(fup) + fabs(f[0])) * c->inv_m + DV_RMARGIN;
+            h = vhi + ts * a;
+            h = h + DV_RMARGIN * fabs(h) + DV_VMARGIN;
+            if (h > *nvhi) *nvhi = h;
+        }
+        if (vlo < 0.0) {
+            a = (fdn - f[1]) * c->inv_m;
+            a = a + DV_RMARGIN * (fabs(fdn) + fabs(f[1])) * c->inv_m + DV_RMARGIN;
+            h = vlo - ts * a;
+            h = h - DV_RMARGIN * fabs(h) - DV_VMARGIN;
+            if (h < *nvlo) *nvlo = h;
+        }
+    }
+}
+#endif
+
+static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, long long i_tail, double *lb,
                     double *tail) {
     const double *q = c->rc;
     long long np = c->n_moves * c->n_delta, t;
@@ -255,22 +296,33 @@ static int dv_reach(const dv_ctx *c, const double *x, long long s, long long i_f
         /* ts / (least chamber volumes): the steps' pressure rates are divided by larger volumes */
         double ta = ts / (q[DV_RC_AA] * ya + q[DV_RC_V0A]), tb = ts / (q[DV_RC_AB] * (L - yb) + q[DV_RC_V0B]);
         double vp = vhi > 0.0 ? vhi : 0.0, vn = vlo < 0.0 ? -vlo : 0.0;
-        double up = (pah * q[DV_RC_AA] - pbl * q[DV_RC_AB] + q[DV_RC_FEXT] - q[DV_RC_FPOS]) * c->inv_m;
-        double dn = (pbh * q[DV_RC_AB] - pal * q[DV_RC_AA] - q[DV_RC_FEXT] - q[DV_RC_FNEG]) * c->inv_m;
+        double fup = pah * q[DV_RC_AA] - pbl * q[DV_RC_AB] + q[DV_RC_FEXT];
+        double fdn = pbh * q[DV_RC_AB] - pal * q[DV_RC_AA] - q[DV_RC_FEXT];
+        double up = 0.0, dn = 0.0, nvhi = 0.0, nvlo = 0.0;
         double pah1 = dv_p_up(c, pah, pal, c->ga * vn, ta), pal1 = dv_p_lo(c, pal, pah, c->ga * vp, ta);
         double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vp, tb), pbl1 = dv_p_lo(c, pbl, pbh, c->gb * vn, tb);
         double yh = yhi + ts * vhi, yl = ylo + ts * vlo;
         if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; *tail = tl; return 0; }
         pah = pah1; pal = pal1; pbh = pbh1; pbl = pbl1;
-        up = (up > 0.0 ? up : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
-        dn = (dn > 0.0 ? dn : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
+#ifdef DV_REACH
+        if (c->fric) dv_vstep(c, vhi, vlo, fup, fdn, &nvhi, &nvlo);
+        else
+#endif
+        {
+            up = (fup - q[DV_RC_FPOS]) * c->inv_m;
+            dn = (fdn - q[DV_RC_FNEG]) * c->inv_m;
+            up = (up > 0.0 ? up : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
+            dn = (dn > 0.0 ? dn : 0.0) * (1.0 + DV_RMARGIN) + DV_RMARGIN;
+            nvhi = vp + ts * up;
+            nvlo = -vn - ts * dn;
+        }
         yhi = yh > yhi ? yh : yhi;
         ylo = yl < ylo ? yl : ylo;
         if (yhi > L) yhi = L;
         if (ylo < 0.0) ylo = 0.0;
         if (yhi >= L && ylo <= 0.0) { *lb = acc; *tail = tl; return 0; } /* the box spans the stroke */
-        vhi = vp + ts * up;
-        vlo = -vn - ts * dn;
+        vhi = nvhi;
+        vlo = nvlo;
         if (t >= i_from || t >= i_tail) {
             double r = c->yref[t], e, term, w = c->lambda1 * ((double)(t + 1) * c->ts);
             if (r > yhi) e = (r - yhi) * 1e3;
@@ -423,6 +475,8 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
         c.k_min = c.rc[DV_RC_K] * c.rc[DV_RC_MIN]; c.k_minhi = c.rc[DV_RC_K] * c.rc[DV_RC_MINHI];
         c.k_kap = c.rc[DV_RC_K] * c.rc[DV_RC_KAP]; c.k_kaplo = c.rc[DV_RC_K] * c.rc[DV_RC_KAPLO];
         c.ga = c.rc[DV_RC_G] * c.rc[DV_RC_AA]; c.gb = c.rc[DV_RC_G] * c.rc[DV_RC_AB]; c.inv_m = 1.0 / c.rc[DV_RC_M];
+        c.fric = c.ts * c.rc[DV_RC_SPOS] <= c.rc[DV_RC_M] * (1.0 - 1e-9) &&
+                 c.ts * c.rc[DV_RC_SNEG] <= c.rc[DV_RC_M] * (1.0 - 1e-9);
     }
 #endif
     c.ts = reals[0]; c.lambda1 = reals[1]; c.lambda2 = reals[2]; c.d = reals[3]; c.v_threshold = reals[4];
