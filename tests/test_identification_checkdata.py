@@ -32,10 +32,11 @@ def test_valve_and_friction_through_a_delayed_sensor_chain():
         assert abs(res.x[k] - getattr(T, k)) < 3e-4, (k, res.x[k])
     # Honest intervals: the delays, c_choked and the -y friction lie within 3 reported standard
     # errors of the truth or are named undetermined (so in all 10 noise seeds of the benchmark).
-    # c_fill, c_dis and the +y friction do not: the fit model's own bias on such motion (the exact
-    # simulator's logs of the same commands give the same +30 % on cv_pos) exceeds their errors,
-    # 3-8 of them (bench/results_identification.json, check_data); they are held to accuracy
-    # bounds here instead.
+    # c_fill, c_dis and the +y friction are held to accuracy bounds here: the fit model's own bias on
+    # such motion (the exact simulator's logs of the same commands give the same +30 % on cv_pos)
+    # exceeded their statistical errors 3-8 times; the model-form step now corrects it and counts it
+    # in their errors, which tests/test_identification_modelform.py and the benchmark's coverage
+    # (bench/results_identification.json, check_data) check.
     for k in ("tau_open", "tau_close", "c_choked", "fs_neg", "fc_neg", "cv_neg", "vs_neg"):
         assert abs(res.x[k] - getattr(T, k)) < 3.0 * res.stderr[k] or _named(res, k), \
             (k, res.x[k], getattr(T, k), res.stderr[k])
