@@ -124,7 +124,7 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
            "z": {k: (res.x[k] - getattr(truth, k)) / res.stderr[k] for k in res.free},
            "z_uncorrected_stat": {k: (raw[k] - getattr(truth, k)) / res.stderr_stat[k] for k in res.free},
            "undetermined": sorted(named), "combinations": [c["keys"] for c in res.undetermined_combinations],
-           "sensor": {k: v for k, v in res.sensor.items() if k != "lag_corr"},
+           "sensor": {k: v for k, v in res.sensor.items() if k not in ("lag_corr", "delay_corr")},
            "nrmse": {v["name"]: v["nrmse"] for v in res.validation}}
     row["covered"] = {k: bool(abs(row["z"][k]) <= 3.0 or k in named) for k in res.free}
     print(f"{chain:<11} {departure:<12} seed {noise_seed}: {res.status}, {res.nit} it (+{form.get('iterations')} "

@@ -29,7 +29,7 @@ from .experiments import Experiment, clamp_evidence, declared_locked, declares_c
 from .identifiability import describe, friction_bands, poor_combinations
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
 from . import modelform
-from .problem import LAG_KEY, Z_SCALE, FitOptions, MultipleShooting
+from .problem import DELAY_KEY, LAG_KEY, Z_SCALE, FitOptions, MultipleShooting
 from .starts import friction_starts, pressure_delay_estimate, valve_starts
 
 #: block length [s] of the sandwich covariance (see _covariance)
@@ -307,12 +307,13 @@ def _check_excitation(exps: list[Experiment], free, options: FitOptions):
                             f"piston free and moving, or drop 'friction' from --free.")
 
 
-def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None) -> dict | None:
+def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None, sensor_delay=None) -> dict | None:
     """A preliminary fit of ``keys`` alone on ``exps`` (the other keys held at ``params``; ``lag``
-    as :class:`MultipleShooting`'s); None when the logs cannot be cut into intervals or the fit
-    returns non-finite values."""
+    and ``sensor_delay`` as :class:`MultipleShooting`'s); None when the logs cannot be cut into
+    intervals or the fit returns non-finite values."""
     try:
-        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior, lag=lag)
+        prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior, lag=lag,
+                                sensor_delay=sensor_delay)
     except DataError:
         return None
     th0 = np.array([getattr(params, k) for k in keys] + ([lag[0]] if prob.fit_lag else []))
@@ -326,13 +327,25 @@ def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None
             "nodes": {id(e): Z[prob.node_exp == j] for j, e in enumerate(exps)}}
 
 
+#: a pressure delay is undone by whole samples up to this share of a sample below its estimate
+#: (the fitted lag takes up what is left; on the check logs a 1 ms delay was estimated 0.90 ms, a
+#: 2 ms one 1.74 ms, and a filter 30 % slower than declared looked like 0.56 ms)
+SHIFT_ROUND = 0.4
+
+
 #: a declared filter "does not fit" when the fitted lag differs from it by more than this share
 #: of the declared time constant AND by more than 3 standard errors
 LAG_MISMATCH = 0.15
 
 
-def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys) -> dict:
-    """What the fit says about the pressure-sensor chain (see FitOptions.sensor_lag)."""
+#: a fitted sensor delay [s] beyond the declared filter smaller than this (and than 3 standard
+#: errors) is consistent with the declared filter (a tenth of a sampling period at 1 kHz)
+MIN_REPORTED_DELAY = 1e-4
+
+
+def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys, shift_s: float = 0.0) -> dict:
+    """What the fit says about the pressure-sensor chain (see FitOptions.sensor_lag and
+    sensor_delay); ``shift_s`` the whole samples of delay undone in the data before the fit."""
     out: dict[str, Any] = {"declared_cutoff_hz": declared[0] if len(declared) == 1 else (declared or 0.0),
                            "lag_fitted": bool(prob.fit_lag), "warnings": []}
     if not prob.fit_lag:
@@ -340,20 +353,54 @@ def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys)
             out["warnings"].append(f"the logs declare different pressure filters ({', '.join(f'{c:g} Hz' for c in declared)}); "
                                    f"their lags were not fitted. Fit logs of one sensor chain together.")
         return out
-    tau, s_tau = float(theta[-1]), float(se[-1])
+    i = prob.i_lag
+    tau, s_tau = float(theta[i]), float(se[i])
     tau_d = 1.0 / (2.0 * np.pi * declared[0])
     out.update({"declared_lag_s": tau_d, "lag_s": tau, "lag_stderr_s": s_tau,
                 "fitted_cutoff_hz": 1.0 / (2.0 * np.pi * tau),
-                "lag_corr": {k: round(float(corr[-1, i]), 4) for i, k in enumerate(free_keys)}})
+                "lag_corr": {k: round(float(corr[i, j]), 4) for j, k in enumerate(free_keys)}})
     fits = abs(tau - tau_d) <= max(LAG_MISMATCH * tau_d, 3.0 * s_tau)
-    out["declared_fits"] = bool(fits)
-    if not fits:
+    delay, s_delay = shift_s, 0.0
+    if prob.fit_delay:
+        j = prob.i_delay
+        delay, s_delay = shift_s + float(theta[j]), float(se[j])
+        lo, hi = prob.bounds[j]
+        # at an end of its range, unless that end is no delay at all (the declared filter's own)
+        near = [b for b in (lo, hi) if abs(theta[j] - b) < 0.01 * (hi - lo) and abs(shift_s + b) > 0.01 * (hi - lo)]
+        out.update({"delay_fraction_s": float(theta[j]), "delay_fraction_stderr_s": s_delay,
+                    "delay_at_bound": bool(near),
+                    "delay_corr": {k: round(float(corr[j, m]), 4) for m, k in enumerate(free_keys)}})
+    out["delay_fitted_s"] = float(delay)
+    delayed = abs(delay) > max(MIN_REPORTED_DELAY, 3.0 * s_delay)
+    out["declared_fits"] = bool(fits and not delayed)
+    # the first-order filter with the same delay at low frequencies (lag + delay)
+    total = tau + delay
+    out["equivalent_cutoff_hz"] = 1.0 / (2.0 * np.pi * total) if total > 0 else None
+    if not out["declared_fits"]:
+        if delayed:
+            what = (f"the pressures follow as a first-order lag of {tau * 1e3:.2f} ± {s_tau * 1e3:.2f} ms "
+                    f"{'delayed' if delay > 0 else 'advanced'} by {abs(delay) * 1e3:.2f} ± {s_delay * 1e3:.2f} ms")
+            kind = (" (a discrete first-order filter at the sampling rate leads its analog version by about half a "
+                    "sample)" if delay < 0 else " (a second-order filter, or a converter or bus delay, looks like "
+                    "this)")
+            fix = (f"The fit used the fitted lag and delay. A first-order filter of "
+                   f"{out['equivalent_cutoff_hz']:.3g} Hz has the same total lag (--pressure-cutoff "
+                   f"{out['equivalent_cutoff_hz']:.3g}); with --pressure-cutoff {out['fitted_cutoff_hz']:.3g} the lag "
+                   f"is declared and the delay still fitted." if out["equivalent_cutoff_hz"] else
+                   "The fit used the fitted lag and delay.")
+        else:
+            what = (f"the pressures lag by {tau * 1e3:.2f} ± {s_tau * 1e3:.2f} ms, as a first-order filter of "
+                    f"{out['fitted_cutoff_hz']:.3g} Hz would")
+            kind = " (a cut-off other than the declared one)"
+            fix = f"The fit used the fitted lag; to state it, pass --pressure-cutoff {out['fitted_cutoff_hz']:.3g}."
         out["warnings"].append(
-            f"the declared pressure filter ({declared[0]:g} Hz, a lag of {tau_d * 1e3:.2f} ms) does not fit the "
-            f"data: the pressures lag by {tau * 1e3:.2f} ± {s_tau * 1e3:.2f} ms, as a first-order filter of "
-            f"{out['fitted_cutoff_hz']:.3g} Hz would (a second-order or discrete filter, or a converter delay, "
-            f"look like this). The fit used the fitted lag; to state it, pass --pressure-cutoff "
-            f"{out['fitted_cutoff_hz']:.3g}.")
+            f"the declared pressure filter ({declared[0]:g} Hz first order, a lag of {tau_d * 1e3:.2f} ms) does not "
+            f"fit the data: {what}{kind}. {fix}")
+    if out.get("delay_at_bound"):
+        out["warnings"].append(
+            f"the fitted pressure delay ({delay * 1e3:.2f} ms) is at the end of its range ({(shift_s + lo) * 1e3:.2f}"
+            f"…{(shift_s + hi) * 1e3:.2f} ms, a sample either side of the force-balance estimate): the sensor "
+            f"chain is not what the fit can model; check the bench's pressure filter and converter.")
     return out
 
 
@@ -469,7 +516,22 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     say(f"starting values of {len(free_keys)} parameter(s) from {len(exps)} log(s)")
     # -- a pure delay of the pressure sensors (whole samples; the fitted lag takes up the rest)
     delay_info = pressure_delay_estimate(base, exps) if options.sensor_delay and need_p else {}
-    shift = int(np.floor(delay_info.get("delay_s", 0.0) / exps[0].Ts + 1e-9))
+    # with the declared filter's lag fitted (see below), the delay's rest beyond whole samples is
+    # fitted too (FitOptions.sensor_delay), started at the estimate, negative ones included
+    chain_fitted = options.sensor_lag and any(e.has_pressures and not e.locked for e in exps) \
+        and len({float(e.cutoff_hz) for e in exps if e.has_pressures and e.cutoff_hz > 0}) == 1
+    # (a delay of a sample or more is undone in the data by whole samples and the fitted lag takes
+    # up the rest; below that the delay is fitted, −1 … +1 sample, from the estimate.  A lead — the
+    # pressures ahead of the declared filter, as a discrete filter at the sampling rate puts them
+    # by about half a sample — cannot be undone by a shift: the valve delays took it up (11-24 %
+    # short) and IPOPT cycled at its iteration cap.  Fitted beyond a whole-sample shift, the delay
+    # of a second-order filter slid into a poorer minimum with less delay and the valve delays
+    # 14-25 % long, against 9-15 % with the lag alone)
+    Ts = exps[0].Ts
+    frac0 = None
+    shift = int(np.floor(max(delay_info.get("delay_s", 0.0), 0.0) / Ts + SHIFT_ROUND))
+    if chain_fitted and delay_info and shift == 0:
+        frac0 = float(np.clip(delay_info.get("best_s", 0.0), -0.9 * Ts, 0.9 * Ts))
     if shift > 0:
         exps = [_shift_pressures(e, shift) for e in exps]
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
@@ -524,7 +586,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         for keys, sub, lag_free in ((p_keys, [e for e in exps if e.locked] or exps, True),
                                     (m_keys, [e for e in exps if not e.locked], False)):
             row = _stage(base.replace(**est), keys, bounds, sub, options, priors,
-                         lag=None if lag is None else (lag[0], lag_free))
+                         lag=None if lag is None else (lag[0], lag_free),
+                         sensor_delay=None if lag is None or not frac0 else (frac0, False))
             if row is not None:
                 if lag is not None and LAG_KEY in row["x"]:
                     lag[0] = row["x"].pop(LAG_KEY)
@@ -539,13 +602,15 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     t0 = time.perf_counter()
     try:
         prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors,
-                                lag=None if lag is None else tuple(lag))
+                                lag=None if lag is None else tuple(lag),
+                                sensor_delay=None if lag is None or frac0 is None else (frac0, True))
     except DataError as exc:
         raise DataError(f"the logs cannot be cut into shooting intervals: {exc}. Record longer runs away "
                         f"from the end stops.") from None
     timings["setup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    theta0 = np.array([est[k] for k in free_keys] + ([lag[0]] if prob.fit_lag else []))
+    theta0 = np.array([est[k] for k in free_keys] + ([lag[0]] if prob.fit_lag else [])
+                      + ([prob.delay0] if prob.fit_delay else []))
     Z0 = prob.initial_nodes()
     from_stages = 0
     for j, e in enumerate(exps):  # the node states the stages found, where they fit the same log
@@ -589,7 +654,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
             say("the fit model's bias: the exact simulator's replay of the logs refitted")
             t0 = time.perf_counter()
             b, binfo = modelform.estimate(prob, theta, bounds, priors,
-                                          1.0 / (2.0 * np.pi * theta[-1]) if prob.fit_lag else None,
+                                          1.0 / (2.0 * np.pi * theta[prob.i_lag]) if prob.fit_lag else None,
                                           np.sqrt(np.maximum(cov_info["var_curv"][:prob.np_], 0.0)))
             if b is None:
                 form["reason"] = binfo["reason"]
@@ -597,7 +662,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                 theta_c, cov_s, se_all, form = _apply_model_form(prob, theta, b, cov_s, se_all, binfo)
                 fitted_c = base.replace(**{k: float(v) for k, v in zip(free_keys, theta_c)})
                 # the corrected parameters must still explain the logs through the exact simulator
-                cut = 1.0 / (2.0 * np.pi * theta[-1]) if prob.fit_lag else None
+                cut = 1.0 / (2.0 * np.pi * theta[prob.i_lag]) if prob.fit_lag else None
                 worst_c, worst_u = (_worst_nrmse(validate(p, exps, cut)[0]) for p in (fitted_c, fitted))
                 if worst_c > max(MODEL_FORM_NRMSE, 3.0 * worst_u):
                     form["corrected"] = []
@@ -609,11 +674,12 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
             timings["model_form_s"] = time.perf_counter() - t0
     nk = len(free_keys)
     se, se_white, corr = se_all[:nk], se_white_all[:nk], corr_all[:nk, :nk]
-    sensor = _sensor_report(prob, theta, se_all, corr_all, declared, free_keys)
+    sensor = _sensor_report(prob, theta, se_all, corr_all, declared, free_keys, shift * exps[0].Ts)
     if "delay_s" in delay_info:
         sensor["delay_estimate_s"] = float(delay_info["delay_s"])
-    sensor["delay_s"] = float(shift * exps[0].Ts)
-    if shift > 0:
+    sensor["delay_shift_s"] = float(shift * exps[0].Ts)
+    sensor["delay_s"] = float(sensor.get("delay_fitted_s", shift * exps[0].Ts))
+    if shift > 0 and not prob.fit_delay:
         sensor["warnings"].append(
             f"the measured pressures follow the motion {delay_info['delay_s'] * 1e3:.1f} ms later than the "
             f"declared filter ({declared[0]:g} Hz) explains" if declared else
@@ -674,9 +740,13 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                  f"); the data do not bound it on that side: keep it fixed, give it a prior "
                                  f"([fit.prior]) or add an experiment that excites it (pneumaopt design).")
     # -- combinations the logs do not determine (principal directions of the relative covariance)
-    names = list(free_keys) + ([LAG_KEY] if prob.fit_lag else [])
+    names = list(free_keys) + ([LAG_KEY] if prob.fit_lag else []) + ([DELAY_KEY] if prob.fit_delay else [])
     cov_si = cov_s * np.outer(prob.scale, prob.scale)
-    combos = poor_combinations(cov_si, names, theta)
+    # (the sensor delay, whose value can be 0, relative to a sampling period)
+    ref = np.array(theta, dtype=float)
+    if prob.fit_delay:
+        ref[prob.i_delay] = prob.Ts
+    combos = poor_combinations(cov_si, names, ref)
     speeds = np.concatenate([e.velocity()[e.usable & ~e.rest] for e in exps if not e.locked] or [np.zeros(0)])
     bands = friction_bands(fitted, list(free_keys), cov_si[:nk, :nk], speeds)
     undetermined = []
@@ -724,7 +794,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         fit_options={k: (v if np.isfinite(v) else str(v)) if isinstance(v, float) else v
                      for k, v in dataclasses.asdict(options).items() if k not in ("verbose", "threads")},
         start={k: float(est0[k]) for k in free_keys},
-        stages=stages, sensor={k: v for k, v in sensor.items() if v is not None and k != "lag_corr"},
+        stages=stages, sensor={k: v for k, v in sensor.items() if v is not None and k not in ("lag_corr", "delay_corr")},
         nrmse={row["name"]: {s: round(x, 6) for s, x in row["nrmse"].items()
                              if x is not None and np.isfinite(x)} for row in val})
     ratio = [vr / vc for vr, vc in zip(cov_info["var_robust"], cov_info["var_curv"])

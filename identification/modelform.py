@@ -43,7 +43,7 @@ from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
 
 from .experiments import REST_TOL_QUANTA, Experiment, direction_mask, rest_mask
-from .problem import LAG_KEY, MultipleShooting
+from .problem import DELAY_KEY, LAG_KEY, MultipleShooting
 
 #: IPOPT iterations of the refit at most: it starts next to its answer (θ̂, the replay's own states
 #: on the nodes).  Measured on the check plant's 22 s logs (13 keys and the lag): after 4 iterations
@@ -116,7 +116,7 @@ def estimate(prob: MultipleShooting, theta: np.ndarray, bounds: dict, priors: di
         runs.append(out[1])
     lag = None
     if prob.lag0 is not None:
-        lag = (float(theta[-1]) if prob.fit_lag else prob.lag0, prob.fit_lag)
+        lag = (float(theta[prob.i_lag]) if prob.fit_lag else prob.lag0, prob.fit_lag)
     # the refit's priors: centred on theta (the replay's truth), the damping of every key (DAMP) and
     # the fit's own priors combined by their precisions
     centred = {}
@@ -138,11 +138,14 @@ def estimate(prob: MultipleShooting, theta: np.ndarray, bounds: dict, priors: di
         Z0[i] = (x[0], 0.0 if syn[j].locked else x[1], x[2], x[3],
                  r.pa[k] if syn[j].has_pressures else x[2], r.pb[k] if syn[j].has_pressures else x[3])
     opts = dict(WARM, max_iter=MAX_ITER)
-    th, _, st, _ = sub.solve(np.asarray(theta, dtype=float), Z0, nodes_first=False, ipopt=opts)
+    # (a fitted sensor delay is not refitted: the replays carry the fitted filter without it; its
+    # bias is taken as 0)
+    th0 = np.asarray(theta, dtype=float)[: prob.nk]
+    th, _, st, _ = sub.solve(th0, Z0, nodes_first=False, ipopt=opts)
     if not np.all(np.isfinite(th)):
         return None, {"reason": "the refit of the replays returned non-finite values"}
-    b = th - np.asarray(theta, dtype=float)
-    names = free + ([LAG_KEY] if prob.fit_lag else [])
+    b = np.concatenate([th - th0, np.zeros(prob.nf - prob.nk)])
+    names = free + ([LAG_KEY] if prob.fit_lag else []) + ([DELAY_KEY] if prob.fit_delay else [])
     info = {"status": str(st.get("return_status", "unknown")), "iterations": int(st.get("iter_count", -1)),
             "replay_s": t1 - t0, "refit_s": time.perf_counter() - t1, "names": names}
     return b, info

@@ -39,6 +39,41 @@ LAG_KEY = "sensor_lag"
 #: bounds of the fitted sensor lag [s]: 0.1 ms keeps RK4 at h = 0.2 ms stable (h/τ = 2 < 2.78);
 #: 20 ms is an 8 Hz filter, slower than any pressure sensor chain worth fitting through
 LAG_BOUNDS = (1e-4, 2e-2)
+#: continuity defects (scaled: 1e-6 is 0.1 Pa, 0.1 µm, 0.1 µm/s) below which the objective-change
+#: test (FitOptions.obj_change_tol) may stop IPOPT.  At the optimum of logs from another plant the
+#: iterates' defects alternated between 1e-12 and 1.3e-8 (steps of 1e-2 in the weakly determined
+#: node states across the kinks of the stick law) with the objective constant to 1e-10: with 1e-8
+#: here three such iterations in a row never came, and IPOPT ran to its iteration cap at the optimum
+ACCEPTABLE_DEFECT = 1e-6
+#: name of the pressure sensors' fitted fractional delay among the fitted quantities
+DELAY_KEY = "sensor_delay"
+#: bounds of the fitted fractional delay [sampling periods]: the model's pressures are read
+#: between the neighbouring samples (see sensor_weights), where the interpolation is exact at both ends
+DELAY_BOUNDS_SAMPLES = (-1.0, 1.0)
+
+
+def sensor_weights(N: int, f: float):
+    """The fractional delay of the modelled pressures: ``(A, dA)``, (N, N + 1) matrices such that
+    ``A @ X`` are the samples ``m − f`` (m = 0 … N − 1) of a signal given at the interval's samples
+    ``X_0 … X_N`` (the node and the states after each period) and ``dA`` its derivative in ``f``.
+
+    Three-point Lagrange interpolation: centred on ``m`` (``m − 1, m, m + 1``) for ``m ≥ 1``, the
+    one-sided ``0, 1, 2`` at the interval's first sample.  The weights are polynomials in ``f``, so
+    the output is smooth in the delay (a linear interpolation has a kink at every whole sample, and
+    an interpolation of the noisy measurements would bias the delay towards half samples, where
+    interpolated noise is smallest).  Exact for ``f = −1, 0, 1`` (``f = 0``: ``A`` is the identity on
+    the first N samples); for a pressure filtered at 95 Hz sampled at 1 kHz the phase error at
+    ``f = ½`` is 0.02 ms at the cut-off."""
+    A = np.zeros((N, N + 1))
+    dA = np.zeros((N, N + 1))
+    x = -f
+    # first sample: points 0, 1, 2 at x
+    A[0, 0:3] = (x - 1) * (x - 2) / 2, -x * (x - 2), x * (x - 1) / 2
+    dA[0, 0:3] = -(2 * x - 3) / 2, (2 * x - 2), -(2 * x - 1) / 2
+    m = np.arange(1, N)
+    A[m, m - 1], A[m, m], A[m, m + 1] = f * (f + 1) / 2, 1 - f * f, -f * (1 - f) / 2
+    dA[m, m - 1], dA[m, m], dA[m, m + 1] = (2 * f + 1) / 2, -2 * f, (2 * f - 1) / 2
+    return A, dA
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +93,7 @@ class FitOptions:
     tol         : IPOPT tolerance
     obj_change_tol : IPOPT also stops ("solved to acceptable level") after three iterations in a row
                   that change the objective by less than this, relative, with the continuity
-                  defects below 1e-8 (scaled).  Near the optimum ``δᵀSδ = 2(f − f*)``, so a relative
+                  defects below :data:`ACCEPTABLE_DEFECT` (scaled).  Near the optimum ``δᵀSδ = 2(f − f*)``, so a relative
                   excess ``ε`` leaves the parameters ``√(n·ε)`` white-noise standard errors from the
                   optimum (``n`` residuals): 1e-8 with 9e4 residuals is 0.03 of a standard error.
                   The Gauss–Newton iterations converge linearly, and this saves the last ~10 of them
@@ -71,8 +106,10 @@ class FitOptions:
                   biased by the mismatch (see :mod:`identification.fit`)
     sensor_delay : estimate a pure delay of the pressure signals from the force balance of the
                   free-piston logs (:func:`identification.starts.pressure_delay_estimate`) and
-                  fit the pressures that many whole samples later; the fitted lag
-                  (``sensor_lag``) takes up the rest
+                  fit the pressures that many whole samples later; with ``sensor_lag``, the
+                  rest of the delay (−1 … +1 sample, :data:`DELAY_KEY`) is fitted with the lag:
+                  a discrete first-order filter at the sampling rate leads its analog version by
+                  about half a sample, and a second-order one is closer to a delay than to a lag
     nodes_first : before the parameters move, fit the node states alone (4 IPOPT iterations) with the
                   parameters held at their starts: the first parameter step then starts from continuous trajectories
                   that follow the data, not from node velocities differentiated from the position
@@ -134,10 +171,12 @@ class MultipleShooting:
 
     def __init__(self, params, free, bounds, experiments: list[Experiment], options: FitOptions,
                  prior: dict | None = None, delay_ranges: dict | None = None,
-                 lag: tuple[float, bool] | None = None):
+                 lag: tuple[float, bool] | None = None, sensor_delay: tuple[float, bool] | None = None):
         """``lag``: ``(τ_s, free)``, the first-order pressure filter of every log that declares one
         (:data:`LAG_KEY`, fitted after the plant keys when ``free``), or None for the logs' own
-        declared cut-offs."""
+        declared cut-offs.  ``sensor_delay``: ``(d, free)``, a fractional delay [s] of the same
+        logs' modelled pressures (:data:`DELAY_KEY`, after the lag; :func:`sensor_weights`), or
+        None for none."""
         self.params = params
         self.model = params.MODEL
         self.free = tuple(free)
@@ -155,12 +194,23 @@ class MultipleShooting:
         self.prior_mean = np.array([prior[k][0] / s if k in prior else 0.0 for k, s in zip(self.free, self.scale)])
         self.prior_prec = np.array([(s / prior[k][1]) ** 2 if k in prior else 0.0
                                     for k, s in zip(self.free, self.scale)])
-        self.np_ = len(self.free)  # plant keys; the sensor lag (when free) follows them in theta
+        self.np_ = len(self.free)  # plant keys; the sensor lag, then its delay (when free) follow in theta
         self.lag0 = None if lag is None else float(lag[0])
         self.fit_lag = lag is not None and bool(lag[1])
         if self.fit_lag:
             self.sens_col = np.append(self.sens_col, len(sens_keys))  # the wc column (SENS_EXTRA)
             self.bounds = np.vstack([self.bounds, LAG_BOUNDS])
+            self.scale = np.append(self.scale, 1e-3)
+            self.prior_mean = np.append(self.prior_mean, 0.0)
+            self.prior_prec = np.append(self.prior_prec, 0.0)
+        self.nk = self.np_ + int(self.fit_lag)  # the columns the kernels' sensitivities carry
+        self.i_lag = self.np_ if self.fit_lag else None
+        self.delay0 = None if sensor_delay is None else float(sensor_delay[0])
+        self.fit_delay = sensor_delay is not None and bool(sensor_delay[1])
+        self.i_delay = self.nk if self.fit_delay else None
+        if self.fit_delay:
+            Ts0 = experiments[0].Ts
+            self.bounds = np.vstack([self.bounds, np.array(DELAY_BOUNDS_SAMPLES) * Ts0])
             self.scale = np.append(self.scale, 1e-3)
             self.prior_mean = np.append(self.prior_mean, 0.0)
             self.prior_prec = np.append(self.prior_prec, 0.0)
@@ -212,7 +262,7 @@ class MultipleShooting:
         self.node_sample, self.node_exp = np.array(node_sample, dtype=int), np.array(node_exp, dtype=int)
         self.ends = np.array(ends, dtype=int)
         self.n_int, self.n_nodes = self.ia.size, self.node_sample.size
-        self.nf = len(self.free) + int(self.fit_lag)
+        self.nf = len(self.free) + int(self.fit_lag) + int(self.fit_delay)
         self.nw = self.nf + 6 * self.n_nodes
         # -- measurements and weights per interval sample (n_int, N, 3) and per end node (n_end, 3)
         self.meas = np.zeros((self.n_int, N, 3))
@@ -247,6 +297,8 @@ class MultipleShooting:
                 self.meas_end[i, 1:] = e.pa[k], e.pb[k]
                 self.wt_end[i, 1:] = 1.0 / options.sigma_p
             self.filt_end[i] = e.cutoff_hz > 0
+            if self.delay0 is not None and self.filt_end[i]:
+                self.wt_end[i, 1:] = 0.0  # a delayed pressure needs the samples after the window's end
         self.n_res = int(np.count_nonzero(self.wt)) + int(np.count_nonzero(self.wt_end))
         self._build_patterns()
         self._cache_v: tuple | None = None
@@ -271,13 +323,26 @@ class MultipleShooting:
         held (None when this one has none)."""
         if self.lag0 is None:
             return None
-        return (float(w[self.nf - 1] * self.scale[-1]) if self.fit_lag else self.lag0, False)
+        return (float(w[self.i_lag] * self.scale[self.i_lag]) if self.fit_lag else self.lag0, False)
+
+    def delay_held(self, w: np.ndarray):
+        """The ``sensor_delay`` argument of a problem over the same logs with this one's sensor
+        delay at ``w`` held (None when this one has none)."""
+        if self.delay0 is None:
+            return None
+        return (self.delay_of(w[: self.nf]), False)
+
+    def delay_of(self, theta_s: np.ndarray) -> float:
+        """The fractional sensor delay [s] at the scaled parameters ``theta_s`` (0 without one)."""
+        if self.fit_delay:
+            return float(theta_s[self.i_delay] * self.scale[self.i_delay])
+        return 0.0 if self.delay0 is None else self.delay0
 
     def wc_of(self, theta_s: np.ndarray) -> np.ndarray:
         """Per interval the filter cut-off [rad/s] at the scaled parameters ``theta_s``."""
         if not self.fit_lag:
             return self.wc
-        return np.where(self.filt, 1.0 / (theta_s[-1] * self.scale[-1]), self.wc)
+        return np.where(self.filt, 1.0 / (theta_s[self.i_lag] * self.scale[self.i_lag]), self.wc)
 
     def initial_nodes(self) -> np.ndarray:
         """Node states from the measurements: position, a smoothed velocity, the pressures."""
@@ -369,12 +434,24 @@ class MultipleShooting:
         list(self.pool.map(work, range(len(chunks))))
         return p, Zn, Zout, Sout
 
-    def _outputs(self, Zn, Zout):
-        """Modelled outputs (n_int, N, 3) and at the window ends (n_end, 3)."""
+    def _weights(self, w=None):
+        """:func:`sensor_weights` of the sensor delay at ``w`` (or the held one)."""
+        d = self.delay_of(w[: self.nf]) if w is not None else (self.delay0 or 0.0)
+        return sensor_weights(self.options.interval, d / self.Ts)
+
+    def _outputs(self, Zn, Zout, w=None):
+        """Modelled outputs (n_int, N, 3) and at the window ends (n_end, 3); ``w`` the variables
+        (for a fitted sensor delay)."""
         N = self.options.interval
         X = np.concatenate([Zn[self.ia][:, :, None], Zout[:, :, : N - 1]], axis=2)  # (n_int, 6, N)
-        pa = np.where(self.filt[:, None], X[:, 4], X[:, 2])
-        pb = np.where(self.filt[:, None], X[:, 5], X[:, 3])
+        if self.delay0 is None:
+            fa, fb = X[:, 4], X[:, 5]
+        else:  # the filtered pressures read the fractional delay earlier (sensor_weights)
+            A, _ = self._weights(w)
+            Xf = np.concatenate([Zn[self.ia][:, :, None], Zout], axis=2)  # (n_int, 6, N + 1)
+            fa, fb = Xf[:, 4] @ A.T, Xf[:, 5] @ A.T
+        pa = np.where(self.filt[:, None], fa, X[:, 2])
+        pb = np.where(self.filt[:, None], fb, X[:, 3])
         Y = np.stack([X[:, 0], pa, pb], axis=2)
         Ze = Zn[self.ends]
         Ye = np.stack([Ze[:, 0], np.where(self.filt_end, Ze[:, 4], Ze[:, 2]),
@@ -384,7 +461,7 @@ class MultipleShooting:
     def residuals(self, w: np.ndarray):
         """Scaled residuals (n_int, N, 3), (n_end, 3) and the continuity defects (n_int, 6)."""
         p, Zn, Zout, _ = self._run(w, False)
-        Y, Ye = self._outputs(Zn, Zout)
+        Y, Ye = self._outputs(Zn, Zout, w)
         g = (Zn[self.ib] - Zout[:, :, -1]) / Z_SCALE
         return (Y - self.meas) * self.wt, (Ye - self.meas_end) * self.wt_end, g
 
@@ -422,23 +499,37 @@ class MultipleShooting:
         m_s = len(SENS_KEYS[self.model]) + SENS_EXTRA
         S = Sout.reshape(self.n_int, 6, 6 + m_s, N, order="F")  # d state / d [z0, p_sens, wc]
         Sz = S[:, :, :6, :]  # (n_int, 6, 6, N)
-        Sp = S[:, :, 6 + self.sens_col, :] if nf else np.zeros((self.n_int, 6, 0, N))
+        Sp = np.zeros((self.n_int, 6, nf, N))  # the sensor delay's column stays 0: it acts on outputs only
+        Sp[:, :, : self.nk] = S[:, :, 6 + self.sens_col, :]
         if self.fit_lag:  # d/dτ_s = d/dwc · dwc/dτ_s, only where the log's filter is the fitted one
-            tau = w[nf - 1] * self.scale[-1]
-            Sp[:, :, -1, :] *= np.where(self.filt, -1.0 / tau ** 2, 0.0)[:, None, None]
-        # output Jacobians per interval sample: (n_int, N, 3, 6 + nf) w.r.t. [node a (scaled), theta (scaled)]
-        Jx = np.zeros((self.n_int, N, 6, 6 + nf))
+            tau = w[self.i_lag] * self.scale[self.i_lag]
+            Sp[:, :, self.i_lag, :] *= np.where(self.filt, -1.0 / tau ** 2, 0.0)[:, None, None]
+        # output Jacobians per interval sample and the next node: (n_int, N + 1, 6, 6 + nf) w.r.t.
+        # [node a (scaled), theta (scaled)]
+        Jx = np.zeros((self.n_int, N + 1, 6, 6 + nf))
         Jx[:, 0, :, :6] = np.eye(6)
-        Jx[:, 1:, :, :6] = np.transpose(Sz[:, :, :, : N - 1], (0, 3, 1, 2))
-        Jx[:, 1:, :, 6:] = np.transpose(Sp[:, :, :, : N - 1], (0, 3, 1, 2))
+        Jx[:, 1:, :, :6] = np.transpose(Sz, (0, 3, 1, 2))
+        Jx[:, 1:, :, 6:] = np.transpose(Sp, (0, 3, 1, 2))
         colscale = np.concatenate([Z_SCALE, self.scale])
         Jx = Jx * colscale
         sel_a = np.where(self.filt[:, None], 4, 2)
         sel_b = np.where(self.filt[:, None], 5, 3)
         idx = np.arange(self.n_int)
-        Jy = np.stack([Jx[:, :, 0, :], Jx[idx, :, sel_a[:, 0], :], Jx[idx, :, sel_b[:, 0], :]], axis=2)
+        Jya, Jyb = Jx[idx, :N, sel_a[:, 0], :], Jx[idx, :N, sel_b[:, 0], :]
+        if self.delay0 is not None:  # the filtered pressures through the delay's interpolation
+            A, dA = self._weights(w)
+            Xf = np.concatenate([Zn[self.ia][:, :, None], Zout], axis=2)  # (n_int, 6, N + 1)
+            f = self.filt[:, None, None]
+            Jya = np.where(f, np.einsum("mj,qjc->qmc", A, Jx[:, :, 4, :]), Jya)
+            Jyb = np.where(f, np.einsum("mj,qjc->qmc", A, Jx[:, :, 5, :]), Jyb)
+            if self.fit_delay:
+                c = 6 + self.i_delay
+                k = self.scale[self.i_delay] / self.Ts
+                Jya[:, :, c] = np.where(self.filt[:, None], (Xf[:, 4] @ dA.T) * k, 0.0)
+                Jyb[:, :, c] = np.where(self.filt[:, None], (Xf[:, 5] @ dA.T) * k, 0.0)
+        Jy = np.stack([Jx[:, :N, 0, :], Jya, Jyb], axis=2)
         Jy = Jy * self.wt[:, :, :, None]  # (n_int, N, 3, 6+nf)
-        Y, Ye = self._outputs(Zn, Zout)
+        Y, Ye = self._outputs(Zn, Zout, w)
         r = (Y - self.meas) * self.wt
         re = (Ye - self.meas_end) * self.wt_end
         _, W = self.loss(r)
@@ -554,7 +645,7 @@ class MultipleShooting:
                           "tol": self.options.tol,
                           # stop also once the objective has settled (see FitOptions.obj_change_tol)
                           "acceptable_tol": 1e20, "acceptable_obj_change_tol": self.options.obj_change_tol,
-                          "acceptable_constr_viol_tol": 1e-8, "acceptable_iter": 3,
+                          "acceptable_constr_viol_tol": ACCEPTABLE_DEFECT, "acceptable_iter": 3,
                           "mu_strategy": "adaptive", "sb": "yes", "nlp_scaling_method": "none",
                           "bound_relax_factor": 0.0, "honor_original_bounds": "yes",
                           "print_timing_statistics": "yes" if self.options.verbose else "no", **(ipopt or {})}}

@@ -70,7 +70,7 @@ def _profile_one(prob: MultipleShooting, w: np.ndarray, key: str, se: float, vc:
         if key.startswith("tau") else None
     sub_prior = {k: v for k, v in prior.items() if k != key}
     sub = MultipleShooting(params, others, sub_bounds, prob.exps, prob.options, prior=sub_prior, delay_ranges=delay,
-                           lag=prob.lag_held(w))  # the fitted sensor lag held
+                           lag=prob.lag_held(w), sensor_delay=prob.delay_held(w))  # the fitted sensor chain held
     th_o = np.array([theta[prob.free.index(k)] for k in others])
     pk = prior.get(key)
     pts = []

@@ -193,8 +193,19 @@ def friction_starts(params, experiments: list[Experiment]) -> dict:
 
 #: the residual without a delay must exceed the best one by this factor for a delay to be taken
 DELAY_GAIN = 1.3
-#: candidate extra pressure-sensor delays of :func:`pressure_delay_estimate` [s]
-DELAY_GRID = np.arange(0.0, 3.01e-3, 0.25e-3)
+#: candidate extra pressure-sensor delays of :func:`pressure_delay_estimate` [s] (negative: the
+#: pressures lead the declared filter, as a discrete filter at the sampling rate does)
+DELAY_GRID = np.arange(-1.0e-3, 3.01e-3, 0.25e-3)
+
+
+def _analog_lowpass(wc: float, Ts: float):
+    """``(b, a)`` of the declared first-order analog low-pass sampled exactly for a signal linear
+    between its samples (first-order hold).  The recursion ``y_k = y_(k-1) + α(x_k − y_(k-1))``
+    leads the analog filter by about half a sample (0.45 ms at 95 Hz and 1 kHz), and the delay
+    estimated with it came out that much too long."""
+    from scipy.signal import cont2discrete
+    b, a, _ = cont2discrete(([wc], [1.0, wc]), Ts, method="foh")
+    return np.ravel(b), np.ravel(a)
 
 
 def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
@@ -208,7 +219,8 @@ def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
     the declared first-order filter, with ``F_f`` per direction linear in (1, v, exp(−(v/0.3)²)):
     the delay with the smallest residual (refined by a parabola through its neighbours) wins, if it
     explains the balance :data:`DELAY_GAIN` times better than none.
-    Returns ``{"delay_s", "residual_n": {d: rms}}``; empty without a free log with pressures."""
+    Returns ``{"delay_s", "best_s", "residual_n": {d: rms}}`` (``best_s``: the best delay whatever
+    its gain, a starting value for a fitted delay); empty without a free log with pressures."""
     from scipy.signal import lfilter
     P = params.to_dict()
     rows = []
@@ -236,8 +248,7 @@ def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
                      neg * 1.0, neg * vd, neg * np.exp(-(vd / 0.3) ** 2), np.ones_like(vd)]
             X = np.stack([P["mass"] * ad] + basis, axis=1)
             if e.wc > 0:
-                al = 1.0 - np.exp(-e.wc * e.Ts)
-                X = lfilter([al], [1.0, al - 1.0], X, axis=0)
+                X = lfilter(*_analog_lowpass(e.wc, e.Ts), X, axis=0)
             A_all.append(X[ok, 1:])
             b_all.append(fp[ok] - X[ok, 0])
         A, b = np.concatenate(A_all), np.concatenate(b_all)
@@ -251,9 +262,11 @@ def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
         den = r[i - 1] - 2 * r[i] + r[i + 1]
         if den > 0:
             best += 0.5 * (r[i - 1] - r[i + 1]) / den * (ds[1] - ds[0])
+    raw = best
     # a delay is taken only where it explains the force balance clearly better than none: on the
-    # check logs a correct declaration left 2.1 N at 0 against 1.8 N at best (the estimate runs
-    # 0.3-0.5 ms long), a 1 ms converter delay 3.3 against 1.6 N
-    if res[float(ds[0])] < DELAY_GAIN * r[i]:
+    # check logs a correct declaration left 1.81 N at 0 and at best, a discrete filter 2.26 N at 0
+    # against 2.15 N at -0.25 ms, a 1 ms converter delay 2.49 against 1.60 N
+    zero = int(np.argmin(np.abs(ds)))
+    if r[zero] < DELAY_GAIN * r[i]:
         best = 0.0
-    return {"delay_s": max(best, 0.0), "residual_n": res}
+    return {"delay_s": best, "best_s": raw, "residual_n": res}

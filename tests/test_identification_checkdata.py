@@ -51,6 +51,26 @@ def test_valve_and_friction_through_a_delayed_sensor_chain():
     assert {b["direction"] for b in doc["friction_bands"]} == {"+y", "-y"}
 
 
+def test_a_discrete_first_order_sensor_filter_is_fitted_as_a_lead():
+    # The discrete filter leads its analog version by about half a sample.  With only the lag
+    # fitted, the valve delays took the lead up and IPOPT stopped at its iteration cap (delays
+    # +10 % / +21 % on these logs, -11 % / -24 % on the benchmark's 22 s).  Now: converged, a
+    # negative sensor delay fitted, the valve delays within 0.2 ms (a fifth of the sampling period;
+    # -3 % / -8 % here) and the warning says the declared filter does not fit and what would.
+    # The clamped valve test and free run of the test above (same runs, simulated once), through a
+    # discrete first-order filter at the sampling rate of the declared 95 Hz.
+    T = A.truth()
+    res = identify("qi2019", A.check_logs("discrete1", valve_s=2.5, free_s=4.0, seed=21), "valve,friction")
+    assert res.success, res.message
+    assert -0.6e-3 < res.sensor["delay_s"] < -0.1e-3, res.sensor
+    for k in ("tau_open", "tau_close"):
+        assert abs(res.x[k] - getattr(T, k)) < 2e-4, (k, res.x[k])
+    for k in ("c_fill", "c_dis", "c_choked"):
+        assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.03, (k, res.x[k])
+    assert not res.sensor["declared_fits"]
+    assert any("advanced by" in w and "--pressure-cutoff" in w for w in res.warnings), res.warnings
+
+
 @pytest.fixture(scope="module")
 def locked_logs():
     # a 1.5 s clamped valve test through a 95 Hz filter (declared as none) and without any filter
