@@ -371,7 +371,8 @@ def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys,
                     "delay_at_bound": bool(near),
                     "delay_corr": {k: round(float(corr[j, m]), 4) for m, k in enumerate(free_keys)}})
     out["delay_fitted_s"] = float(delay)
-    delayed = abs(delay) > max(MIN_REPORTED_DELAY, 3.0 * s_delay)
+    # (a delay undone by whole samples alone has its own warning, see identify)
+    delayed = prob.fit_delay and abs(delay) > max(MIN_REPORTED_DELAY, 3.0 * s_delay)
     out["declared_fits"] = bool(fits and not delayed)
     # the first-order filter with the same delay at low frequencies (lag + delay)
     total = tau + delay
@@ -399,8 +400,8 @@ def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys,
     if out.get("delay_at_bound"):
         out["warnings"].append(
             f"the fitted pressure delay ({delay * 1e3:.2f} ms) is at the end of its range ({(shift_s + lo) * 1e3:.2f}"
-            f"…{(shift_s + hi) * 1e3:.2f} ms, a sample either side of the force-balance estimate): the sensor "
-            f"chain is not what the fit can model; check the bench's pressure filter and converter.")
+            f"…{(shift_s + hi) * 1e3:.2f} ms): the sensor chain is not what the fit can model; check the bench's "
+            f"pressure filter and converter, and declare the cut-off that fits.")
     return out
 
 
@@ -529,7 +530,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # 14-25 % long, against 9-15 % with the lag alone)
     Ts = exps[0].Ts
     frac0 = None
-    shift = int(np.floor(max(delay_info.get("delay_s", 0.0), 0.0) / Ts + SHIFT_ROUND))
+    # (with the lag fitted, from the best delay whatever its gain: a second-order filter's, 0.74 ms,
+    # explained the balance 1.29 times better than none, and fitted from there with the shift not
+    # made the delay stopped at the iteration cap; the lag alone with a shift of one sample converges)
+    best = delay_info.get("best_s" if chain_fitted else "delay_s", 0.0)
+    shift = int(np.floor(max(best, 0.0) / Ts + SHIFT_ROUND))
     if chain_fitted and delay_info and shift == 0:
         frac0 = float(np.clip(delay_info.get("best_s", 0.0), -0.9 * Ts, 0.9 * Ts))
     if shift > 0:
