@@ -207,6 +207,9 @@ def main(argv=None) -> int:
     ap.add_argument("--departures", default="", help="comma-separated departures of the check plant to measure the "
                                                      f"coverage of too ({', '.join(DEPARTURES)}), --seeds each")
     ap.add_argument("--no-model-form", action="store_true", help="fit without the model-form step (as before it)")
+    ap.add_argument("--redo-unconverged", action="store_true",
+                    help="with --check-data: fit again only the rows of the results file whose fit did not converge "
+                         "(after a change that concerns them) and recompute the figures")
     args = ap.parse_args(argv)
     if args.check_data:
         out_path = Path(args.out)
@@ -228,6 +231,16 @@ def main(argv=None) -> int:
             doc["check_data"] = summary
             out_path.write_text(json.dumps(doc, indent=2, sort_keys=True, default=float))
 
+        if args.redo_unconverged:
+            cd = json.loads(out_path.read_text())["check_data"]
+            rows = list(cd["coverage_rows"]) + [r for d in cd.get("departures", {}).values() for r in d["rows"]]
+            rows += [r for r in cd["chains"] if r["chain"] != "declared"]
+            for i, r in enumerate(rows):
+                if not r["success"]:
+                    rows[i] = _check_fit(r["chain"], r["noise_seed"], r.get("departure", "none"), not args.no_model_form)
+                    save(_summary(rows))
+            print(f"wrote {out_path}")
+            return 0
         deps = [d for d in args.departures.split(",") if d]
         for d in deps:
             if d not in DEPARTURES:

@@ -48,7 +48,7 @@ def add_arguments(i) -> None:
                         "the piston free, the exact simulator's noise-free replay of the logs with the fitted "
                         "parameters is refitted: the shift is the fit model's own bias at reversals without a rest; "
                         "the estimate is corrected by it and its size joins the standard errors as a model-form "
-                        "term). Without it the errors are statistical only; the step took 20 s (median) of the 13-key fit of 22 s of logs")
+                        "term). Without it the errors are statistical only; the step took 15 s (median) of the 13-key fit of 22 s of logs")
     i.add_argument("--out", required=True, help="fitted plant TOML")
     i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
     i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")

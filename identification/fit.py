@@ -653,30 +653,30 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     se_stat_all = se_all.copy()
     form: dict[str, Any] = {"applied": False}
     if options.model_form and modelform.applies(free_keys, exps):
-        if not success:
-            form["reason"] = "the fit did not converge"
+        # also when IPOPT stopped at its cap: the files hold the last iterate, and its errors must be
+        # as honest as a converged fit's (on the check plant, such iterates were as close to the truth
+        # as the converged ones, and the +y friction as biased)
+        say("the fit model's bias: the exact simulator's replay of the logs refitted")
+        t0 = time.perf_counter()
+        b, binfo = modelform.estimate(prob, theta, bounds, priors,
+                                      1.0 / (2.0 * np.pi * theta[prob.i_lag]) if prob.fit_lag else None,
+                                      np.sqrt(np.maximum(cov_info["var_curv"][:prob.np_], 0.0)))
+        if b is None:
+            form["reason"] = binfo["reason"]
         else:
-            say("the fit model's bias: the exact simulator's replay of the logs refitted")
-            t0 = time.perf_counter()
-            b, binfo = modelform.estimate(prob, theta, bounds, priors,
-                                          1.0 / (2.0 * np.pi * theta[prob.i_lag]) if prob.fit_lag else None,
-                                          np.sqrt(np.maximum(cov_info["var_curv"][:prob.np_], 0.0)))
-            if b is None:
-                form["reason"] = binfo["reason"]
+            theta_c, cov_s, se_all, form = _apply_model_form(prob, theta, b, cov_s, se_all, binfo)
+            fitted_c = base.replace(**{k: float(v) for k, v in zip(free_keys, theta_c)})
+            # the corrected parameters must still explain the logs through the exact simulator
+            cut = 1.0 / (2.0 * np.pi * theta[prob.i_lag]) if prob.fit_lag else None
+            worst_c, worst_u = (_worst_nrmse(validate(p, exps, cut)[0]) for p in (fitted_c, fitted))
+            if worst_c > max(MODEL_FORM_NRMSE, 3.0 * worst_u):
+                form["corrected"] = []
+                form["reason"] = (f"the exact-simulator replay of the corrected parameters misses the logs by "
+                                  f"NRMSE {worst_c:.0%} (the fitted ones by {worst_u:.1%}): the bias estimate is not "
+                                  f"trusted as a correction, the estimate is left uncorrected")
             else:
-                theta_c, cov_s, se_all, form = _apply_model_form(prob, theta, b, cov_s, se_all, binfo)
-                fitted_c = base.replace(**{k: float(v) for k, v in zip(free_keys, theta_c)})
-                # the corrected parameters must still explain the logs through the exact simulator
-                cut = 1.0 / (2.0 * np.pi * theta[prob.i_lag]) if prob.fit_lag else None
-                worst_c, worst_u = (_worst_nrmse(validate(p, exps, cut)[0]) for p in (fitted_c, fitted))
-                if worst_c > max(MODEL_FORM_NRMSE, 3.0 * worst_u):
-                    form["corrected"] = []
-                    form["reason"] = (f"the exact-simulator replay of the corrected parameters misses the logs by "
-                                      f"NRMSE {worst_c:.0%} (the fitted ones by {worst_u:.1%}): the bias estimate is not "
-                                      f"trusted as a correction, the estimate is left uncorrected")
-                else:
-                    theta, fitted = theta_c, fitted_c
-            timings["model_form_s"] = time.perf_counter() - t0
+                theta, fitted = theta_c, fitted_c
+        timings["model_form_s"] = time.perf_counter() - t0
     nk = len(free_keys)
     se, se_white, corr = se_all[:nk], se_white_all[:nk], corr_all[:nk, :nk]
     sensor = _sensor_report(prob, theta, se_all, corr_all, declared, free_keys, shift * exps[0].Ts)
