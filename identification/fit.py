@@ -597,6 +597,18 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                 if lag is not None and LAG_KEY in row["x"]:
                     lag[0] = row["x"].pop(LAG_KEY)
                     row["sensor_lag_s"] = lag[0]
+                    if frac0 is not None and lag_free:
+                        # the delay again through the lag the clamped logs show (through the
+                        # declared one, a cut-off 30 % off looked like a delay, and the fitted delay
+                        # stayed near that start with the valve delays 13-28 % off)
+                        again = pressure_delay_estimate(base, exps, lag_s=lag[0]).get("best_s")
+                        if again is not None:
+                            new = float(np.clip(again, -0.9 * Ts, 0.9 * Ts))
+                            for k in ("tau_open", "tau_close"):  # the clamped logs fix delay + valve delay
+                                if k in row["x"]:
+                                    row["x"][k] = float(np.clip(row["x"][k] - (new - frac0), *bounds[k]))
+                            row["sensor_delay_s"] = new
+                            frac0 = new
                 est.update(row["x"])
                 nodes.update(row.pop("nodes"))
                 stages.append(row)

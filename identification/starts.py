@@ -208,7 +208,7 @@ def _analog_lowpass(wc: float, Ts: float):
     return np.ravel(b), np.ravel(a)
 
 
-def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
+def pressure_delay_estimate(params, experiments: list[Experiment], lag_s: float | None = None) -> dict:
     """How much later than the declared filter the measured pressures follow the motion, from
     the force balance of the logs with the piston free (the encoder has no lag; a valve delay
     moves pressures and motion together, so only a lag of the pressure sensors shifts one against
@@ -220,7 +220,10 @@ def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
     the delay with the smallest residual (refined by a parabola through its neighbours) wins, if it
     explains the balance :data:`DELAY_GAIN` times better than none.
     Returns ``{"delay_s", "best_s", "residual_n": {d: rms}}`` (``best_s``: the best delay whatever
-    its gain, a starting value for a fitted delay); empty without a free log with pressures."""
+    its gain, a starting value for a fitted delay); empty without a free log with pressures.
+    ``lag_s``: the time constant [s] of the filter of the logs that declare one, instead of the
+    declared one (the lag the clamped logs show: a filter 30 % off the declared cut-off looks like
+    a delay of -0.2 / +0.6 ms through the declared one)."""
     from scipy.signal import lfilter
     P = params.to_dict()
     rows = []
@@ -248,7 +251,7 @@ def pressure_delay_estimate(params, experiments: list[Experiment]) -> dict:
                      neg * 1.0, neg * vd, neg * np.exp(-(vd / 0.3) ** 2), np.ones_like(vd)]
             X = np.stack([P["mass"] * ad] + basis, axis=1)
             if e.wc > 0:
-                X = lfilter(*_analog_lowpass(e.wc, e.Ts), X, axis=0)
+                X = lfilter(*_analog_lowpass(e.wc if lag_s is None else 1.0 / lag_s, e.Ts), X, axis=0)
             A_all.append(X[ok, 1:])
             b_all.append(fp[ok] - X[ok, 0])
         A, b = np.concatenate(A_all), np.concatenate(b_all)
