@@ -39,6 +39,20 @@ def _failed(reason: str, worker: str = "", wall: float = 0.0) -> dict[str, Any]:
     return {"status": "failed", "reason": reason, "metrics": {}, "wall_s": wall, "worker": worker}
 
 
+def _stop_workers(conns, procs) -> None:
+    """Ask every worker process to stop (``None`` on its pipe), then kill the ones still alive after 2 s."""
+    for conn in conns:
+        try:
+            conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+    for p in procs:
+        p.join(2)
+        if p.is_alive():
+            p.kill()
+            p.join(2)
+
+
 class _Timeout(BaseException):
     pass
 
@@ -199,17 +213,7 @@ class ProcessExecutor:
         return results
 
     def close(self) -> None:
-        for k in range(self.n):
-            try:
-                self._conns[k].send(None)
-            except (OSError, BrokenPipeError):
-                pass
-        for k in range(self.n):
-            p = self._procs[k]
-            p.join(2)
-            if p.is_alive():
-                p.kill()
-                p.join(2)
+        _stop_workers(self._conns, self._procs)
 
 
 class DaskExecutor:
@@ -507,17 +511,7 @@ class SharedPool:
             if c["proc"].is_alive():
                 c["proc"].kill()
                 c["proc"].join(2)
-        for k in range(self.n):
-            try:
-                self._conns[k].send(None)
-            except (OSError, BrokenPipeError):
-                pass
-        for k in range(self.n):
-            p = self._procs[k]
-            p.join(2)
-            if p.is_alive():
-                p.kill()
-                p.join(2)
+        _stop_workers(self._conns, self._procs)
 
 
 def with_suppressed_close(conn) -> None:
