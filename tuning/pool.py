@@ -101,6 +101,21 @@ class SerialExecutor:
         pass
 
 
+def _serve(conn, unpack) -> None:
+    """A worker's loop: receive a message (``None``: stop), ``unpack`` it to ``(key, evaluator, task)``,
+    announce the start and send back the task's outcome, until the pipe closes."""
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        key, evaluator, t = unpack(msg)
+        conn.send(("start", key))
+        conn.send((key, run_task(evaluator, t)))
+
+
 def _worker_main(conn, evaluator) -> None:
     """The loop of one local worker process: receive a task, send back its outcome."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C and SIGTERM are the parent's to handle (a
@@ -111,16 +126,7 @@ def _worker_main(conn, evaluator) -> None:
         resolve(evaluator)
     except Exception:                               # reported by the first task that needs it
         pass
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
-        i, t = msg
-        conn.send(("start", i))
-        conn.send((i, run_task(evaluator, t)))
+    _serve(conn, lambda msg: (msg[0], evaluator, msg[1]))
 
 
 class ProcessExecutor:
@@ -297,16 +303,7 @@ def _shared_worker_main(conn) -> None:
         import pneumaopt.run  # noqa: F401
     except Exception:
         pass
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
-        key, evaluator, t = msg
-        conn.send(("start", key))
-        conn.send((key, run_task(evaluator, t)))
+    _serve(conn, lambda msg: msg)
 
 
 def _client_main(conn, target, args) -> None:
