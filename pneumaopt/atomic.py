@@ -110,18 +110,25 @@ def _discard(tmp: Path) -> None:
         os.unlink(tmp)
 
 
-def _install(tmp: Path, target: Path, existed: bool, body) -> None:
-    """Run ``body`` (which writes and flushes ``tmp``), rename ``tmp`` over ``target`` and flush the
-    folder; on any failure ``tmp`` is removed and an ``OSError`` becomes :class:`OutputError`."""
+@contextlib.contextmanager
+def _discarded_on_error(tmp: Path, target: Path, existed: bool) -> Iterator[None]:
+    """Any exception in the block removes ``tmp``; an ``OSError`` becomes :class:`OutputError`."""
     try:
-        body()
-        os.replace(tmp, target)
+        yield
     except OSError as exc:
         _discard(tmp)
         raise _fail(target, exc, existed) from None
     except BaseException:
         _discard(tmp)
         raise
+
+
+def _install(tmp: Path, target: Path, existed: bool, body) -> None:
+    """Run ``body`` (which writes and flushes ``tmp``), rename ``tmp`` over ``target`` and flush the
+    folder; on any failure ``tmp`` is removed and an ``OSError`` becomes :class:`OutputError`."""
+    with _discarded_on_error(tmp, target, existed):
+        body()
+        os.replace(tmp, target)
     fsync_dir(target.parent)
 
 
@@ -143,14 +150,8 @@ def replacing(path) -> Iterator[Path]:
         os.close(fd)
     except OSError as exc:
         raise _fail(target, exc, existed) from None
-    try:
+    with _discarded_on_error(tmp, target, existed):
         yield tmp
-    except OSError as exc:
-        _discard(tmp)
-        raise _fail(target, exc, existed) from None
-    except BaseException:
-        _discard(tmp)
-        raise
 
     def flush() -> None:
         fd = os.open(tmp, os.O_RDONLY | getattr(os, "O_BINARY", 0))
