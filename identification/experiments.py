@@ -43,6 +43,8 @@ from scipy.signal import savgol_filter
 
 from pneumaopt.errors import DataError
 from pneumaopt.logs import Log
+from pneumaopt.sensors import SensorModel
+from pneumaopt.simulation import Simulator
 
 #: half-width [samples] of the window in which a resting piston's reading must not change
 REST_HALF_WINDOW = 2
@@ -307,3 +309,14 @@ def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, re
                       cutoff_hz=_cutoff(meta, str(where), default_cutoff_hz), locked=locked, rest=rest, direction=direction,
                       usable=usable, quantum=q,
                       log=log)
+
+
+def replay(params, e: Experiment, cutoff_hz: float | None = None):
+    """The log's commands through the exact simulator from the log's first measurement, with the
+    log's pressure low-pass (or ``cutoff_hz``, e.g. the fitted one; no noise)."""
+    pa0 = e.pa[0] if e.has_pressures else params.p_atm
+    pb0 = e.pb[0] if e.has_pressures else params.p_atm
+    y0 = min(max(e.y[0], 0.0), params.stroke)
+    fc = e.cutoff_hz if (cutoff_hz is None or e.cutoff_hz <= 0) else cutoff_hz
+    sim = Simulator(params, Ts=e.Ts, sensors=SensorModel(pressure_cutoff=fc))
+    return sim.run(e.valves, x0=np.array([y0, 0.0, pa0, pb0]), locked=e.locked)

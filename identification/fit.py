@@ -22,10 +22,8 @@ from pneumaopt.errors import ConfigError, DataError, SolverError, suggest
 from pneumaopt.logs import Log, check_plausible, read_log
 from pneumaopt.provenance import provenance
 from pneumaopt.results import Result, StatusTable, solver_succeeded
-from pneumaopt.sensors import SensorModel
-from pneumaopt.simulation import Simulator
 
-from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log
+from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log, replay
 from .identifiability import describe, friction_bands, poor_combinations
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
 from . import modelform
@@ -189,17 +187,6 @@ def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
     if span <= 0:
         return float("nan")
     return float(np.sqrt(np.mean((simulated - measured) ** 2)) / span)
-
-
-def replay(params, e: Experiment, cutoff_hz: float | None = None):
-    """The log's commands through the exact simulator from the log's first measurement, with the
-    log's pressure low-pass (or ``cutoff_hz``, e.g. the fitted one; no noise)."""
-    pa0 = e.pa[0] if e.has_pressures else params.p_atm
-    pb0 = e.pb[0] if e.has_pressures else params.p_atm
-    y0 = min(max(e.y[0], 0.0), params.stroke)
-    fc = e.cutoff_hz if (cutoff_hz is None or e.cutoff_hz <= 0) else cutoff_hz
-    sim = Simulator(params, Ts=e.Ts, sensors=SensorModel(pressure_cutoff=fc))
-    return sim.run(e.valves, x0=np.array([y0, 0.0, pa0, pb0]), locked=e.locked)
 
 
 def validate(params, experiments: Sequence[Experiment], cutoff_hz: float | None = None):

@@ -39,10 +39,7 @@ import time
 
 import numpy as np
 
-from pneumaopt.sensors import SensorModel
-from pneumaopt.simulation import Simulator
-
-from .experiments import REST_TOL_QUANTA, Experiment, direction_mask, rest_mask
+from .experiments import REST_TOL_QUANTA, Experiment, direction_mask, replay, rest_mask
 from .problem import DELAY_KEY, LAG_KEY, MultipleShooting
 
 #: IPOPT iterations of the refit at most: it starts next to its answer (θ̂, the replay's own states
@@ -69,16 +66,12 @@ def applies(free_keys, experiments) -> bool:
     return any(k in BRANCH_KEYS for k in free_keys) and any(not e.locked for e in experiments)
 
 
-def replay_experiment(params, e: Experiment, cutoff_hz: float, options) -> Experiment:
+def replay_experiment(params, e: Experiment, cutoff_hz: float | None, options) -> Experiment:
     """``e`` with its measurements replaced by the exact simulator's noise-free replay of its
-    commands with ``params`` (pressures through a first-order filter of ``cutoff_hz`` when the log
-    has a filter, the position on the log's encoder grid), prepared as the log was."""
-    pa0 = e.pa[0] if e.has_pressures else params.p_atm
-    pb0 = e.pb[0] if e.has_pressures else params.p_atm
-    y0 = min(max(float(e.y[0]), 0.0), params.stroke)
-    fc = cutoff_hz if e.cutoff_hz > 0 else 0.0
-    sim = Simulator(params, Ts=e.Ts, sensors=SensorModel(pressure_cutoff=fc))
-    run = sim.run(e.valves, x0=np.array([y0, 0.0, pa0, pb0]), locked=e.locked)
+    commands with ``params`` (:func:`~identification.experiments.replay`: pressures through the log's
+    filter, or ``cutoff_hz`` when given and the log has a filter; the position on the log's encoder
+    grid), prepared as the log was."""
+    run = replay(params, e, cutoff_hz)
     if not run.success:
         return None
     y = np.asarray(run.y, dtype=float)
@@ -108,8 +101,7 @@ def estimate(prob: MultipleShooting, theta: np.ndarray, bounds: dict, priors: di
     fitted = prob.params.replace(**{k: float(v) for k, v in zip(free, theta[: prob.np_])})
     syn, runs = [], []
     for e in prob.exps:
-        fc = e.cutoff_hz if (cutoff_hz is None or e.cutoff_hz <= 0) else float(cutoff_hz)
-        out = replay_experiment(fitted, e, fc, prob.options)
+        out = replay_experiment(fitted, e, cutoff_hz, prob.options)
         if out is None:
             return None, {"reason": f"the exact-simulator replay of '{e.name}' failed"}
         syn.append(out[0])
