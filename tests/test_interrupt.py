@@ -234,3 +234,112 @@ def test_compare_sigterm_in_the_second_table_names_the_first(tmp_path, monkeypat
     assert line == (f"interrupted: pneumaopt compare stopped by SIGTERM; the tables finished before it are in "
                     f"{tmp_path} (table2_qi2019.csv); the table that was running is not")
     assert (tmp_path / "table2_qi2019.csv").is_file() and not (tmp_path / "table3_lin2021.csv").exists()
+
+
+def test_simulate_interrupted_after_one_sample_writes_nothing_and_exits_130(tmp_path, monkeypatch, capsys):
+    # one sample before the signal is no log (a log needs its sampling period): exit 130, not a data error
+    from pneumaopt.controllers.smc3 import SMC3
+    real = SMC3.step
+    calls = []
+
+    def step(self, m):
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(self, m)
+    monkeypatch.setattr(SMC3, "step", step)
+    out = tmp_path / "run.csv"
+    assert main(["simulate", "--plant", "qi2019", "--controller", "smc3", "--out", str(out)]) == 130
+    assert _last_line(capsys.readouterr().err) == "interrupted: pneumaopt simulate stopped by Ctrl-C; nothing was written"
+    assert not out.exists()
+
+
+# ---- a MINLP solve in its forked process ---------------------------------------------------------------
+class _SlowSolver:
+    """Stands for Bonmin in the child process: answers only after 30 s (the time limit is 60 s)."""
+
+    def __call__(self, **args):
+        time.sleep(30.0)
+        return {"x": [0.0], "f": 0.0}
+
+    def stats(self):
+        return {"return_status": "SUCCESS", "success": True}
+
+
+def _forks(monkeypatch):
+    pids = []
+    real = os.fork
+
+    def fork():
+        pid = real()
+        if pid:
+            pids.append(pid)
+        return pid
+    monkeypatch.setattr(os, "fork", fork)
+    return pids
+
+
+def _gone(pid) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("inside", ["handler", "deferred"])
+def test_an_interrupt_kills_the_solver_process_at_once(monkeypatch, inside):
+    import threading
+    from pneumaopt.controllers.mimpc import _solve_in_child
+    pids = _forks(monkeypatch)
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    t0 = time.monotonic()
+    with interrupt.handling():
+        with pytest.raises(interrupt.Interrupted):
+            if inside == "handler":     # the handler raises out of the wait
+                timer.start()
+                _solve_in_child(_SlowSolver(), {}, 60.0)
+            else:                       # only recorded: the wait sees it, answers, the block raises it
+                with interrupt.deferred():
+                    timer.start()
+                    out = _solve_in_child(_SlowSolver(), {}, 60.0)
+                    assert out == {"error": "interrupted (SIGINT)"}
+    wall = time.monotonic() - t0
+    timer.join()
+    assert wall < 2.0, wall                     # not the 30 s of the solve, nor the 60 s of the limit
+    assert len(pids) == 1 and _gone(pids[0])   # killed and reaped
+
+
+def test_the_solver_process_dies_with_its_parent(tmp_path):
+    # a SIGKILL'd run (no handler runs) leaves no solver going on to its own limits (Linux)
+    if not sys.platform.startswith("linux"):
+        pytest.skip("PR_SET_PDEATHSIG is Linux's")
+    script = ("import os, sys, time\n"
+              "sys.path.insert(0, os.getcwd()); sys.path.insert(0, 'tests')\n"
+              "import pneumaopt.controllers.mimpc as mm\n"
+              "from test_interrupt import _SlowSolver\n"
+              "real = os.fork\n"
+              "def fork():\n"
+              "    pid = real()\n"
+              "    if pid: print(pid, flush=True)\n"
+              "    return pid\n"
+              "os.fork = fork\n"
+              "mm._solve_in_child(_SlowSolver(), {}, 60.0)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=ENV, cwd=ROOT)
+    child = int(proc.stdout.readline())
+    time.sleep(0.2)
+    assert not _gone(child)
+    proc.kill()
+    proc.wait(10)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        try:                            # the child is re-parented and reaped by init: gone or a zombie
+            with open(f"/proc/{child}/stat") as f:
+                if f.read().split(") ")[-1].startswith("Z"):
+                    break
+        except FileNotFoundError:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the solver's process outlived its parent")

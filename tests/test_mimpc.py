@@ -124,6 +124,7 @@ def test_a_solve_stops_at_its_time_limit_and_says_so(full_size_problem, kind):
     assert res.status == "time limit" and not res.success and res.time_limit == limit
     assert "time limit" in res.solver_status or "WallTime" in res.solver_status
     assert res.to_dict()["status"] == "time limit"
+    assert res.incumbent == ("(incumbent)" in res.solver_status)  # the relaxation never has one
     # the answer is still a valid sequence, measured on the common yardstick
     n = pr.n_moves * pr.n_delta // res.slot
     assert len(res.seq) == n and set(res.seq) <= {1, 2, 3}
@@ -138,7 +139,7 @@ def test_a_solve_stops_at_its_time_limit_and_says_so(full_size_problem, kind):
 def test_mimpc_runs_as_a_controller_on_a_short_run():
     ctrl = MIMPC(QI, {"n_moves": 2, "n_delta": 32, "relaxed": 1})
     res = Simulator(QI).run_closed_loop(ctrl, lambda t: np.full_like(t, 0.3), 0.03, y0=0.2)
-    assert res.success and set(res.statuses) <= {"ok", "hold", "fallback", "solver-failed"}
+    assert res.success and set(res.statuses) <= {"ok", "hold", "fallback", "time-limit", "solver-failed"}
     assert res.valves[0, 0] == 1           # 100 mm short of the target: it charges chamber A first
 
 
@@ -223,3 +224,32 @@ def test_gap_horizon_that_free_switching_cannot_slice_exits_2():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "multiple of the zero-order hold" in proc.stderr and "n_delta" in proc.stderr
+
+
+@pytest.mark.parametrize("objective,word", [(12.5, "time-limit"), (1.7e308, "solver-failed")],
+                         ids=["incumbent", "no-integer-point"])
+def test_a_step_stopped_by_the_time_limit_says_whether_it_applies_an_incumbent(monkeypatch, objective, word):
+    # Bonmin stopped by its limit with a best integer point (LIMIT_EXCEEDED, a finite objective): that point is
+    # applied and the step says "time-limit"; with none (Bonmin reports DBL_MAX) the step is "solver-failed"
+    import pneumaopt.controllers.mimpc as mm
+    from pneumaopt.controllers.base import Measurement
+    n_moves, n_modes = 2, 3
+    w = np.zeros((n_moves, n_modes))
+    w[0, 1] = w[1, 0] = 1.0                                     # modes 2, 1: not what DVMPC2 would start from
+    answers = []
+
+    def stopped(solver, args, timeout):
+        x = np.concatenate([w.ravel(), np.zeros(len(args["x0"]) - w.size)])
+        answers.append(1)
+        return {"x": x, "f": objective, "return_status": "LIMIT_EXCEEDED", "success": False}
+    monkeypatch.setattr(mm, "_solve_in_child", stopped)
+    ctrl = MIMPC(QI, {"n_moves": n_moves, "n_delta": 8, "time_limit": 5.0})
+    m = Measurement(t=0.0, y=0.2, pa=QI.p_atm, pb=QI.p_atm, ps=QI.p_supply, y_ref=0.3)
+    ctrl.reset(m, lambda t: np.full_like(t, 0.3))
+    ctrl.step(m)
+    res = ctrl.last_result
+    assert res.status == "time limit" and not res.success and len(answers) == 1   # no second attempt at the limit
+    assert ctrl.status == word and res.incumbent == (word == "time-limit")
+    assert res.to_dict()["incumbent"] == res.incumbent
+    if res.incumbent:
+        assert res.seq == (2, 1) and res.objective == objective

@@ -54,7 +54,8 @@ def run(args) -> int:
         from ..interrupt import Interrupted
         stop = Interrupted.from_exception(exc)
         part = getattr(exc, "run", None)
-        if args.out and part is not None and part.log() is not None:
+        # a log needs two samples (its sampling period); with fewer before the signal nothing is written
+        if args.out and part is not None and part.n_valid >= 2 and part.log() is not None:
             path = write_log(out_path(args.out), part.log())
             stop.saved = f"the {part.n_valid} samples before it are in {path} (marked '# status: {part.message}')"
         raise stop from None

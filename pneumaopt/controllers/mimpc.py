@@ -59,8 +59,10 @@ inside.  So:
 A solve therefore returns within the limit plus the time to kill the child and evaluate the answer
 (milliseconds; the tests allow 1 s).  A solve stopped by the limit has status ``time limit`` (not a
 success): its sequence is the solver's incumbent when it had one (``solver_status`` says so), else
-the last iterate rounded, else the applied mode kept.  The attempt without (38) is made only when the
-first attempt ended before the limit without a point satisfying it.
+the last iterate rounded, else the applied mode kept; ``incumbent`` is True for the first.  As a
+controller, a step that applies such an incumbent has the status ``time-limit``, one that has nothing
+converged to apply ``solver-failed``.  The attempt without (38) is made only when the first attempt
+ended before the limit without a point satisfying it.
 
 Speed: seconds per solve (see ``pneumaopt gap``) — a reference, not a real-time controller.
 """
@@ -117,7 +119,8 @@ MINLP_STATUS = StatusTable("MINLP solve", {
     "solved without lyapunov": (True, "the solver converged only once the Lyapunov constraint was dropped"),
     "not solved": (False, "no solve converged: the last iterate rounded, or the applied mode kept"),
     "time limit": (False, "stopped by the time limit before convergence: the solver's best integer point if it had "
-                          "one, else the last iterate rounded, else the applied mode kept (not proven optimal)"),
+                          "one (``incumbent``), else the last iterate rounded, else the applied mode kept (not proven "
+                          "optimal)"),
 })
 
 #: the share of a solve's time limit given to the solver's own limits (Bonmin's ``time_limit``,
@@ -134,7 +137,8 @@ class MinlpResult(SearchResult, Result):
     ``status`` (a word of :data:`MINLP_STATUS`), ``solver_status`` (the solvers' return statuses,
     "; " between attempts), ``solve_s`` [s] (wall time of the solve, building excluded), ``build_s``
     [s] (building solvers for a new problem shape, 0 when cached), ``time_limit`` [s] and
-    ``objective`` (the solver's own)."""
+    ``objective`` (the solver's own) and ``incumbent`` (stopped by the time limit, the sequence is Bonmin's best
+    integer point: a usable answer, not proven optimal)."""
 
     status: str = "solved"
     solver_status: str = ""
@@ -143,6 +147,7 @@ class MinlpResult(SearchResult, Result):
     slot: int = 1
     build_s: float = 0.0
     time_limit: float = float("inf")
+    incumbent: bool = False
 
     STATUS: ClassVar[StatusTable] = MINLP_STATUS
 
@@ -157,7 +162,8 @@ class MinlpResult(SearchResult, Result):
     def to_dict(self) -> dict:
         return {**self.result_fields(), "seq": list(self.seq), "cost": self.cost, "feasible": self.feasible,
                 "fallback": self.fallback, "solver_status": self.solver_status, "solve_s": self.solve_s,
-                "objective": self.objective, "slot": self.slot, "build_s": self.build_s, "time_limit": self.time_limit}
+                "objective": self.objective, "slot": self.slot, "build_s": self.build_s, "time_limit": self.time_limit,
+                "incumbent": self.incumbent}
 
     def format(self) -> str:
         return f"modes {list(self.seq)}, cost {self.cost:.4g}, (38) {'holds' if self.feasible else 'violated'}: " \
@@ -245,6 +251,9 @@ def _solver(model_name, n_slots, slot, d_open, d_close, n_hist, relaxed: bool, w
     return ca.nlpsol("mimpc_bonmin", "bonmin", nlp, opts)
 
 
+#: how often [s] the wait for a solver's child process looks for a recorded interrupt
+_POLL_S = 0.05
+
 #: the IPOPT and Bonmin return statuses that mean a time limit stopped the solve
 _TIME_STATUSES = ("LIMIT_EXCEEDED", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
 
@@ -253,11 +262,19 @@ def _solve_in_child(solver, args: dict, timeout: float) -> "dict | None":
     """``solver(**args)`` in a forked child process, given at most ``timeout`` seconds of wall time.
 
     Returns ``{"x", "f", "return_status", "success"}`` (or ``{"error"}`` when the solver raised), or
-    None when the child had not answered by then (it is killed).  Ctrl-C or SIGTERM in this process
-    kills the child too.  The child writes nothing on this process's standard output."""
+    None when the child had not answered by then (it is killed).  The child writes nothing on this
+    process's standard output.
+
+    Ctrl-C or SIGTERM kills the child at once: the handler of :mod:`pneumaopt.interrupt` raises out of
+    the wait, and a signal only recorded (inside :func:`pneumaopt.interrupt.deferred`, or noted by a
+    library) is seen within :data:`_POLL_S`; the child is killed and reaped, and the answer is
+    ``{"error": "interrupted (...)"}`` (the caller's :func:`~pneumaopt.interrupt.check` raises it).  On
+    Linux the child is also killed when this process dies (``PR_SET_PDEATHSIG``), so a SIGKILL'd run
+    leaves no solver running on to its own limits."""
     read_fd, write_fd = os.pipe()
     sys.stdout.flush()
     sys.stderr.flush()
+    parent = os.getpid()
     pid = os.fork()
     if pid == 0:  # the child: solve, send the answer, leave without running any Python exit code
         code = 0
@@ -265,6 +282,10 @@ def _solve_in_child(solver, args: dict, timeout: float) -> "dict | None":
             os.close(read_fd)
             signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent answers signals (and kills us)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            if sys.platform.startswith("linux"):          # die with the parent (PR_SET_PDEATHSIG = 1) ...
+                _LIBC.prctl(1, int(signal.SIGKILL), 0, 0, 0)
+                if os.getppid() != parent:                 # ... also if it died before that call
+                    os._exit(1)
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, 1)                              # Bonmin's node log
             try:
@@ -284,14 +305,15 @@ def _solve_in_child(solver, args: dict, timeout: float) -> "dict | None":
         finally:
             os._exit(code)
     os.close(write_fd)
-    chunks, done = [], False
+    chunks, done, stopped = [], False, None
     deadline = time.monotonic() + max(0.0, timeout)
     try:
         while True:
             left = deadline - time.monotonic()
-            if left <= 0:
+            stopped = interrupt.requested()
+            if left <= 0 or stopped:
                 break
-            ready, _, _ = select.select([read_fd], [], [], left)
+            ready, _, _ = select.select([read_fd], [], [], min(left, _POLL_S))
             if not ready:
                 continue
             chunk = os.read(read_fd, 1 << 16)
@@ -305,6 +327,8 @@ def _solve_in_child(solver, args: dict, timeout: float) -> "dict | None":
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
+    if stopped:
+        return {"error": f"interrupted ({stopped})"}
     if not done:
         return None
     try:
@@ -390,7 +414,7 @@ class MinlpSearch:
         lbx = np.concatenate([np.zeros(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, -np.inf)])
         ubx = np.concatenate([np.ones(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, np.inf)])
         statuses, modes, objective, last_w = [], None, float("nan"), None
-        fallback = timed_out = False
+        fallback = timed_out = from_incumbent = False
         build_s = 0.0
         for with_lyapunov in ((True, False) if pr.lyapunov else (False,)):
             lbg, ubg = (pb["lbg"], pb["ubg"]) if with_lyapunov else (pb["lbg"][:-1], pb["ubg"][:-1])
@@ -417,6 +441,8 @@ class MinlpSearch:
                 break
             if "error" in out:
                 statuses.append(f"error: {out['error']}"[:120])
+                if interrupt.requested():   # recorded inside a deferred block: no second attempt
+                    break
                 continue
             status_word = out["return_status"]
             x = out["x"]
@@ -429,6 +455,7 @@ class MinlpSearch:
                 modes = sum_up_rounding(last_w) if self.relaxed else np.argmax(last_w, axis=1) + 1
                 objective = out["f"]
                 fallback = pr.lyapunov and not with_lyapunov
+                from_incumbent = timed_out and incumbent
                 break
             if timed_out:
                 break
@@ -447,7 +474,7 @@ class MinlpSearch:
                   else "solved without lyapunov" if fallback else "solved")
         return MinlpResult(tuple(int(m) for m in modes), cost, feasible, 0, fallback, status=status,
                            solver_status="; ".join(statuses), solve_s=solve_s, objective=objective, slot=slot,
-                           build_s=build_s, time_limit=self.time_limit)
+                           build_s=build_s, time_limit=self.time_limit, incumbent=from_incumbent)
 
     def _run(self, solver, args: dict, left: float) -> "dict | None":
         """One solver call given ``left`` seconds: in a child process that is killed at the limit
@@ -473,7 +500,12 @@ class MinlpSearch:
 
 class MIMPC(ModeMPC):
     """MI-MPC reference controller (see module doc); ``last_result`` is the last :class:`MinlpResult`
-    (``status`` its word, ``solver_status`` the solvers' return statuses)."""
+    (``status`` its word, ``solver_status`` the solvers' return statuses).
+
+    Step statuses: DVMPC2's ``ok``, ``fallback`` and ``hold``; ``time-limit`` when the solve was stopped by
+    ``time_limit`` and Bonmin's best integer point is applied (an answer that is not proven optimal, as
+    DVMPC2's ``budget``); ``solver-failed`` when no solve converged and none had an integer point (the
+    last iterate rounded, or the applied mode kept)."""
 
     name = "mimpc"
     settings_cls = MIMPCSettings
@@ -486,6 +518,9 @@ class MIMPC(ModeMPC):
     def step(self, m: Measurement) -> int:
         s = self.settings
         mode = self._mpc_step(m, s.n_moves, s.n_delta, s.lambda1, s.lambda2, s.d, s.v_threshold, True)
-        if self.status != "hold" and not self.last_result.success:
-            self.status = "solver-failed"  # no solve usable: the applied mode is kept
+        res = self.last_result
+        if self.status != "hold" and not res.success:
+            # stopped by the time limit with Bonmin's best integer point, which is applied: an anytime
+            # answer (like DVMPC2's "budget"), not a failure; else no converged solve was usable
+            self.status = "time-limit" if res.incumbent else "solver-failed"
         return mode
