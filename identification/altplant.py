@@ -59,7 +59,8 @@ stored true run, so many noise seeds cost one simulation.
 
 Logs shaped like a user's (:func:`valve_test`, :func:`free_run`): a clamped valve test of random
 20–400 ms mode blocks; a free-piston run of random 5–120 ms mode blocks, 40 % extend / 40 % retract /
-20 % closed, with many reversals without a rest.  :func:`write_user_log` writes them with free-text
+20 % closed, with many reversals without a rest, speeds to about 0.6 m/s in −y and 1.1 m/s in +y
+(the +y peak from its start at a retracted position with vented chambers: :func:`free_run`).  :func:`write_user_log` writes them with free-text
 headers only (no ``# key: value`` metadata: nothing says locked or what filter was used).
 """
 from __future__ import annotations
@@ -392,11 +393,22 @@ def valve_test(plant: AltPlant, duration: float = 10.0, seed: int = 1, y0: float
     return plant.run(valve_test_modes(duration, seed, plant.Ts), y0=y0, locked=True)
 
 
-def free_run(plant: AltPlant, duration: float = 12.0, seed: int = 2, y0: float = 0.3,
-             margin: float = 0.07) -> TrueRun:
+def free_run(plant: AltPlant, duration: float = 12.0, seed: int = 2, y0: float = 0.08,
+             margin: float = 0.07, sweep_speed: float | None = 1.05) -> TrueRun:
     """A free piston driven by random mode blocks of 5–120 ms: 40 % extend, 40 % retract, 20 %
     closed, drawn while simulating; within ``margin`` [m] of a stop (or heading into it at speed)
-    the block is the mode that drives back.  Many reversals happen without a rest."""
+    the block is the mode that drives back.  Many reversals happen without a rest.
+
+    The run starts at rest at ``y0`` (default 0.08 m, a retracted position) with both chambers at
+    atmosphere, a bench just switched on.  Its first block is a sweep: extend until the first sample
+    where the speed reaches ``sweep_speed`` [m/s] (about 70 ms from 0.08 m; at most 120 ms), then a
+    retract or closed block (drawn 2 : 1, the 40 : 20 of the draw): the extending chamber's pressure
+    and the valves' closing delay carry the piston on to about 1.1 m/s before it reverses.  Only
+    this start reaches such speeds in +y: once the retracting chamber has been filled, the slow
+    exhaust of that chamber (``c_dis``) keeps it at 2–3.5 bar through every later extend, and random
+    blocks reach about 0.85 m/s in +y (measured: extend held for 240 ms from 0.06–0.15 m at −0.45
+    m/s, 0.75–0.83 m/s), and about 0.6 m/s in −y.  ``sweep_speed=None`` draws the first block like
+    the others.  Everything is drawn from one ``PCG64(seed)`` stream: a run is exactly repeatable."""
     rng = np.random.Generator(np.random.PCG64(seed))
     n = int(round(duration / plant.Ts))
     L = plant.P["stroke"]
@@ -407,6 +419,17 @@ def free_run(plant: AltPlant, duration: float = 12.0, seed: int = 2, y0: float =
     # the valves act after their delays: simulate each block once the next block's commands are
     # drawn, so that the fine steps of a block see all commands that reach them
     done = 0  # samples simulated
+    after_sweep = False
+    if sweep_speed is not None:
+        # the sweep, sample by sample (a sample's commands fix its valves: delays > 0)
+        while len(modes) < min(120, n):
+            modes.append(1)
+            state, tr = plant.advance(state, plant.open_shares(_valves_of(np.array(modes)), done))
+            trajs.append(tr)
+            done = len(modes)
+            if done >= 5 and state[0][1] >= sweep_speed:
+                break
+        after_sweep = True
     while len(modes) < n:
         y, v = state[0][0], state[0][1]
         look = y + 0.08 * v  # where the piston will be in ~80 ms at this speed
@@ -414,8 +437,11 @@ def free_run(plant: AltPlant, duration: float = 12.0, seed: int = 2, y0: float =
             mode = 1
         elif look > L - margin:
             mode = 2
+        elif after_sweep:
+            mode = int(rng.choice([2, 3], p=[2 / 3, 1 / 3]))
         else:
             mode = int(rng.choice([1, 2, 3], p=[0.4, 0.4, 0.2]))
+        after_sweep = False
         modes += [mode] * int(rng.integers(5, 121))
         upto = min(len(modes), n)
         valves = _valves_of(np.array(modes[:upto]))
@@ -443,13 +469,16 @@ _RUNS: dict = {}
 
 
 def true_runs(departures: Departures | None = None, *, valve_s: float = 10.0, free_s: float = 12.0,
-              seed: int = 1, params=None) -> tuple[TrueRun, TrueRun]:
-    """The clamped valve test and the free run of the check data (simulated once per process)."""
+              seed: int = 1, params=None, sweep: bool = True) -> tuple[TrueRun, TrueRun]:
+    """The clamped valve test and the free run of the check data (simulated once per process).
+    ``sweep=False``: the free run without its starting sweep, from rest at mid-stroke (0.3 m),
+    its first block drawn like the others (the free runs before the sweep was added)."""
     params = params if params is not None else truth()
-    key = (departures, valve_s, free_s, seed, tuple(params.to_vector()))
+    key = (departures, valve_s, free_s, seed, tuple(params.to_vector()), sweep)
     if key not in _RUNS:
         plant = AltPlant(params, departures)
-        _RUNS[key] = (valve_test(plant, valve_s, seed=seed), free_run(plant, free_s, seed=seed + 1))
+        shape = {} if sweep else {"y0": 0.3, "sweep_speed": None}
+        _RUNS[key] = (valve_test(plant, valve_s, seed=seed), free_run(plant, free_s, seed=seed + 1, **shape))
     return _RUNS[key]
 
 

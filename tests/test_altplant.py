@@ -108,7 +108,13 @@ def test_user_logs_have_the_described_shape(tmp_path, plant):
     s = np.sign(v[np.abs(v) > 0.02])
     assert np.count_nonzero(np.diff(s)) >= 10  # reversals without a rest between
     assert run.y.min() > 0.02 and run.y.max() < 0.58
-    assert v.max() > 0.5 and v.min() < -0.3
+    # speeds to about 1.1 m/s in +y (the start's sweep from 0.08 m, vented: measured 1.094) and
+    # 0.6 m/s in -y (measured -0.62 over 12 s; random blocks alone reach about 0.85 m/s in +y)
+    assert 1.0 < v.max() < 1.2 and v.min() < -0.3
+    assert run.modes[0] == 1 and blocks[0] <= 120 and run.modes[blocks[0]] in (2, 3)
+    again = A.free_run(plant, 0.3, seed=2)
+    np.testing.assert_array_equal(again.modes, run.modes[:300])  # seeded: exactly repeatable
+    np.testing.assert_array_equal(again.y, run.y[:again.y.size])
     path = A.write_user_log(tmp_path / "u.csv", run, A.SensorChain(seed=1), ["bench run on 16 Dec", "valves: 95 Hz"])
     log = read_log(path)
     assert log.meta == {}  # free text only: nothing says locked or what filter was used

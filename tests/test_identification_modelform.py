@@ -42,14 +42,14 @@ def test_the_truth_lies_within_three_reported_errors_or_the_key_is_named(fit):
     assert res.success, res.message
     form = res.model_form
     assert form["applied"] and set(form["bias"]) >= set(FRICTION)
-    # the statistical errors alone miss the truth: the fit model's bias on such motion (measured
-    # without the step: fs_pos -0.78 % with an error of 0.16 %, vs_pos -17.9 % with 2.0 %, neither
-    # named; fc_pos -5.9 % and cv_pos +64 % named) ...
+    # the statistical errors alone miss the truth: the fit model's bias on such motion (measured,
+    # the uncorrected estimate: fs_pos +0.15 % with a statistical error of 0.15 %, fc_pos -2.7 % with
+    # 0.27 %, cv_pos +30 % with 2.8 %, vs_pos -3.9 % with 1.9 %) ...
     raw = form["uncorrected"]
     assert max(abs(raw[k] - getattr(T, k)) / res.stderr_stat[k] for k in POS) > 4.0
     # ... the corrected estimate with the model-form term covers it, or the key is named (measured:
-    # fs_pos -0.00 % with 0.80 %, fc_pos -3.9 % with 2.1 %, cv_pos +40 % with 25 %, vs_pos -5.8 % with
-    # 12 %, the last three named)
+    # fs_pos +0.17 % with 0.15 %, fc_pos -1.1 % with 1.7 %, vs_pos -2.1 % with 2.7 %, cv_pos +6.8 %
+    # with 24 % and named)
     for k in POS:
         t = getattr(T, k)
         assert abs(res.x[k] - t) <= 3.0 * res.stderr[k] or _named(res, k), \
@@ -62,7 +62,7 @@ def test_the_truth_lies_within_three_reported_errors_or_the_key_is_named(fit):
     assert big
     err_raw = sum(abs(raw[k] / getattr(T, k) - 1.0) for k in big)
     err_new = sum(abs(res.x[k] / getattr(T, k) - 1.0) for k in big)
-    assert err_new < 0.7 * err_raw, (big, err_raw, err_new)  # measured 0.56
+    assert err_new < 0.7 * err_raw, (big, err_raw, err_new)  # measured 0.24 (fc_pos, cv_pos)
 
 
 def test_the_fitted_file_carries_the_model_form_term(fit, tmp_path):
