@@ -3,8 +3,8 @@ undetermined (``pneumaopt design``).
 
 Given a fitted plant (its values and its ``[uncertainty]``) and the keys to determine, propose a
 mode sequence ``t, mode`` at the plant's sampling period, from rest at ``y0`` with both chambers at
-atmospheric pressure, that maximises a D-optimal criterion over those keys while keeping the
-piston away from the end stops.
+atmospheric pressure, that maximises an optimal-design criterion (D, E or A, :data:`CRITERIA`) over
+those keys while keeping the piston away from the end stops.
 
 * **Information.**  The fit's own forward model (:mod:`identification.shooting`: the compiled RK4
   kernels with forward sensitivities, the pressure sensors' low-pass of the logs fitted so far) gives
@@ -17,7 +17,21 @@ piston away from the end stops.
   a sample carries less information than white noise would), and added to the information the
   earlier logs hold, ``diag(1/SE²)`` from ``[uncertainty]`` (the file keeps no correlations; where
   the fit counted a model-form term, the statistical part of its errors, ``[provenance.model_form]``).
-  Keys are in relative units (``θ/θ̂``), so the criterion ``log det`` does not depend on units.
+  Keys are in relative units (``θ/θ̂``), so the criteria do not depend on units.
+* **Criteria** (:data:`CRITERIA`, of that scaled information ``S`` over the design keys):
+  ``D`` maximises ``log det S`` (the volume of the confidence ellipsoid, invariant to how the keys
+  are scaled); ``E`` maximises the smallest eigenvalue ``λ_min(S)`` (the longest axis of the
+  ellipsoid: the worst-determined combination of keys); ``A`` minimises ``tr S⁻¹`` (the sum of the
+  keys' relative variances).  The greedy search compares gains per second of a logarithm of each:
+  ``log det S`` and ``−log tr S⁻¹``.  For E it maximises Kiefer's ``φ_p``, ``−(1/p)·log tr S⁻ᵖ``
+  (``p = 1`` is A, ``p → ∞`` is ``log λ_min``): ``λ_min`` itself does not move when a block informs
+  only some of the keys, which every single block does at first, so a greedy search on it would
+  have nothing to choose by, and a greedy search is myopic on a criterion that only one direction
+  moves (measured, 8 friction keys with 30 % errors, 3 s: greedy on ``φ_10`` ended at ``λ_min`` 917,
+  on ``φ_3`` 1179, on ``φ_1`` 2594; at 2 s 456, 516 and 390).  So the E design runs the search once
+  for each ``p`` of :data:`E_POWERS` and keeps the sequence with the largest ``λ_min`` (three times
+  the work of a D design).  The result reports all three criteria, exactly, before and after,
+  whichever the design maximised.
 * **Search.**  Greedy, block by block: from the state the sequence has reached, every candidate
   block — a pulse of mode 1 or 2 lasting one of :data:`PULSE_MS`, then the valves closed for one of
   :data:`HOLD_MS` — is simulated with sensitivities, and the block with the largest gain of
@@ -95,6 +109,40 @@ CHUNK = 20
 REST_SPEED = 1e-3
 #: speed [m/s] beyond which a chunk's friction branch is the direction of motion
 DIR_SPEED = 0.015
+#: the powers p of Kiefer's phi_p criterion the E-optimal design searches with, keeping the best
+#: sequence on lambda_min (module doc); phi_10 is within log(8)/10 = 0.21 of log lambda_min for 8 keys
+E_POWERS = (10.0, 3.0, 1.0)
+#: the optimal-design criteria: letter -> its name
+CRITERIA = {"D": "D-optimal (max log det S)", "E": "E-optimal (max smallest eigenvalue of S)",
+            "A": "A-optimal (min trace of S^-1)"}
+
+
+def _eig(S):
+    return np.linalg.eigvalsh(0.5 * (S + S.T))
+
+
+def search_value(criterion: str, S, power: float = E_POWERS[0]) -> float:
+    """The quantity the greedy search maximises for ``criterion`` (module doc; for E, Kiefer's
+    ``φ_p`` with ``p = power``); ``-inf`` for a singular ``S``."""
+    lam = _eig(S)
+    if not lam.min() > 0:
+        return -np.inf
+    if criterion == "D":
+        return float(np.sum(np.log(lam)))
+    if criterion == "A":
+        return float(-np.log(np.sum(1.0 / lam)))
+    q = -power * np.log(lam)  # log of lambda^-p, summed in log space (lambda can be 1e-8)
+    return float(-(q.max() + np.log(np.sum(np.exp(q - q.max())))) / power)
+
+
+def criterion_values(S) -> dict:
+    """The three criteria of the scaled information ``S``, exactly: ``log_det``, ``lambda_min``,
+    ``trace_inv`` (inf for a singular ``S``)."""
+    lam = _eig(S)
+    if not lam.min() > 0:
+        return {"log_det": -np.inf, "lambda_min": float(max(lam.min(), 0.0)), "trace_inv": np.inf}
+    return {"log_det": float(np.sum(np.log(lam))), "lambda_min": float(lam.min()),
+            "trace_inv": float(np.sum(1.0 / lam))}
 
 
 #: the status words of a :class:`DesignResult`
@@ -149,6 +197,12 @@ class DesignResult(Result):
             v = self.criterion["values"][k]
             b, a = self.stderr_before[k], self.stderr_after[k]
             lines.append(f"{k:<10} {v:>11.5g} {b:>11.3g} {_rel(b, v):>8.2%} {a:>11.3g} {_rel(a, v):>8.2%}")
+        c = self.criterion
+        if "before" in c:
+            b, a = c["before"], c["after"]
+            lines.append(f"criterion {c['name']} on the scaled information of these keys: log det "
+                         f"{b['log_det']:.4g} -> {a['log_det']:.4g}, smallest eigenvalue {b['lambda_min']:.4g} -> "
+                         f"{a['lambda_min']:.4g}, trace of the inverse {b['trace_inv']:.4g} -> {a['trace_inv']:.4g}")
         m = self.margins
         lines.append(f"closest approach to the stops: predicted ±SE {m['predicted_lower_m'] * 1e3:.1f} / "
                      f"{m['predicted_upper_m'] * 1e3:.1f} mm, exact simulator (nominal and ±SE corners) "
@@ -281,11 +335,28 @@ def _logdet(S):
     return val if sign > 0 else -np.inf
 
 
-def design(plant, free, duration: float, *, y0: float | None = None, options: FitOptions | None = None
-           ) -> DesignResult:
+def design(plant, free, duration: float, *, y0: float | None = None, options: FitOptions | None = None,
+           criterion: str = "D") -> DesignResult:
     """Propose a mode sequence of ``duration`` seconds that determines the keys ``free`` (groups or
-    keys, which the fitted ``plant`` file must hold standard errors of) — see the module doc."""
+    keys, which the fitted ``plant`` file must hold standard errors of), by ``criterion`` (``"D"``,
+    ``"E"`` or ``"A"``, :data:`CRITERIA`) — see the module doc."""
     t_all = time.perf_counter()
+    if criterion not in CRITERIA:
+        raise ConfigError(f"design: unknown criterion {criterion!r}; expected one of "
+                          f"{', '.join(CRITERIA)} ({'; '.join(f'{k}: {v}' for k, v in CRITERIA.items())}).")
+    if criterion != "E":
+        return _design(plant, free, duration, y0, options, criterion, 1.0, t_all)
+    tried = [_design(plant, free, duration, y0, options, "E", p, t_all) for p in E_POWERS]
+    # the best sequence on the smallest eigenvalue; one that keeps its margins before one that does not
+    best = max(tried, key=lambda r: (r.success, r.criterion["after"]["lambda_min"]))
+    best.criterion["search"] = {"powers": list(E_POWERS), "kept_power": best.criterion["power"],
+                                "lambda_min_by_power": [r.criterion["after"]["lambda_min"] for r in tried]}
+    best.wall_s = time.perf_counter() - t_all
+    return best
+
+
+def _design(plant, free, duration, y0, options, criterion, power, t_all) -> DesignResult:
+    """One greedy pass of :func:`design` maximising ``search_value(criterion, ·, power)``."""
     pf = read_plant(plant)
     params = pf.parameters
     keys = parse_free(free if isinstance(free, str) else ",".join(free), params.MODEL)
@@ -349,7 +420,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
             M[:6, :6] = np.eye(6) * 1e-6
             modes = np.zeros(0, dtype=np.int64)
             d_prev = 1
-            cur = _logdet(I0)
+            cur = search_value(criterion, I0, power)
             blocks = []
             lo_m, hi_m = np.inf, np.inf
             corner_x = []
@@ -397,7 +468,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                             or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
                         continue
                     M1 = M + cum[n - 1]
-                    gain = (_logdet(I0 + _schur(M1, nd) / inflation) - cur) / (n * Ts)
+                    gain = (search_value(criterion, I0 + _schur(M1, nd) / inflation, power) - cur) / (n * Ts)
                     ranked.append((gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
                                    float(low[n - 1]), float(high[n - 1])))
             best = None
@@ -422,7 +493,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
                         float(np.min(X[:, 0] - spread)), float(np.min(L - X[:, 0] - spread)))
                 corner_x = [sim.run(blk, x0=x).x_end.copy() for sim, x in zip(sims, corner_x)]
             _, blk, z, T, d_prev, M, spec, low, high = best
-            cur = _logdet(I0 + _schur(M, nd) / inflation)
+            cur = search_value(criterion, I0 + _schur(M, nd) / inflation, power)
             modes = np.r_[modes, blk]
             blocks.append({"mode": int(spec[0]), "pulse_ms": int(spec[1]), "hold_ms": int(spec[2])})
             lo_m, hi_m = min(lo_m, low), min(hi_m, high)
@@ -468,15 +539,19 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     ok = ex_lo >= MARGIN_M and ex_hi >= MARGIN_M and all(r.success for r in runs)
     status = "ok" if ok else "margin"
     msg = (f"designed {modes.size * Ts:g} s of open-loop modes ({len(blocks)} blocks) for "
-           f"{', '.join(keys)} from rest at y0 = {y0:g} m (D-optimal)")
+           f"{', '.join(keys)} from rest at y0 = {y0:g} m ({CRITERIA[criterion].split(' (')[0]})")
     if not ok:
         msg += (f"; on the exact simulator the piston comes within {min(ex_lo, ex_hi) * 1e3:.1f} mm of a stop "
                 f"(less than {MARGIN_M * 1e3:.0f} mm): shorten --duration or start nearer mid-stroke")
     pool.shutdown()
     return DesignResult(success=ok, status=status, message=msg, keys=keys, Ts=Ts, y0=y0, modes=modes,
                         stderr_before=before, stderr_after=after,
-                        criterion={"name": "D-optimal", "log_det_before": float(_logdet(I0)),
-                                   "log_det_after": float(_logdet(I0 + S_new)), "stderr_inflation": inflation,
+                        criterion={"name": CRITERIA[criterion].split(" (")[0], "letter": criterion,
+                                   "log_det_before": float(_logdet(I0)),
+                                   "log_det_after": float(_logdet(I0 + S_new)),
+                                   "before": criterion_values(I0), "after": criterion_values(I0 + S_new),
+                                   "power": power if criterion == "E" else None,
+                                   "stderr_inflation": inflation,
                                    "values": {k: float(v) for k, v in zip(keys, vals)}, "cutoff_hz": cutoff},
                         margins={"predicted_lower_m": lo_m, "predicted_upper_m": hi_m, "exact_lower_m": ex_lo,
                                  "exact_upper_m": ex_hi, "internal_m": margin, "attempts": attempt + 1},
@@ -488,7 +563,7 @@ def write_design(result: DesignResult, out) -> Path:
     """The command file ``t, mode`` with the design's header."""
     from pneumaopt.logs import write_log
     meta = {"source": "pneumaopt design", "plant": result.plant, "design_keys": " ".join(result.keys),
-            "criterion": "D-optimal", "y0_m": repr(result.y0), "start": "rest, both chambers at P0",
+            "criterion": result.criterion["name"], "y0_m": repr(result.y0), "start": "rest, both chambers at P0",
             "stderr_before": " ".join(f"{k}={v:.6g}" for k, v in result.stderr_before.items()),
             "stderr_after_predicted": " ".join(f"{k}={v:.6g}" for k, v in result.stderr_after.items())}
     t = np.arange(result.modes.size) * result.Ts

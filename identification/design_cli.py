@@ -18,7 +18,7 @@ from pneumaopt.results import jsonable
 def add_arguments(d) -> None:
     """The arguments of ``pneumaopt design``."""
     d.description = ("Propose an open-loop mode sequence (t, mode at the plant's 1 kHz, from rest at --y0) that "
-                     "determines the keys a fit left undetermined (D-optimal on the fitted model's information) "
+                     "determines the keys a fit left undetermined (D-, E- or A-optimal on the fitted model's information) "
                      "while keeping the piston at least 20 mm from both stops with the fitted parameters off by "
                      "their standard errors; prints the predicted standard errors before and after.")
     d.add_argument("--plant", required=True, metavar="FITTED",
@@ -28,6 +28,10 @@ def add_arguments(d) -> None:
     d.add_argument("--duration", type=float, required=True, metavar="S", help="length of the experiment [s]")
     d.add_argument("--y0", type=float, default=None, metavar="M",
                    help="start position [m] from the chamber-A end (default: mid-stroke)")
+    d.add_argument("--criterion", choices=("D", "E", "A"), default="D",
+                   help="optimal-design criterion on the scaled information of the keys: D maximises its log "
+                        "det (default), E its smallest eigenvalue (the worst-determined combination), A minimises "
+                        "the trace of its inverse (the sum of the relative variances)")
     d.add_argument("--out", required=True, metavar="CMDS.csv", help="the command file to write (t, mode)")
     d.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
 
@@ -36,7 +40,7 @@ def run(args) -> int:
     from .design import design, write_design
 
     out = out_path(args.out, suffix=".csv", what="the design is a CSV command file")
-    res = design(args.plant, args.free, args.duration, y0=args.y0)
+    res = design(args.plant, args.free, args.duration, y0=args.y0, criterion=args.criterion)
     write_design(res, out)
     if args.json:
         doc = res.to_dict()

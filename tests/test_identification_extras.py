@@ -13,7 +13,7 @@ from identification import identify
 from identification.experiments import clamp_evidence
 from identification.make_data import make_openloop_log, make_valve_log, truth
 from pneumaopt.cli import main
-from pneumaopt.logs import Log, write_log
+from pneumaopt.logs import Log, read_log, write_log
 from pneumaopt.params import load_plant, read_plant
 from pneumaopt.sensors import SensorModel
 from pneumaopt.simulation import Simulator
@@ -181,6 +181,42 @@ def _earlier_modes(n, seed=5):
         modes += [1] * int(rng.integers(15, 40)) + [3] * int(rng.integers(150, 300))
         modes += [2] * int(rng.integers(8, 14)) + [3] * int(rng.integers(150, 300))
     return np.array(modes[:n], dtype=np.int64)
+
+
+def test_design_criteria_each_do_best_on_their_own_criterion(tmp_path, capsys):
+    # The 8 friction keys of the shipped truth with 30 % standard errors, 2 s from mid-stroke, by
+    # each criterion (pneumaopt design --criterion D|E|A): three different sequences, and each
+    # scores best on its own criterion of the three (measured: log det 111.47 / 107.06 / 109.96;
+    # smallest eigenvalue 346 / 517 / 390; trace of the inverse 2.97e-3 / 2.74e-3 / 2.67e-3 for
+    # the D / E / A designs).  A criterion computed wrongly (E on the largest eigenvalue, A on the
+    # trace of S instead of its inverse, a criterion ignored) would not give this ordering.
+    T = truth()
+    keys = ("fs_pos", "fc_pos", "cv_pos", "vs_pos") + NEG
+    plant = tmp_path / "fitted.toml"
+    plant.write_text(T.to_toml() + "\n[uncertainty]\n" + "".join(f"{k} = {0.3 * getattr(T, k)!r}\n" for k in keys))
+    docs, modes = {}, {}
+    for c in "DEA":
+        code = main(["design", "--plant", str(plant), "--free", "friction", "--duration", "2", "--criterion", c,
+                     "--out", str(tmp_path / f"{c}.csv"), "--json"])
+        cap = capsys.readouterr()
+        assert code == 0, cap.err
+        docs[c] = json.loads(cap.out)
+        modes[c] = read_log(tmp_path / f"{c}.csv", require=()).mode
+        assert docs[c]["criterion"]["letter"] == c
+    for a_, b_ in (("D", "E"), ("D", "A"), ("E", "A")):
+        assert not np.array_equal(modes[a_], modes[b_]), (a_, b_)
+    after = {c: docs[c]["criterion"]["after"] for c in "DEA"}
+    assert after["D"]["log_det"] > max(after["E"]["log_det"], after["A"]["log_det"])
+    assert after["E"]["lambda_min"] > max(after["D"]["lambda_min"], after["A"]["lambda_min"])
+    assert after["A"]["trace_inv"] < min(after["D"]["trace_inv"], after["E"]["trace_inv"])
+    # the criteria as reported are the ones of the predicted errors: tr S^-1 is the sum of the
+    # squared relative errors after (the keys' relative units are their values here)
+    rel = docs["A"]["rel_stderr_after"]
+    assert sum(rel[k] ** 2 for k in keys) == pytest.approx(after["A"]["trace_inv"], rel=1e-6)
+    assert docs["E"]["criterion"]["search"]["kept_power"] in (10.0, 3.0, 1.0)
+    code, err = _bad(capsys, ["design", "--plant", str(plant), "--free", "friction", "--duration", "2",
+                              "--criterion", "G", "--out", str(tmp_path / "g.csv")])
+    assert code == 2 and "--criterion" in err and "'G'" in err and len(err.splitlines()) == 1
 
 
 def test_design_determines_the_undetermined_keys(tmp_path, capsys):
