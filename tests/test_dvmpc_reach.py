@@ -237,3 +237,34 @@ def test_a_plant_that_replaces_a_law_the_proof_reads_gets_no_certificate(monkeyp
         assert predictor.reach_constants("stiffer") is None and predictor.reach_constants("qi2019") is not None
     finally:
         predictor.reach_constants.cache_clear()
+
+
+def test_the_hints_path_and_the_early_exit_change_no_decision():
+    """The compiled search reuses the hint's predicted states on the hint's path and stops a child's
+    reachable-set bound once its key reaches the pruning bound; the reference path does neither
+    reuse, so equal answers and equal predicted blocks (at the paper's size, where the reuse is on)
+    show that both change no decision.  Hints: the answer itself, the answer with its last block
+    changed, a sequence far from it, on a previewed step ((38) unattainable) and on a move to a
+    near target (feasible)."""
+    fast = searcher("qi2019")
+    if not isinstance(fast, CompiledSearch):
+        pytest.skip("no C compiler: the compiled search is not available")
+    params = load_plant("qi2019")
+    p = params.to_vector()
+    ref = ReferenceSearch("qi2019")
+    # at rest, a 200 mm step entering the horizon's last sample: one of the deepest searches (~800 blocks)
+    step = dataclasses.replace(_problem(params, np.array([0.2, 0.0, 3.0e5, 3.0e5]), 0.4, 4, 32, jump_at=127),
+                               v_now=0.0)
+    near = _problem(params, np.array([0.2, 0.05, 3.2e5, 2.8e5]), 0.21, 4, 32, jump_at=0)
+    seen, deepest = set(), 0
+    for pr in (step, near):
+        best = fast.solve(pr, p)
+        last = best.seq[:3] + (1 + best.seq[3] % 7,)
+        for hint in (best.seq, last, (6, 6, 6, 6)):
+            q = dataclasses.replace(pr, hint=hint)
+            a, b = fast.solve(q, p), ref.solve(q, p)
+            assert (a.seq, a.nodes, a.fallback) == (b.seq, b.nodes, b.fallback), hint
+            assert a.cost == pytest.approx(b.cost, rel=1e-9) and a.seq == best.seq
+            seen.add(a.fallback)
+            deepest = max(deepest, a.nodes)
+    assert seen == {True, False} and deepest > 500

@@ -142,6 +142,20 @@ class SearchResult:
 
 _switches = mode_switches
 
+_PROBLEM_FIELDS = tuple(f.name for f in dataclasses.fields(SearchProblem))
+_RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(SearchResult))
+
+
+def _fast(cls, names, values):
+    """An instance of the frozen dataclass ``cls`` with its fields ``names`` set to ``values``, without
+    the generated ``__init__``: that sets the fields one ``object.__setattr__`` at a time (6 µs for
+    SearchProblem's 20, against about 1 µs here), and the controllers build one problem and one
+    result per step, each a few per cent of a step.  Neither class has a ``__post_init__``; equality,
+    ``repr`` and ``dataclasses.replace`` read the same fields."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(zip(names, values))
+    return obj
+
 
 def position_lag(model: PlantModel) -> int:
     """The number of prediction steps ``r`` between a valve opening and the first predicted position
@@ -280,7 +294,9 @@ class ReachBound:
     predicted samples, every completion's predicted states stay in boxes that grow step by step;
     ``certified`` when no completion can satisfy (38), ``lb`` and ``tail`` lower bounds of the cost of
     samples ``i_from`` .. Np−1 and ``i_tail`` .. Np−1.
-    ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step."""
+    ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step.
+    ``stop`` (optional, with ``base``): return (None, lb so far, 0.0) as soon as ``(base + lb) * (1 − 10⁻¹²)``
+    reaches it (``dv_reach``'s early exit: the child's key reaches the pruning bound whatever follows)."""
 
     RMARGIN, PMARGIN = 1e-9, 1e-3  # DV_RMARGIN, DV_PMARGIN
 
@@ -351,7 +367,7 @@ class ReachBound:
                 nvlo = h if h < nvlo else nvlo
         return nvhi, nvlo
 
-    def __call__(self, x, s, i_from, i_tail=None, boxes=None):
+    def __call__(self, x, s, i_from, i_tail=None, boxes=None, base=0.0, stop=None):
         pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
         ts, yref, weights = pr.ts, self.yref, self.weights
         y0, v0, pa0, pb0 = (float(v) for v in x[:4])
@@ -403,6 +419,8 @@ class ReachBound:
                 term = e * e + weights[t] * abs(e)
                 if t >= i_from:
                     acc += term
+                    if stop is not None and (base + acc) * (1.0 - 1e-12) >= stop:
+                        return None, acc, 0.0
                 if t >= i_tail:
                     tl += term
         if not pr.lyapunov:
@@ -551,8 +569,8 @@ class ReferenceSearch:
                         la, lb, ck, rk = lookahead(m, k, xk), 0.0, cert, 0.0
                         if use_reach:
                             s1 = (m + 1) * nd
-                            ok, lb, rk = rc(xk, s1, s1 + look, s1 + nd)
-                            ck = ok or cert
+                            ok, lb, rk = rc(xk, s1, s1 + look, s1 + nd, base=c + la, stop=bound)
+                            ck = bool(ok) or cert
                         kids[k] = (c, (c + la + lb) * (1.0 - 1e-12), xk, ck, rk)
             # cheapest key first; ties: keep the previous mode (no switch), then the lower mode
             for k in sorted(kids, key=lambda k: (kids[k][1], k != prev, k)):
@@ -608,6 +626,7 @@ class CompiledSearch:
         self._fn.argtypes = [ctypes.c_void_p] * 8
         self.lag = position_lag(get_model(model_name))
         self.reach = int(reach_constants(model_name) is not None)
+        self._look = {}
         self._ints = np.zeros(13, dtype=np.int64)
         self._reals = np.zeros(8)
         self._p = np.zeros(64)
@@ -621,30 +640,31 @@ class CompiledSearch:
         self._lib = lib
 
     def solve(self, pr: SearchProblem, p: np.ndarray) -> SearchResult:
-        nh, np_ = len(pr.hist), pr.n_moves * pr.n_delta
-        if not (1 <= pr.n_moves <= MAX_MOVES and nh + np_ <= MAX_PLAN and len(p) <= self._p.size):
+        # called once per controller step: the buffers are filled with one assignment each
+        nm, hist, hint = pr.n_moves, pr.hist, pr.hint
+        nh, np_ = len(hist), nm * pr.n_delta
+        if not (1 <= nm <= MAX_MOVES and nh + np_ <= MAX_PLAN and len(p) <= self._p.size):
             raise SolverError(f"the search handles n_moves <= {MAX_MOVES} and history + horizon <= {MAX_PLAN} "
-                              f"samples; got n_moves {pr.n_moves}, horizon {np_}, history {nh}")
-        ints, reals = self._ints, self._reals
-        ints[0], ints[1], ints[2], ints[3] = pr.n_moves, pr.n_delta, pr.d_open, pr.d_close
-        ints[4], ints[5], ints[6], ints[7] = nh, pr.lyapunov, pr.prune, pr.last_mode
-        ints[8], ints[9], ints[10] = pr.n_modes, lookahead_samples(self.lag, pr.d_open, pr.d_close), pr.budget
-        ints[11] = pr.hint is not None
-        ints[12] = self.reach
-        if pr.hint is not None:
-            self._seq[:pr.n_moves] = pr.hint
-        reals[0], reals[1], reals[2], reals[3] = pr.ts, pr.lambda1, pr.lambda2, pr.d
-        reals[4], reals[5], reals[6], reals[7] = pr.v_threshold, pr.v_now, pr.yref_end, pr.vref_end
+                              f"samples; got n_moves {nm}, horizon {np_}, history {nh}")
+        delays = (pr.d_open, pr.d_close)
+        look = self._look.get(delays)
+        if look is None:
+            look = self._look[delays] = lookahead_samples(self.lag, *delays)
+        self._ints[:] = (nm, pr.n_delta, pr.d_open, pr.d_close, nh, pr.lyapunov, pr.prune,
+                         hist[-1] if nh else 3, pr.n_modes, look, pr.budget, hint is not None, self.reach)
+        if hint is not None:
+            self._seq[:nm] = hint
+        self._reals[:] = (pr.ts, pr.lambda1, pr.lambda2, pr.d, pr.v_threshold, pr.v_now, pr.yref_end, pr.vref_end)
         self._p[:len(p)] = p
         self._x0[:] = pr.x0
-        self._hist[:nh] = pr.hist
+        self._hist[:nh] = hist
         self._yref[:np_] = pr.yref[:np_]
         if self._fn(*self._ptrs) != 0:
             raise SolverError("dv_solve rejected the problem: each valve delay must be covered by the history, "
                               "modes must be of the set (3 or 7)")
-        out = self._out
-        return SearchResult(tuple(self._seq[:pr.n_moves].tolist()), float(out[0]), bool(out[1]),
-                            int(out[2]), bool(out[3]), bool(out[4]))
+        out = self._out.tolist()
+        return _fast(SearchResult, _RESULT_FIELDS, (tuple(self._seq[:nm].tolist()), out[0], out[1] != 0.0,
+                                                    int(out[2]), out[3] != 0.0, out[4] != 0.0))
 
 
 def search_functions(model_name: str) -> list:
@@ -779,13 +799,14 @@ class ModeMPC(ControllerBase):
         np_ = n_moves * n_delta
         yref = self._preview(m.t, m.y_ref, np_)
         e_now, ed_now = (m.y_ref - m.y) * 1e3, (vref_now - v_hat) * 1e3
-        vref_end = (yref[-1] - yref[-2]) / self._ts if np_ >= 2 else 0.0
+        y_end = float(yref[-1])
+        vref_end = (y_end - float(yref[-2])) / self._ts if np_ >= 2 else 0.0
         last = self.last_result
         hint = last.seq if (last is not None and len(last.seq) == n_moves) else None  # the previous plan
-        pr = SearchProblem(n_moves, n_delta, self.d_open, self.d_close, self._ts, lambda1, lambda2, d, v_threshold,
-                           lyapunov, True, np.array([m.y, v_hat, m.pa, m.pb]), self._hist.copy(), yref,
-                           e_now * e_now + d * ed_now * ed_now, float(yref[-1]), vref_end, self.n_modes, hint,
-                           self._budget)
+        pr = _fast(SearchProblem, _PROBLEM_FIELDS, (
+            n_moves, n_delta, self.d_open, self.d_close, self._ts, lambda1, lambda2, d, v_threshold, lyapunov, True,
+            np.array((m.y, v_hat, m.pa, m.pb)), self._hist.copy(), yref, e_now * e_now + d * ed_now * ed_now, y_end,
+            vref_end, self.n_modes, hint, self._budget))
         res = self._search.solve(pr, self._p)
         self.last_problem = pr
         self.last_result = res

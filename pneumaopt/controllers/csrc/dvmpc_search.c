@@ -12,7 +12,9 @@
  * samples) that satisfies the Lyapunov constraint (38), or, when none does, the cheapest of all
  * (flagged as a fallback) -- exactly: its answer is the one of enumerating every sequence.  The
  * search is depth first; what makes it fast (docs/dvmpc7.md has the proofs):
- *   - an incumbent: the hint sequence (the plan of the previous step) is evaluated first;
+ *   - an incumbent: the hint sequence (the plan of the previous step) is evaluated first, and its
+ *     predicted states are kept: on the hint's path the search reads them back instead of predicting
+ *     the same steps again;
  *   - the children of a node are predicted together, sample by sample, sharing the prediction while
  *     their delayed valve openings agree, and each child stops being predicted as soon as its
  *     partial cost reaches the best feasible cost (every cost term is non-negative);
@@ -23,7 +25,8 @@
  *   - a reachable-set bound (DV_REACH: compiled with the plant's dv_reach_consts): from a child's
  *     state, boxes that hold every predicted state whatever modes follow give a lower bound of the
  *     cost of the samples after the lookahead (added to the key) and, when the least V_end over the
- *     final box fails (38), a certificate that no sequence below the child is feasible;
+ *     final box fails (38), a certificate that no sequence below the child is feasible; its sum stops
+ *     as soon as the child's key reaches the pruning bound (the child is pruned either way);
  *   - two incumbents: the best feasible cost B_f and the best cost of all leaves B_a.  A child is
  *     pruned (or stops being predicted) when its key reaches B_f, or reaches B_a below a certified
  *     node: if a feasible sequence exists none is below it, and if none exists, the answer is the
@@ -35,8 +38,8 @@
  * DV_API qualifies dv_solve: exported from the shared library by default; the C export of a
  * controller defines it as `static` so that the search stays internal to its translation unit.
  *
- * C99, no heap, no stdio, no mutable globals; worst-case stack: one dv_ctx (< 1 KiB plus the CasADi
- * work arrays) and DV_MAX_MOVES frames of < 700 bytes.
+ * C99, no heap, no stdio, no mutable globals; worst-case stack: one dv_ctx (< 1 KiB plus the hint's trace,
+ * DV_TRACE_MAX * 32 bytes, and the CasADi work arrays) and DV_MAX_MOVES frames of < 700 bytes.
  */
 #include <math.h>
 #include <stddef.h>
@@ -62,6 +65,11 @@ enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, D
        DV_RC_FSP, DV_RC_FSN, DV_RC_N };
 /* the velocity bound is widened by this much per step [m/s] besides DV_RMARGIN */
 #define DV_VMARGIN 1e-9
+/* the predicted states of the hint (the incumbent evaluated first) are kept for horizons of up to this
+ * many samples, so that the search does not predict them again on the hint's path (4 KiB at 128) */
+#ifndef DV_TRACE_MAX
+#define DV_TRACE_MAX 128
+#endif
 
 /* valve bits of the modes: v1 = 8, v2 = 4, v3 = 2, v4 = 1 (index 0 unused) */
 static const unsigned char dv_bits[8] = {0, 9, 6, 0, 8, 1, 4, 2};
@@ -87,6 +95,11 @@ typedef struct {
     int have_feasible, have_any, any_feasible, stopped, stopped_ever;
     double best_cost, best_any_cost;
     long long best_seq[DV_MAX_MOVES], best_any_seq[DV_MAX_MOVES];
+    /* the hint's predicted state after each sample (when has_trace): bit for bit what the search computes
+     * for a child on the hint's path, whose start state, mode and delayed patterns are the hint's */
+    int has_trace;
+    long long hint[DV_MAX_MOVES];
+    double trace[DV_TRACE_MAX][4];
     casadi_real w[PRED_SZ_W + 1];
     casadi_int iw[PRED_SZ_IW + 1];
 } dv_ctx;
@@ -137,9 +150,12 @@ static int dv_dead(double key, double rest, double bound) {
  * the key before the block (partial cost + switching term) and leaves as the key after it; a
  * candidate whose key reaches `bound` (when use_bound; dv_dead) is dropped: alive[j] = 0.  xs[j] gets the
  * state at the end of the block.  Candidates share a prediction while their states and delayed
- * valve patterns agree (shared pieces are bit-identical computations). */
+ * valve patterns agree (shared pieces are bit-identical computations).  Candidate `traced` (-1: none) is on
+ * the hint's path: its steps are read from c->trace (the same numbers).  `trace` (or NULL), for n = 1:
+ * receives the candidate's state after each sample. */
 static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const double *x0, double *cs,
-                     double (*xs)[4], int *alive, int use_bound, double bound, double rest) {
+                     double (*xs)[4], int *alive, int use_bound, double bound, double rest, int traced,
+                     double (*trace)[4]) {
     double buf[2][DV_MAX_MODES][4];
     int sid[DV_MAX_MODES], nsid[DV_MAX_MODES], a, b, j_alive = 0;
     long long pat[DV_MAX_MODES], i0 = m * c->n_delta, j;
@@ -163,7 +179,9 @@ static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const d
                 if (alive[b] && sid[b] == sid[a] && pat[b] == pat[a]) { nsid[a] = nsid[b]; err[a] = err[b]; break; }
             if (nsid[a] < 0) {
                 double e;
-                dv_step(c, pat[a], buf[cur_buf][sid[a]], buf[nb][a]);
+                if (a == traced) memcpy(buf[nb][a], c->trace[i], 4 * sizeof(double)); /* the hint's own step */
+                else dv_step(c, pat[a], buf[cur_buf][sid[a]], buf[nb][a]);
+                if (trace) memcpy(trace[i], buf[nb][a], 4 * sizeof(double));
                 nsid[a] = a;
                 e = (c->yref[i] - buf[nb][a][0]) * 1e3; /* mm */
                 err[a] = e * e + w * fabs(e);
@@ -282,8 +300,12 @@ static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, 
 }
 #endif
 
+/* has_stop: stop as soon as (base + the bound so far) * (1 - DV_MARGIN) reaches `stop` (the child's key
+ * with the lookahead, base = its key after the block plus the lookahead cost, would reach the pruning
+ * bound whatever the rest adds, as every term is >= 0): returns 2 with *lb the bound so far, *tail 0
+ * and no certificate (the caller prunes such a child; docs/dvmpc7.md, "Early exit") */
 static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, long long i_tail, double *lb,
-                    double *tail) {
+                    double *tail, int has_stop, double base, double stop) {
     const double *q = c->rc;
     long long np = c->n_moves * c->n_delta, t;
     double yhi = x[0], ylo = x[0], vhi = x[1], vlo = x[1], pah = x[2], pal = x[2], pbh = x[3], pbl = x[3];
@@ -329,7 +351,10 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
             else if (r < ylo) e = (r - ylo) * 1e3;
             else e = 0.0;
             term = e * e + w * fabs(e);
-            if (t >= i_from) acc += term;
+            if (t >= i_from) {
+                acc += term;
+                if (has_stop && (base + acc) * (1.0 - DV_MARGIN) >= stop) { *lb = acc; *tail = 0.0; return 2; }
+            }
             if (t >= i_tail) tl += term;
         }
     }
@@ -384,7 +409,8 @@ static int dv_before(const double *key, const long long *ks, long long prev, int
     return key[a] < key[b] || (key[a] == key[b] && ra < rb);
 }
 
-static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial, int cert, double rest) {
+static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial, int cert, double rest,
+                   int on_hint) {
     double xs[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], rests[DV_MAX_MODES], bound = 0.0;
     const long long ks[DV_MAX_MODES] = {1, 2, 3, 4, 5, 6, 7};
     int alive[DV_MAX_MODES], order[DV_MAX_MODES], certs[DV_MAX_MODES], n = (int)c->n_modes, a, b, live = 0, has;
@@ -395,7 +421,8 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
     c->nodes += n;
     c->phase_nodes += n;
     has = dv_bound(c, cert, &bound);
-    dv_block(c, m, ks, n, x, cs, xs, alive, has && c->prune == 1, bound, rest);
+    dv_block(c, m, ks, n, x, cs, xs, alive, has && c->prune == 1, bound, rest,
+             on_hint && c->hint[m] <= n ? (int)c->hint[m] - 1 : -1, NULL);
     for (a = 0; a < n; ++a) {
         if (!alive[a]) continue;
         certs[a] = cert;
@@ -405,7 +432,9 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
             double la = dv_lookahead(c, m, ks[a], xs[a]), lb = 0.0;
             if (c->reach) {
                 long long s1 = (m + 1) * c->n_delta;
-                certs[a] = dv_reach(c, xs[a], s1, s1 + c->lookahead, s1 + c->n_delta, &lb, &rests[a]) || cert;
+                int r = dv_reach(c, xs[a], s1, s1 + c->lookahead, s1 + c->n_delta, &lb, &rests[a], has, cs[a] + la,
+                                 bound);
+                certs[a] = (r == 1) || cert;
             }
             key[a] = (cs[a] + la + lb) * (1.0 - DV_MARGIN);
         }
@@ -422,7 +451,7 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
         if (certs[k] && dv_bound(c, 1, &bound) && key[k] >= bound) continue;
         c->cur[m] = ks[k];
         if (leaf) dv_leaf(c, xs[k], cs[k]);
-        else dv_dfs(c, m + 1, ks[k], xs[k], cs[k], certs[k], rests[k]);
+        else dv_dfs(c, m + 1, ks[k], xs[k], cs[k], certs[k], rests[k], on_hint && ks[k] == c->hint[m]);
     }
 }
 
@@ -436,7 +465,7 @@ static void dv_sequence(dv_ctx *c, const long long *seq, const double *x0) {
     for (m = 0; m < c->n_moves; ++m) {
         cs[0] += c->psps * dv_switches(prev, seq[m]);
         c->nodes += 1;
-        dv_block(c, m, seq + m, 1, x, cs, xs, alive, 0, 0.0, 0.0);
+        dv_block(c, m, seq + m, 1, x, cs, xs, alive, 0, 0.0, 0.0, -1, c->has_trace ? c->trace : NULL);
         c->cur[m] = seq[m];
         memcpy(x, xs[0], sizeof x);
         prev = seq[m];
@@ -491,24 +520,29 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
     c.p = p; c.yref = yref; c.hist = hist;
     c.nodes = 0; c.have_feasible = 0; c.have_any = 0; c.any_feasible = 0; c.stopped = 0; c.stopped_ever = 0;
     c.best_cost = 0; c.best_any_cost = 0;
+    c.has_trace = 0;
     if (ints[11]) {
-        for (i = 0; i < c.n_moves; ++i)
+        for (i = 0; i < c.n_moves; ++i) {
             if (seq[i] < 1 || seq[i] > c.n_modes) return -1;
+            c.hint[i] = seq[i];
+        }
+        c.has_trace = c.n_moves * c.n_delta <= DV_TRACE_MAX;
         dv_sequence(&c, seq, x0);
     }
     if (c.budget > 0 && c.budget < c.n_moves * c.n_modes) c.budget = c.n_moves * c.n_modes; /* one dive */
     c.phase = 1; c.phase_nodes = 0;
     {
         double lb = 0.0, rest0 = 0.0;
-        int cert0 = c.reach && c.prune == 1 && dv_reach(&c, x0, 0, c.n_moves * c.n_delta, c.n_delta, &lb, &rest0);
-        dv_dfs(&c, 0, c.last_mode, x0, 0.0, cert0, rest0);
+        int cert0 = c.reach && c.prune == 1 &&
+                    dv_reach(&c, x0, 0, c.n_moves * c.n_delta, c.n_delta, &lb, &rest0, 0, 0.0, 0.0) == 1;
+        dv_dfs(&c, 0, c.last_mode, x0, 0.0, cert0, rest0, c.has_trace);
     }
     c.stopped_ever = c.stopped;
     if (c.stopped && !c.have_feasible) {
         /* the budget cut the search before any sequence satisfied (38): the fallback is the cheapest
          * of all sequences, found exactly by a search pruned on the best cost of all leaves */
         c.phase = 0; c.phase_nodes = 0; c.stopped = 0;
-        dv_dfs(&c, 0, c.last_mode, x0, 0.0, 0, 0.0);
+        dv_dfs(&c, 0, c.last_mode, x0, 0.0, 0, 0.0, c.has_trace);
         c.stopped_ever |= c.stopped;
     }
     if (c.have_feasible) {
