@@ -315,7 +315,7 @@ def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None
 
 
 #: a pressure delay is undone by whole samples up to this share of a sample below its estimate
-#: (the fitted lag takes up what is left; on the check logs a 1 ms delay was estimated 0.90 ms, a
+#: (the fitted lag and the fitted rest of the delay take up what is left; on the check logs a 1 ms delay was estimated 0.90 ms, a
 #: 2 ms one 1.74 ms, and a filter 30 % slower than declared looked like 0.56 ms)
 SHIFT_ROUND = 0.4
 
@@ -508,22 +508,23 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # fitted too (FitOptions.sensor_delay), started at the estimate, negative ones included
     chain_fitted = options.sensor_lag and any(e.has_pressures and not e.locked for e in exps) \
         and len({float(e.cutoff_hz) for e in exps if e.has_pressures and e.cutoff_hz > 0}) == 1
-    # (a delay of a sample or more is undone in the data by whole samples and the fitted lag takes
-    # up the rest; below that the delay is fitted, −1 … +1 sample, from the estimate.  A lead — the
-    # pressures ahead of the declared filter, as a discrete filter at the sampling rate puts them
-    # by about half a sample — cannot be undone by a shift: the valve delays took it up (11-24 %
-    # short) and IPOPT cycled at its iteration cap.  Fitted beyond a whole-sample shift, the delay
-    # of a second-order filter slid into a poorer minimum with less delay and the valve delays
-    # 14-25 % long, against 9-15 % with the lag alone)
+    # (a delay of a sample or more is undone in the data by whole samples, and the rest beyond
+    # them, −1 … +1 sample, is fitted with the lag from the estimate.  A lead — the pressures ahead
+    # of the declared filter, as a discrete filter at the sampling rate puts them by about half a
+    # sample — cannot be undone by a shift: the valve delays took it up (11-24 % short) and IPOPT
+    # cycled at its iteration cap.  The whole samples come from the best delay whatever its gain:
+    # a second-order filter's, 0.74 ms, explained the balance 1.29 times better than none.  With
+    # the shift alone and no fitted rest, such a filter's delay stayed at the shift's 1 ms: a
+    # 95 Hz Butterworth filter reads as a lag of 1.05 ms and a delay of 1.45 ms, and the valve
+    # delays took up the missing 0.45 ms, +9 % / +15 % on the check plant's 22 s logs; with the
+    # rest fitted from its estimate through the clamped logs' lag (below) -0.6 % / -3.8 %, at a
+    # 20 % lower objective)
     Ts = exps[0].Ts
     frac0 = None
-    # (with the lag fitted, from the best delay whatever its gain: a second-order filter's, 0.74 ms,
-    # explained the balance 1.29 times better than none, and fitted from there with the shift not
-    # made the delay stopped at the iteration cap; the lag alone with a shift of one sample converges)
     best = delay_info.get("best_s" if chain_fitted else "delay_s", 0.0)
     shift = int(np.floor(max(best, 0.0) / Ts + SHIFT_ROUND))
-    if chain_fitted and delay_info and shift == 0:
-        frac0 = float(np.clip(delay_info.get("best_s", 0.0), -0.9 * Ts, 0.9 * Ts))
+    if chain_fitted and delay_info:
+        frac0 = float(np.clip(delay_info.get("best_s", 0.0) - shift * Ts, -0.9 * Ts, 0.9 * Ts))
     if shift > 0:
         exps = [_shift_pressures(e, shift) for e in exps]
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's

@@ -24,8 +24,8 @@ def test_valve_and_friction_through_a_delayed_sensor_chain():
     logs = A.check_logs("delay1ms", valve_s=2.5, free_s=4.0, seed=21)
     res = identify("qi2019", logs, "valve,friction")
     assert res.success, res.message
-    assert res.sensor["delay_s"] == pytest.approx(1e-3)
-    assert any("later than the declared filter" in w for w in res.warnings)
+    assert abs(res.sensor["delay_s"] - 1e-3) < 0.1e-3, res.sensor  # a sample undone, the rest fitted
+    assert any("delayed by" in w and "--pressure-cutoff" in w for w in res.warnings), res.warnings
     for k in ("c_fill", "c_dis", "c_choked"):
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.03, (k, res.x[k])
     for k in ("tau_open", "tau_close"):
@@ -74,6 +74,27 @@ def test_a_discrete_first_order_sensor_filter_is_fitted_as_a_lead():
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.03, (k, res.x[k])
     assert not res.sensor["declared_fits"]
     assert any("advanced by" in w and "--pressure-cutoff" in w for w in res.warnings), res.warnings
+
+
+def test_a_second_order_sensor_filter_is_fitted_as_a_lag_and_a_delay():
+    # A 95 Hz Butterworth filter (declared as 95 Hz first order) reads as a lag of about 1.05 ms and
+    # a delay of about 1.45 ms (its group delay, 2.37 ms at low frequencies, shared between them).
+    # The force balance puts the delay at 0.8 ms, so one sample is undone in the data; with the
+    # delay then held at that 1 ms, the valve delays took up the missing 0.4 ms (+0.25 / +0.21 ms
+    # here, +9 % / +15 % on the benchmark's 22 s).  Now the rest beyond the sample is fitted too,
+    # started through the lag the clamped log shows: the valve delays within 0.1 ms (-0.02 / -0.06
+    # ms here).  The clamped valve test and free run of the tests above through that filter;
+    # without the model-form step, which moves the delays by 0.01-0.02 ms only.
+    from identification import FitOptions
+    T = A.truth()
+    res = identify("qi2019", A.check_logs("butter2", valve_s=2.5, free_s=4.0, seed=21), "valve,friction",
+                   options=FitOptions(model_form=False))
+    assert res.success, res.message
+    for k in ("tau_open", "tau_close"):
+        assert abs(res.x[k] - getattr(T, k)) < 1e-4, (k, res.x[k], res.sensor)
+    assert 0.8e-3 < res.sensor["lag_s"] < 1.3e-3 and 1.2e-3 < res.sensor["delay_s"] < 1.7e-3, res.sensor
+    assert not res.sensor["declared_fits"] and not res.sensor["delay_at_bound"]
+    assert any("delayed by" in w and "--pressure-cutoff" in w for w in res.warnings), res.warnings
 
 
 @pytest.fixture(scope="module")
