@@ -11,7 +11,7 @@ Reports wall time and the relative error of every parameter against the truth
 (``data/truth_bench.toml``) for both.
 
     python bench/bench_identification.py --check-data [--seeds 10] [--chains declared,butter2,...]
-                                         [--departures stribeck1.5,lugre] [--no-model-form]
+                                         [--departures stribeck1.5,lugre] [--no-model-form] [--sensor-chains]
 
 fits the same 13 parameters on logs this project's models did not make (:mod:`identification.altplant`:
 a 10 s clamped valve test and a 12 s free-piston run of random 5-120 ms mode blocks, 22 s in all),
@@ -22,7 +22,10 @@ estimate would have with the statistical errors alone (``coverage_uncorrected_st
 the fit reported before its model-form step, :mod:`identification.modelform`); ``--departures``
 adds ``--seeds`` fits of each named departure of the plant (``departures``).  The wall times
 include the model-form step (``model_form_s_median`` of it).  Its figures go under ``check_data``
-in the same results file, beside the others.
+in the same results file, beside the others.  ``--sensor-chains`` fits only seed 0 of each of
+``--chains`` and saves them under ``check_data_sensor_chains`` (converged, iterations, wall time,
+the valve delays' errors before and after the model-form correction, the lag and delay found, the
+largest other error, the load average before and after each fit), leaving ``check_data`` as it is.
 """
 from __future__ import annotations
 
@@ -197,6 +200,45 @@ def check_data(chains, seeds: int, save=None, departures=(), model_form: bool = 
     return out
 
 
+def _chain_line(row: dict) -> dict:
+    """The figures of one chain's fit that the table shows."""
+    tau = ("tau_open", "tau_close")
+    other = {k: v for k, v in row["rel_error"].items() if k not in tau}
+    worst = max(other, key=lambda k: abs(other[k]))
+    sen = row["sensor"]
+    return {"chain": row["chain"], "converged": row["success"], "iterations": row["iterations"],
+            "stage_iterations": row["stage_iterations"], "model_form_iterations": row["model_form"]["iterations"],
+            "wall_s": round(row["wall_s"], 1),
+            "tau_error_uncorrected": {k: round(row["rel_error_uncorrected"][k], 4) for k in tau},
+            "tau_error": {k: round(row["rel_error"][k], 4) for k in tau},
+            "lag_ms": None if sen.get("lag_s") is None else round(1e3 * sen["lag_s"], 3),
+            "delay_ms": round(1e3 * sen.get("delay_s", 0.0), 3), "delay_fitted": "delay_fraction_s" in sen,
+            "largest_other_error": {"key": worst, "rel_error": round(other[worst], 4),
+                                    "rel_error_uncorrected": round(row["rel_error_uncorrected"][worst], 4)}}
+
+
+def sensor_chains(chains, out_path: Path, model_form: bool = True) -> dict:
+    """Seed 0 of each sensor chain (22 s check logs), saved under ``check_data_sensor_chains`` after
+    each fit with the load average before and after it (the rest of the results file is kept)."""
+    rows, table = [], []
+    for c in chains:
+        before = list(os.getloadavg())
+        row = _check_fit(c, 0, "none", model_form)
+        row["load_average_before"], row["load_average_after"] = before, list(os.getloadavg())
+        rows.append(row)
+        table.append(dict(_chain_line(row), load_average=[round(before[0], 2), round(row["load_average_after"][0], 2)]))
+        doc = json.loads(out_path.read_text()) if out_path.is_file() else {}
+        doc["check_data_sensor_chains"] = {
+            "logs": "identification.altplant: 10 s clamped valve test + 12 s free-piston run (22 s, 1 kHz), noise seed 0",
+            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "model_form": model_form,
+            "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
+            "table": table, "rows": rows}
+        out_path.write_text(json.dumps(doc, indent=2, sort_keys=True, default=float))
+    for t in table:
+        print(json.dumps(t))
+    return {"table": table, "rows": rows}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scipy-budget", type=float, default=600.0, help="wall-time budget of the scipy fit [s]")
@@ -207,6 +249,9 @@ def main(argv=None) -> int:
     ap.add_argument("--departures", default="", help="comma-separated departures of the check plant to measure the "
                                                      f"coverage of too ({', '.join(DEPARTURES)}), --seeds each")
     ap.add_argument("--no-model-form", action="store_true", help="fit without the model-form step (as before it)")
+    ap.add_argument("--sensor-chains", action="store_true",
+                    help="with --check-data: only seed 0 of each of --chains, saved under check_data_sensor_chains "
+                         "(the other figures are left as they are)")
     ap.add_argument("--redo-unconverged", action="store_true",
                     help="with --check-data: fit again only the rows of the results file whose fit did not converge "
                          "(after a change that concerns them) and recompute the figures")
@@ -231,6 +276,10 @@ def main(argv=None) -> int:
             doc["check_data"] = summary
             out_path.write_text(json.dumps(doc, indent=2, sort_keys=True, default=float))
 
+        if args.sensor_chains:
+            sensor_chains(args.chains.split(","), out_path, not args.no_model_form)
+            print(f"wrote {out_path}")
+            return 0
         if args.redo_unconverged:
             cd = json.loads(out_path.read_text())["check_data"]
             rows = list(cd["coverage_rows"]) + [r for d in cd.get("departures", {}).values() for r in d["rows"]]

@@ -298,6 +298,12 @@ def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None
     """A preliminary fit of ``keys`` alone on ``exps`` (the other keys held at ``params``; ``lag``
     and ``sensor_delay`` as :class:`MultipleShooting`'s); None when the logs cannot be cut into
     intervals or the fit returns non-finite values."""
+    # a stage gives the joint fit its start: it stops at the default tolerances even when the fit
+    # is asked for stricter ones (with a held sensor delay, the noise-free logs of the fit model
+    # leave the stages a residual, and at tol 1e-12 the friction stage ran to its 100-iteration cap)
+    default = FitOptions()
+    options = dataclasses.replace(options, tol=max(options.tol, default.tol),
+                                  obj_change_tol=max(options.obj_change_tol, default.obj_change_tol))
     try:
         prob = MultipleShooting(params, keys, {k: bounds[k] for k in keys}, exps, options, prior=prior, lag=lag,
                                 sensor_delay=sensor_delay)
@@ -318,6 +324,15 @@ def _stage(params, keys, bounds, exps, options: FitOptions, prior=None, lag=None
 #: (the fitted lag and the fitted rest of the delay take up what is left; on the check logs a 1 ms delay was estimated 0.90 ms, a
 #: 2 ms one 1.74 ms, and a filter 30 % slower than declared looked like 0.56 ms)
 SHIFT_ROUND = 0.4
+
+
+#: beyond the whole samples undone, the rest of a pressure delay is fitted when the force balance
+#: through the clamped logs' lag puts it at this share of a sample or more.  A 95 Hz second-order
+#: filter's rest was 0.45 ms (held at the whole sample, the valve delays took it up: +9 % / +15 %
+#: on the check plant's 22 s logs).  A 1 ms delay's was -0.05 ms, and fitted, IPOPT cycled about
+#: the optimum to its iteration cap on a 4 s free run (objective ±0.6 %, steps of 1.5 scaled units
+#: accepted alternately by the filter's two criteria), which holding it at the sample avoids
+REST_MIN = 0.2
 
 
 #: a declared filter "does not fit" when the fitted lag differs from it by more than this share
@@ -509,7 +524,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     chain_fitted = options.sensor_lag and any(e.has_pressures and not e.locked for e in exps) \
         and len({float(e.cutoff_hz) for e in exps if e.has_pressures and e.cutoff_hz > 0}) == 1
     # (a delay of a sample or more is undone in the data by whole samples, and the rest beyond
-    # them, −1 … +1 sample, is fitted with the lag from the estimate.  A lead — the pressures ahead
+    # them, −1 … +1 sample, is fitted with the lag from the estimate (beyond a shift, when it is
+    # REST_MIN of a sample or more).  A lead — the pressures ahead
     # of the declared filter, as a discrete filter at the sampling rate puts them by about half a
     # sample — cannot be undone by a shift: the valve delays took it up (11-24 % short) and IPOPT
     # cycled at its iteration cap.  The whole samples come from the best delay whatever its gain:
@@ -523,8 +539,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     frac0 = None
     best = delay_info.get("best_s" if chain_fitted else "delay_s", 0.0)
     shift = int(np.floor(max(best, 0.0) / Ts + SHIFT_ROUND))
-    if chain_fitted and delay_info:
-        frac0 = float(np.clip(delay_info.get("best_s", 0.0) - shift * Ts, -0.9 * Ts, 0.9 * Ts))
+    if chain_fitted and delay_info and shift == 0:
+        frac0 = float(np.clip(delay_info.get("best_s", 0.0), -0.9 * Ts, 0.9 * Ts))
+    # (beyond a shift, the rest is fitted only when the force balance through the clamped logs'
+    # lag puts it at REST_MIN samples or more, see the stages below)
+    rest_pending = bool(chain_fitted and delay_info and shift > 0)
     if shift > 0:
         exps = [_shift_pressures(e, shift) for e in exps]
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
@@ -585,12 +604,15 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                 if lag is not None and LAG_KEY in row["x"]:
                     lag[0] = row["x"].pop(LAG_KEY)
                     row["sensor_lag_s"] = lag[0]
-                    if frac0 is not None and lag_free:
+                    if (frac0 is not None or rest_pending) and lag_free:
                         # the delay again through the lag the clamped logs show (through the
                         # declared one, a cut-off 30 % off looked like a delay, and the fitted delay
                         # stayed near that start with the valve delays 13-28 % off)
                         again = pressure_delay_estimate(base, exps, lag_s=lag[0]).get("best_s")
+                        if frac0 is None and again is not None and abs(again) < REST_MIN * Ts:
+                            again = None  # the whole samples undone hold the delay
                         if again is not None:
+                            frac0 = 0.0 if frac0 is None else frac0
                             new = float(np.clip(again, -0.9 * Ts, 0.9 * Ts))
                             for k in ("tau_open", "tau_close"):  # the clamped logs fix delay + valve delay
                                 if k in row["x"]:

@@ -98,15 +98,19 @@ def test_noise_free_recovery_of_valve_and_friction():
     start = {k: getattr(T, k) * f for k, f in zip(T.keys(), np.resize([1.15, 0.88, 1.1, 0.9], len(T.keys())))}
     start["tau_open"], start["tau_close"] = 4.0e-3, 1.0e-3  # the delay grid's kind of start
     # (no model-form step: these logs are the fit model's own, which has no bias against itself; the
-    # step measures its bias against the exact simulator's law.  No sensor delay estimated: the logs
-    # have none; fitted from the force balance's estimate, 0.0x ms off, the joint fit did not reach
-    # the 1e-12 tolerance within 100 iterations)
+    # step measures its bias against the exact simulator's law.)  The sensor chain is fitted as on
+    # a user's logs: the filter's lag and a delay of -1 ... +1 sample, started from the force
+    # balance (0.0x ms off); the truth is no delay and the declared lag.  The stages hold the delay at
+    # that start and so keep a residual: they stop at the default tolerances (at 1e-12 the friction
+    # stage ran to its 100-iteration cap), the joint fit reaches the zero-residual point
     opts = FitOptions(rest_detection=False, tol=1e-12, obj_change_tol=0.0, max_iter=100, sigma_y=1e-5, sigma_p=100.0,
-                      model_form=False, sensor_delay=False)
+                      model_form=False)
     res = identify(T, [locked, free], "valve,friction", options=opts, start=start)
     assert res.success, res.message
     for k in res.free:
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 1e-4, (k, res.x[k], getattr(T, k))
+    assert res.sensor["lag_fitted"] and "delay_fraction_s" in res.sensor, res.sensor
+    assert abs(res.sensor["lag_s"] * 2 * np.pi * 95.0 - 1.0) < 1e-4 and abs(res.sensor["delay_s"]) < 1e-7, res.sensor
 
 
 def test_noise_free_recovery_of_volumes_and_mass():

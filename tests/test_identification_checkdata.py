@@ -24,8 +24,8 @@ def test_valve_and_friction_through_a_delayed_sensor_chain():
     logs = A.check_logs("delay1ms", valve_s=2.5, free_s=4.0, seed=21)
     res = identify("qi2019", logs, "valve,friction")
     assert res.success, res.message
-    assert abs(res.sensor["delay_s"] - 1e-3) < 0.1e-3, res.sensor  # a sample undone, the rest fitted
-    assert any("delayed by" in w and "--pressure-cutoff" in w for w in res.warnings), res.warnings
+    assert res.sensor["delay_s"] == pytest.approx(1e-3)
+    assert any("later than the declared filter" in w for w in res.warnings)
     for k in ("c_fill", "c_dis", "c_choked"):
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.03, (k, res.x[k])
     for k in ("tau_open", "tau_close"):
