@@ -520,8 +520,8 @@ class MultipleShooting:
             A, dA = self._weights(w)
             Xf = np.concatenate([Zn[self.ia][:, :, None], Zout], axis=2)  # (n_int, 6, N + 1)
             f = self.filt[:, None, None]
-            Jya = np.where(f, np.einsum("mj,qjc->qmc", A, Jx[:, :, 4, :]), Jya)
-            Jyb = np.where(f, np.einsum("mj,qjc->qmc", A, Jx[:, :, 5, :]), Jyb)
+            Jya = np.where(f, np.matmul(A, Jx[:, :, 4, :]), Jya)  # (einsum "mj,qjc->qmc": 6x slower)
+            Jyb = np.where(f, np.matmul(A, Jx[:, :, 5, :]), Jyb)
             if self.fit_delay:
                 c = 6 + self.i_delay
                 k = self.scale[self.i_delay] / self.Ts
@@ -537,12 +537,14 @@ class MultipleShooting:
         Jf = Jy.reshape(self.n_int, N * 3, 6 + nf)
         rW = (r * W).reshape(self.n_int, N * 3)
         grad = np.zeros(self.nw)
-        gq = np.einsum("qr,qrc->qc", rW, Jf)
+        gq = np.matmul(rW[:, None, :], Jf)[:, 0, :]
         grad[:nf] += gq[:, 6:].sum(axis=0) + self.prior_prec * (w[:nf] - self.prior_mean)
         np.add.at(grad, nf + 6 * self.ia[:, None] + np.arange(6), gq[:, :6])
         # window-end nodes: outputs are selections of the node state
         Wl = W.reshape(self.n_int, N * 3)
-        H = np.einsum("qrc,qr,qrd->qcd", Jf, Wl, Jf)  # (n_int, 6+nf, 6+nf)
+        # (n_int, 6+nf, 6+nf); batched matrix products (BLAS), not einsum "qrc,qr,qrd->qcd", which
+        # took 0.17 s of the 0.36 s of Python per evaluation on 22 s of logs (same sums to rounding)
+        H = np.matmul((Jf * Wl[:, :, None]).transpose(0, 2, 1), Jf)
         Hnode = np.zeros((self.n_nodes, 6, 6))
         Htn = np.zeros((self.n_nodes, nf, 6))
         np.add.at(Hnode, self.ia, H[:, :6, :6])
