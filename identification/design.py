@@ -43,7 +43,9 @@ those keys while keeping the piston away from the end stops.
   every fitted key off by its standard error (``Σ|∂y/∂θ_k|·SE_k``), stays at least
   :data:`MARGIN_M` from both stops.  The finished sequence is then run on the EXACT simulator with
   the fitted parameters and with the two worst corners of the ±SE box (signs from the sensitivities
-  at the closest approach to each stop), and those margins are reported.
+  at the closest approach to each stop), and those margins are reported.  When no candidate keeps
+  every run clear even after a hold of closed valves, the design ends there (status ``short``): the
+  runs' positions have drifted apart open loop, and only a refit with the new log can narrow them.
 * **Prediction.**  The standard errors after the experiment are computed on the finished sequence
   with the friction directions the exact simulator's position shows (what the refit will see).
 """
@@ -149,6 +151,8 @@ def criterion_values(S) -> dict:
 DESIGN_STATUS = StatusTable("design", {
     "ok": (True, "the design keeps its margin to both stops on the exact simulator"),
     "margin": (False, "on the exact simulator the piston comes closer to a stop than the margin"),
+    "short": (True, "the design keeps its margins but is shorter than asked: after it no block kept the "
+                    "nominal plant and every ±SE corner clear of the stops"),
 })
 
 
@@ -179,12 +183,14 @@ class DesignResult(Result):
     blocks: list
     wall_s: float
     plant: str
+    requested_s: float = float("nan")
 
     STATUS = DESIGN_STATUS
 
     def to_dict(self) -> dict:
         return {**self.result_fields(), "plant": self.plant,
                 "keys": list(self.keys), "Ts": self.Ts, "y0": self.y0, "duration_s": self.modes.size * self.Ts,
+                "requested_s": self.requested_s,
                 "stderr_before": self.stderr_before, "stderr_after": self.stderr_after,
                 "rel_stderr_before": {k: _rel(self.stderr_before[k], self.criterion["values"][k]) for k in self.keys},
                 "rel_stderr_after": {k: _rel(self.stderr_after[k], self.criterion["values"][k]) for k in self.keys},
@@ -355,8 +361,22 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     return best
 
 
-def _design(plant, free, duration, y0, options, criterion, power, t_all) -> DesignResult:
-    """One greedy pass of :func:`design` maximising ``search_value(criterion, ·, power)``."""
+def predict(plant, free, modes, *, y0: float | None = None, options: FitOptions | None = None,
+            criterion: str = "D") -> DesignResult:
+    """The standard errors a refit would have after the experiment ``modes`` (1 kHz, from rest at
+    ``y0``), predicted as :func:`design` predicts them for its own sequence, and the same stop
+    checks on the exact simulator: what a given experiment (another design, a sequence made by
+    hand) is worth at the fitted ``plant``'s values."""
+    if criterion not in CRITERIA:
+        raise ConfigError(f"design: unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}.")
+    modes = np.asarray(modes, dtype=np.int64)
+    return _design(plant, free, modes.size * 1e-3, y0, options, criterion, E_POWERS[0], time.perf_counter(),
+                   fixed=modes)
+
+
+def _design(plant, free, duration, y0, options, criterion, power, t_all, fixed=None) -> DesignResult:
+    """One greedy pass of :func:`design` maximising ``search_value(criterion, ·, power)`` (with
+    ``fixed`` modes: no search, the prediction and checks of that sequence)."""
     pf = read_plant(plant)
     params = pf.parameters
     keys = parse_free(free if isinstance(free, str) else ",".join(free), params.MODEL)
@@ -418,7 +438,7 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all) -> Desi
             T[:, :6] = np.eye(6)
             M = np.zeros((6 + nd, 6 + nd))
             M[:6, :6] = np.eye(6) * 1e-6
-            modes = np.zeros(0, dtype=np.int64)
+            modes = np.zeros(0, dtype=np.int64) if fixed is None else fixed
             d_prev = 1
             cur = search_value(criterion, I0, power)
             blocks = []
@@ -438,6 +458,7 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all) -> Desi
             corner_x.append(Simulator(cp, Ts=pred.Ts).run(modes, y0=y0).x_end.copy() if modes.size
                             else np.array([y0, 0.0, params.p_atm, params.p_atm]))
         hold_max = max(HOLD_MS)
+        stuck = False
         while modes.size < n_total:
             snaps.append((modes.size, z, T, M, d_prev, cur, len(blocks), lo_m, hi_m, [x.copy() for x in corner_x]))
             tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
@@ -484,6 +505,13 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all) -> Desi
                 else:
                     best, corner_x = cand, ends
                     break
+            if best is None and blocks and blocks[-1]["mode"] == 3:
+                # a second hold in a row: the valves have been closed and every run at rest since the
+                # last check, so every candidate fails again; more holds would only pad the sequence
+                # with closed valves (they did: 2.5 s of pulses and 7.5 s of holds for a 10 s design
+                # whose ±SE corners had drifted to 0.048 and 0.568 m).  The design ends here, short.
+                stuck = True
+                break
             if best is None:  # nothing keeps clear of the stops: close the valves for a while
                 blk = np.full(min(FALLBACK_HOLD, left), 3, dtype=np.int64)
                 X, J, zs, Ts_, ds = pred.run(z, T, np.r_[tail, blk], tail.size, d_prev, keep=True)
@@ -519,7 +547,7 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all) -> Desi
         ex_lo = min(float(np.min(r.x[:, 0])) for r in runs)
         ex_hi = min(float(L - np.max(r.x[:, 0])) for r in runs)
         short = MARGIN_M - min(ex_lo, ex_hi)
-        if short <= 0 or attempt == RETRIES:
+        if short <= 0 or attempt == RETRIES or fixed is not None:
             break
         # the block checks missed a worse corner: again from the block before it came too close,
         # with that corner among the checked ones
@@ -537,9 +565,15 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all) -> Desi
     after = {k: float(np.sqrt(C_after[i, i]) * units[i]) for i, k in enumerate(keys)}
     before = {k: unc[k] for k in keys}
     ok = ex_lo >= MARGIN_M and ex_hi >= MARGIN_M and all(r.success for r in runs)
-    status = "ok" if ok else "margin"
+    status = "margin" if not ok else ("short" if stuck else "ok")
     msg = (f"designed {modes.size * Ts:g} s of open-loop modes ({len(blocks)} blocks) for "
            f"{', '.join(keys)} from rest at y0 = {y0:g} m ({CRITERIA[criterion].split(' (')[0]})")
+    if fixed is not None:
+        msg = f"predicted for the given {modes.size * Ts:g} s of modes for {', '.join(keys)} from rest at y0 = {y0:g} m"
+    if stuck:
+        msg += (f"; only {modes.size * Ts:g} of the {duration:g} s asked: after that no block kept the nominal "
+                f"plant and every ±SE corner of the fitted keys clear of the stops (open loop, their positions "
+                f"drift apart); run it, refit with the new log and design again")
     if not ok:
         msg += (f"; on the exact simulator the piston comes within {min(ex_lo, ex_hi) * 1e3:.1f} mm of a stop "
                 f"(less than {MARGIN_M * 1e3:.0f} mm): shorten --duration or start nearer mid-stroke")
@@ -556,7 +590,7 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all) -> Desi
                         margins={"predicted_lower_m": lo_m, "predicted_upper_m": hi_m, "exact_lower_m": ex_lo,
                                  "exact_upper_m": ex_hi, "internal_m": margin, "attempts": attempt + 1},
                         blocks=blocks, wall_s=time.perf_counter() - t_all,
-                        plant=str(plant))
+                        plant=str(plant), requested_s=float(duration))
 
 
 def write_design(result: DesignResult, out) -> Path:

@@ -49,6 +49,8 @@ def run(args) -> int:
     else:
         print(res.format())
         print(f"wrote {out}")
+    if res.status == "short":
+        print(f"notice: {res.message}", file=sys.stderr)
     if not res.success:
         print(f"error: {res.message}", file=sys.stderr)
         return 1

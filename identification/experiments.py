@@ -295,7 +295,9 @@ def experiment_from_log(log: Log, *, stroke: float, end_margin: float = 5e-3, re
         usable = np.ones(n, dtype=bool)
         if np.ptp(y) > max(4 * q, 1e-6):
             raise DataError(f"{where}: the log is marked as a clamped piston ({how}) but its position moves by "
-                            f"{np.ptp(y) * 1e3:.3g} mm. Remove the 'locked' mark or check the log.")
+                            f"{np.ptp(y) * 1e3:.3g} mm. "
+                            + ("Drop --locked for this log" if how == "--locked" else "Remove its '# locked' line")
+                            + " or check the log.")
     else:
         tol = REST_TOL_QUANTA * q + 1e-12
         rest = np.zeros(n, dtype=bool)

@@ -504,12 +504,14 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         if k not in free_keys:
             raise ConfigError(f"--profile: '{k}' is not a free key (--free gives {', '.join(free_keys)}); a profile "
                               f"re-fits the others with it held, so it must be fitted." + suggest(k, free_keys))
+    from_file = f"{plant}: " if isinstance(plant, (str, Path)) and not hasattr(plant, "MODEL") else ""
     for k, (m, sd) in priors.items():
+        where = from_file if k in fp.prior and not (prior and k in prior) else ""
         if k not in free_keys:
-            raise ConfigError(f"[fit.prior] {k}: '{k}' is not free (--free gives {', '.join(free_keys)}); a prior "
+            raise ConfigError(f"{where}[fit.prior] {k}: '{k}' is not free (--free gives {', '.join(free_keys)}); a prior "
                               f"acts only on a fitted key. Add '{k}' to --free or remove its prior.")
         if not (np.isfinite(m) and np.isfinite(sd) and sd > 0):
-            raise ConfigError(f"[fit.prior] {k}: the mean must be finite and the sd > 0, got mean {m!r}, sd {sd!r}.")
+            raise ConfigError(f"{where}[fit.prior] {k}: the mean must be finite and the sd > 0, got mean {m!r}, sd {sd!r}.")
     need_p = any(k in PRESSURE_KEYS for k in free_keys)
     log_notes: list[str] = []
     exps, notices, log_how = _load_logs(logs, base, need_p, options, locked, pressure_cutoff, notes=log_notes)

@@ -140,8 +140,18 @@ def make_closedloop_log(params, duration: float, seed: int, y0: float = 0.3, sen
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    out = Path(argv[0]) if argv else Path(__file__).resolve().parent.parent / "data"
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m identification.make_data",
+                                 description="Write the shipped synthetic truth and bench logs (deterministic).")
+    ap.add_argument("dir", nargs="?", default=str(Path(__file__).resolve().parent.parent / "data"),
+                    help="folder to write into (default: the repository's data/)")
+
+    def error(message):  # one line, exit 2 (an option such as --help was once taken for a folder name)
+        print(f"{ap.prog}: error: {message} (see '{ap.prog} --help')", file=sys.stderr)
+        raise SystemExit(2)
+
+    ap.error = error
+    out = Path(ap.parse_args(sys.argv[1:] if argv is None else argv).dir)
     out.mkdir(parents=True, exist_ok=True)
     p = truth()
     atomic.write_text(out / "truth_bench.toml",

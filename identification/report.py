@@ -3,9 +3,13 @@
 * ``fit_<log>.png`` — per log, measured against the exact-simulator replay of its commands with the
   fitted parameters: position (not for a clamped log: it has none to show), pressures, and below
   them the residuals (measured − replay) of each signal.
-* ``edges_<log>.png`` — per log with pressures, a zoom on up to four valve-opening edges (−5…+40 ms
-  around the command) with the command, the fitted opening delay and the fitted closing delay
-  marked, measured and replayed pressures: where a delay off by a millisecond shows.
+* ``edges_<log>.png`` — per log with pressures, a zoom on up to two valve-opening and two
+  valve-closing edges (−5…+40 ms around the command) with the command and the fitted delay of
+  that edge marked (opening: τ_open, closing: τ_close), measured and replayed pressures: where a
+  delay off by a millisecond shows.  Only edges where the chamber's pressure moves by more than
+  :data:`EDGE_MIN_PA` within 20 ms of an opening (or moved at that rate, 2.5 kPa in 5 ms, before
+  a closing) are shown: a valve that opens onto a chamber already at its pressure shows nothing
+  of its delay.
 * ``friction.png`` — when friction keys are fitted: the fitted friction force against velocity per
   direction of motion, with its band of ±2 standard errors (linear propagation of the reported
   covariance of the free keys through the friction law), above a histogram of the speeds the free
@@ -70,22 +74,38 @@ def fit_figure(e, run, row):
     return fig
 
 
-def edge_times(e, max_edges: int = 4, after_s: float = 0.04) -> list[tuple[int, int]]:
-    """Up to ``max_edges`` (sample, valve) opening edges of ``e``'s commands that are followed by
-    ``after_s`` without another edge of the same valve, spread over the log."""
+#: smallest change of the chamber pressure [Pa] over an edge's window for the edge to be shown
+EDGE_MIN_PA = 10e3
+
+
+def edge_times(e, max_edges: int = 4, after_s: float = 0.04) -> list[tuple[int, int, bool]]:
+    """Up to ``max_edges`` (sample, valve, opens) edges of ``e``'s commands, half opening and half
+    closing where there are both, spread over the log: edges that stand ``after_s`` without another
+    edge of the same valve on either side and where the valve's chamber pressure changes by more
+    than :data:`EDGE_MIN_PA` in 20 ms after an opening or at that rate before a closing (module doc)."""
     c = np.asarray(e.valves, dtype=np.int8)
     n_after = int(round(after_s / e.Ts))
-    found = []
+    found: dict = {True: [], False: []}
     for i in range(4):
-        on = np.flatnonzero(np.diff(c[:, i]) > 0) + 1
-        for k in on:
-            if k > 5 and k + n_after < c.shape[0] and not np.any(np.diff(c[k:k + n_after, i])):
-                found.append((int(k), i))
-    found.sort()
-    if len(found) <= max_edges:
-        return found
-    pick = np.linspace(0, len(found) - 1, max_edges).round().astype(int)
-    return [found[j] for j in pick]
+        p = getattr(e, "pa" if i < 2 else "pb") if e.has_pressures else None
+        for opens in (True, False):
+            ks = np.flatnonzero(np.diff(c[:, i]) > 0 if opens else np.diff(c[:, i]) < 0) + 1
+            for k in ks:
+                if not (n_after < k and k + n_after < c.shape[0]):
+                    continue
+                if np.any(np.diff(c[k:k + n_after, i])) or np.any(np.diff(c[k - n_after:k, i])):
+                    continue
+                # opening: the pressure moves within 20 ms; closing: it was moving in the last 5 ms
+                d = p[k + 20] - p[k] if opens else 4.0 * (p[k] - p[k - 5])
+                if p is not None and abs(float(d)) > EDGE_MIN_PA:
+                    found[opens].append((int(k), i, opens))
+    out = []
+    for opens, want in ((True, max_edges - min(max_edges // 2, len(found[False]))), (False, max_edges // 2)):
+        f = sorted(found[opens])
+        want = min(want, len(f))
+        if want:
+            out += [f[j] for j in np.unique(np.linspace(0, len(f) - 1, want).round().astype(int))]
+    return sorted(out)
 
 
 def edges_figure(e, run, tau_open: float, tau_close: float):
@@ -95,21 +115,23 @@ def edges_figure(e, run, tau_open: float, tau_close: float):
         return None
     fig = _figure((9, 5.5))
     axes = np.atleast_1d(fig.subplots(2, 2)).ravel()
-    for ax, (k, i) in zip(axes, edges):
+    for ax, (k, i, opens) in zip(axes, edges):
         name = "pa" if i < 2 else "pb"
         lo, hi = max(k - 5, 0), min(k + 40, e.n)
         t = (np.arange(lo, hi) - k) * e.Ts * 1e3
         ax.plot(t, getattr(e, name)[lo:hi] / 1e3, ".-", ms=3, lw=0.8, label="measured")
         ax.plot(t, getattr(run, name)[lo:hi] / 1e3, lw=1.0, label="fitted model")
         ax.axvline(0.0, color="k", lw=0.8, ls=":", label="command")
-        ax.axvline(tau_open * 1e3, color="C2", lw=0.8, ls="--", label=f"τ_open {tau_open * 1e3:.2f} ms")
-        ax.axvline(tau_close * 1e3, color="C4", lw=0.8, ls="--", label=f"τ_close {tau_close * 1e3:.2f} ms")
-        ax.set_title(f"v{i + 1} opens at t = {k * e.Ts:.3f} s ({name})", fontsize=8)
+        if opens:
+            ax.axvline(tau_open * 1e3, color="C2", lw=0.8, ls="--", label=f"τ_open {tau_open * 1e3:.2f} ms")
+        else:
+            ax.axvline(tau_close * 1e3, color="C4", lw=0.8, ls="--", label=f"τ_close {tau_close * 1e3:.2f} ms")
+        ax.legend(fontsize=7, loc="best")
+        ax.set_title(f"v{i + 1} {'opens' if opens else 'closes'} at t = {k * e.Ts:.3f} s ({name})", fontsize=8)
         ax.set_xlabel("time from the command [ms]")
         ax.set_ylabel(f"{name} [kPa abs]")
     for ax in axes[len(edges):]:
         ax.set_visible(False)
-    axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(f"{e.name}: valve edges — the delays show as the lag of the pressure's turn after the command",
                  fontsize=9)
     return fig

@@ -76,6 +76,24 @@ def test_clamped_log_found_without_metadata_with_a_cutoff_profile_and_report(tmp
     assert "friction.png" not in names  # no friction key was fitted
 
 
+def test_report_edges_are_ones_where_the_pressure_moves():
+    # The edge zoom showed "v2 opens" onto chamber A already at atmosphere: flat noise, nothing of
+    # the delay.  Edges are now picked where the chamber's pressure moves, openings (tau_open) and
+    # closings (tau_close).  Chamber A: v2 opens at 100 ms onto P0 (flat), v1 opens at 300 ms and
+    # fills until v1 closes at 400 ms; chamber B flat throughout.
+    from types import SimpleNamespace
+    from identification.report import edge_times
+    n = 700
+    valves = np.zeros((n, 4), dtype=np.int8)
+    valves[100:200, 1] = 1
+    valves[300:400, 0] = 1
+    pa = np.full(n, 1e5)
+    pa[304:404] = 1e5 + 3e3 * np.arange(100)  # +3 kPa/ms after tau_open, until tau_close
+    pa[404:] = pa[403]
+    e = SimpleNamespace(valves=valves, Ts=1e-3, pa=pa, pb=np.full(n, 1e5), has_pressures=True)
+    assert edge_times(e) == [(300, 0, True), (400, 0, False)]
+
+
 def test_locked_flag_and_contradicting_metadata(tmp_path, capsys):
     from identification.fit import _load_logs
     from identification.problem import FitOptions
@@ -156,6 +174,7 @@ def test_prior_bad_input(tmp_path, capsys):
     code, err = _bad(capsys, ["identify", "--plant", str(plant), "--log", str(log), "--free", "valve",
                               "--out", str(tmp_path / "x.toml")])
     assert code == 2 and "fs_pos" in err and "not free" in err and len(err.splitlines()) == 1
+    assert "p.toml" in err  # the file the prior came from
     for body, what in (("c_fill = { mean = 2e-6 }", "exactly one of"), ("c_fill = { mean = 2e-6, sd = -1.0 }", "> 0"),
                        ("c_fil = { mean = 2e-6, sd = 1e-7 }", "Did you mean 'c_fill'"),
                        ("c_fill = { mean = 2e-6, sdd = 1e-7 }", "unknown field 'sdd'")):
@@ -217,6 +236,24 @@ def test_design_criteria_each_do_best_on_their_own_criterion(tmp_path, capsys):
     code, err = _bad(capsys, ["design", "--plant", str(plant), "--free", "friction", "--duration", "2",
                               "--criterion", "G", "--out", str(tmp_path / "g.csv")])
     assert code == 2 and "--criterion" in err and "'G'" in err and len(err.splitlines()) == 1
+
+
+def test_a_design_that_runs_out_of_safe_blocks_ends_short(tmp_path, capsys):
+    # From 25 mm (allowed: 20 mm from the stop) every candidate block fails the design's internal
+    # 30 mm margin, so after one hold of closed valves nothing can change.  The design ends there,
+    # says so and how to go on, instead of padding the 1 s asked with closed valves (as it did in
+    # the benchmark: 2.5 s of pulses, then 7.5 s of holds, reported as a 10 s design).
+    T = truth()
+    plant = tmp_path / "fitted.toml"
+    plant.write_text(T.to_toml() + "\n[uncertainty]\n" + "".join(f"{k} = inf\n" for k in NEG))
+    code = main(["design", "--plant", str(plant), "--free", ",".join(NEG), "--duration", "1", "--y0", "0.025",
+                 "--out", str(tmp_path / "d.csv"), "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    doc = json.loads(cap.out)
+    assert doc["status"] == "short" and doc["requested_s"] == 1.0 and doc["duration_s"] < 0.2
+    assert "only" in doc["message"] and "design again" in doc["message"] and "notice:" in cap.err
+    assert read_log(tmp_path / "d.csv", require=()).n == round(doc["duration_s"] * 1000)
 
 
 def test_design_determines_the_undetermined_keys(tmp_path, capsys):

@@ -229,3 +229,17 @@ def _err_of(err: str) -> str:
     lines = err.strip().splitlines()
     assert len(lines) == 1, lines
     return lines[0]
+
+
+# ---- make_data: its options are not folder names -------------------------------------------------
+def test_make_data_help_and_bad_options_write_nothing(tmp_path, monkeypatch, capsys):
+    # `python -m identification.make_data --help` wrote the shipped logs into a folder "--help"
+    from identification.make_data import main as make_data
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        make_data(["--help"])
+    assert e.value.code == 0 and "usage:" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        make_data(["--bogus"])
+    assert e.value.code == 2 and "--bogus" in _err(capsys)
+    assert list(tmp_path.iterdir()) == []
