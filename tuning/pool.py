@@ -129,6 +129,38 @@ def _worker_main(conn, evaluator) -> None:
     _serve(conn, lambda msg: (msg[0], evaluator, msg[1]))
 
 
+#: what :func:`_worker_news` returns for a worker that has just started its task
+_STARTED = object()
+
+
+def _worker_news(conn, proc, ready, start, timeout, now, restart):
+    """A busy worker's news this round (``ready``: what :func:`wait` returned): :data:`_STARTED`
+    when it says it has begun its task (its clock starts now), the task's outcome, a failure when
+    its process died or the task ran ``timeout`` s past ``start`` (``restart()`` has then replaced
+    the worker), or None while there is nothing yet.  The reading of :class:`ProcessExecutor` and
+    :class:`SharedPool`: only how they keep their busy workers differs."""
+    if conn in ready:
+        try:
+            key, res = conn.recv()
+        except (EOFError, OSError):
+            key, res = None, None
+        if key == "start":
+            return _STARTED
+        if res is not None:
+            return res
+        code = proc.exitcode
+        restart()
+        return _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
+    if proc.sentinel in ready:
+        code = proc.exitcode
+        restart()
+        return _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
+    if timeout is not None and start is not None and now - start >= timeout:
+        restart()
+        return _failed(f"timeout: the evaluation took longer than {timeout:g} s", f"pid {proc.pid}", now - start)
+    return None
+
+
 class ProcessExecutor:
     """``n`` local worker processes (``spawn``) with a per-task timeout."""
 
@@ -186,31 +218,11 @@ class ProcessExecutor:
             now = time.monotonic()
             for k in list(busy):
                 i, start = busy[k]
-                conn, proc = self._conns[k], self._procs[k]
-                res = None
-                if conn in ready:
-                    try:
-                        j, res = conn.recv()
-                    except (EOFError, OSError):
-                        j, res = None, None
-                    if j == "start":
-                        busy[k] = (i, time.monotonic())
-                        continue
-                    if res is None:
-                        code = proc.exitcode
-                        self._kill(k)
-                        self._start(k)
-                        res = _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
-                elif proc.sentinel in ready:
-                    code = proc.exitcode
-                    self._kill(k)
-                    self._start(k)
-                    res = _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
-                elif self.timeout is not None and start is not None and now - start >= self.timeout:
-                    self._kill(k)
-                    self._start(k)
-                    res = _failed(f"timeout: the evaluation took longer than {self.timeout:g} s", f"pid {proc.pid}",
-                                  now - start)
+                res = _worker_news(self._conns[k], self._procs[k], ready, start, self.timeout, now,
+                                   lambda k=k: (self._kill(k), self._start(k)))
+                if res is _STARTED:
+                    busy[k] = (i, time.monotonic())
+                    continue
                 if res is not None:
                     del busy[k]
                     results[i] = res
@@ -468,28 +480,11 @@ class SharedPool:
                     self._answer(cid, ("error", f"the job process {c['name']} died (exit code {c['proc'].exitcode})"))
             for k in list(busy):             # outcomes, deaths and timeouts of the workers
                 cid, batch, i, start, timeout = busy[k]
-                conn, proc = self._conns[k], self._procs[k]
-                res = None
-                if conn in ready:
-                    try:
-                        key, res = conn.recv()
-                    except (EOFError, OSError):
-                        key, res = None, None
-                    if key == "start":
-                        busy[k][3] = time.monotonic()
-                        continue
-                    if res is None:
-                        code = proc.exitcode
-                        self._restart(k)
-                        res = _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
-                elif proc.sentinel in ready:
-                    code = proc.exitcode
-                    self._restart(k)
-                    res = _failed(f"worker process died (exit code {code})", f"pid {proc.pid}", now - (start or now))
-                elif timeout is not None and start is not None and now - start >= timeout:
-                    self._restart(k)
-                    res = _failed(f"timeout: the evaluation took longer than {timeout:g} s", f"pid {proc.pid}",
-                                  now - start)
+                res = _worker_news(self._conns[k], self._procs[k], ready, start, timeout, now,
+                                   lambda k=k: self._restart(k))
+                if res is _STARTED:
+                    busy[k][3] = time.monotonic()
+                    continue
                 if res is not None:
                     del busy[k]
                     if cid not in self.done:
