@@ -7,9 +7,10 @@
   valve-closing edges (−5…+40 ms around the command) with the command and the fitted delay of
   that edge marked (opening: τ_open, closing: τ_close), measured and replayed pressures: where a
   delay off by a millisecond shows.  Only edges where the chamber's pressure moves by more than
-  :data:`EDGE_MIN_PA` within 20 ms of an opening (or moved at that rate, 2.5 kPa in 5 ms, before
-  a closing) are shown: a valve that opens onto a chamber already at its pressure shows nothing
-  of its delay.
+  :data:`EDGE_MIN_PA` within 20 ms of an opening are shown, and closings where it moved at that
+  rate (2.5 kPa in 5 ms) before, the chamber's other valve stays closed and the pressure then
+  slows to less than half its rate: a valve that opens onto a chamber already at its pressure,
+  or closes as the other one opens, shows nothing of its own delay.
 * ``friction.png`` — when friction keys are fitted: the fitted friction force against velocity per
   direction of motion, with its band of ±2 standard errors (linear propagation of the reported
   covariance of the free keys through the friction law), above a histogram of the speeds the free
@@ -95,9 +96,20 @@ def edge_times(e, max_edges: int = 4, after_s: float = 0.04) -> list[tuple[int, 
                     continue
                 if np.any(np.diff(c[k:k + n_after, i])) or np.any(np.diff(c[k - n_after:k, i])):
                     continue
-                # opening: the pressure moves within 20 ms; closing: it was moving in the last 5 ms
-                d = p[k + 20] - p[k] if opens else 4.0 * (p[k] - p[k - 5])
-                if p is not None and abs(float(d)) > EDGE_MIN_PA:
+                if p is None:
+                    continue
+                if opens:  # the pressure moves within 20 ms
+                    ok = abs(float(p[k + 20] - p[k])) > EDGE_MIN_PA
+                else:
+                    # it was moving in the last 5 ms and turns after the close: the chamber's other valve
+                    # stays closed (a mode switch's opening would show its own delay) and the pressure
+                    # moves less than half as fast 5-15 ms after (on a free piston the motion goes on
+                    # changing it)
+                    other = c[k - n_after:k + n_after, i ^ 1]
+                    before = abs(float(p[k] - p[k - 10]))
+                    ok = (not other.any() and 4.0 * abs(float(p[k] - p[k - 5])) > EDGE_MIN_PA
+                          and abs(float(p[k + 15] - p[k + 5])) < 0.5 * before)
+                if ok:
                     found[opens].append((int(k), i, opens))
     out = []
     for opens, want in ((True, max_edges - min(max_edges // 2, len(found[False]))), (False, max_edges // 2)):
@@ -202,7 +214,9 @@ def profile_figure(row: dict):
     fig = _figure((7, 4.5))
     ax = fig.subplots()
     g, s = np.array(row["grid"]), np.array(row["stat"])
-    ax.plot(g, s, "o-", ms=3, label="profile (others re-fitted)")
+    shift = row.get("model_form_shift") or 0.0
+    ax.plot(g, s, "o-", ms=3, label="profile (others re-fitted)" + (
+        f", moved by the model-form correction {shift:+.4g}" if shift else ""))
     if row["stderr"] and math.isfinite(row["stderr"]) and row["stderr"] > 0:
         x = np.linspace(g.min(), g.max(), 200)
         ax.plot(x, ((x - row["value"]) / row["stderr"]) ** 2, "--", lw=0.8, label="quadratic from the reported SE")
