@@ -806,6 +806,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
            f"({status})")
     if not success:
         msg = f"the fit did not converge ({status} after {nit} iterations); the result is the last iterate"
+        if worst[0] > MAX_NRMSE:  # and it does not explain the data either: the likelier cause to check
+            msg += (f", and its exact-simulator replay of '{worst[1]}' misses {worst[2]} by NRMSE {worst[0]:.0%} "
+                    f"of its range (more than {MAX_NRMSE:.0%}): check the log's units and columns (absolute "
+                    f"pressures in Pa, pa of chamber A, position in m), the plant's fixed values and the valve "
+                    f"wiring")
     elif not_explained:
         success = False
         msg = (f"the fit does not explain the data: the exact-simulator replay of '{worst[1]}' misses "

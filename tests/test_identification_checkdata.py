@@ -133,3 +133,9 @@ def test_a_fit_that_does_not_explain_the_data_fails(locked_logs):
     assert not res.success and res.status == "not explained" and res.solver_status.startswith("Solve")
     assert "does not explain the data" in res.message and "NRMSE" in res.message and "units" in res.message
     assert max(res.validation[0]["nrmse"][s] for s in ("pa", "pb")) > 0.25
+    # stopped at an iteration cap as well (the check plant's valve test with pa and pb swapped
+    # stopped at 60 iterations with NRMSE 59 %): the message gives both reasons
+    from identification import FitOptions
+    res = identify("qi2019", [e], "valve", options=FitOptions(max_iter=2))
+    assert res.status == "not explained" and "did not converge" in res.message
+    assert "misses" in res.message and "NRMSE" in res.message and "columns" in res.message
