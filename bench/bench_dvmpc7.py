@@ -12,7 +12,8 @@
    the steps above 1 ms, the predicted blocks per search (median, p99, max; the searches above 300
    blocks; median and max of the fallback searches) and the steps per status.  For the variants
    without a budget also the search's own time on the recorded problems, the least of three solves
-   of each (what is left when the preemptions of a shared machine are removed).
+   of each (what is left when the preemptions of a shared machine are removed), in wall and in the
+   thread's CPU time.
 
     nice -n 10 python bench/bench_dvmpc7.py [--states 200] [--budget 200]
 
@@ -142,18 +143,24 @@ def ctrl_search(settings):
 
 def replay(search, problems, repeats=3):
     """The search's own time on the recorded problems of a run, the least of ``repeats`` solves of each:
-    the preemptions of a shared machine removed (they are what the step maxima mostly measure)."""
-    us = []
+    the preemptions of a shared machine removed (they are what the step maxima mostly measure).  Also
+    the thread's CPU time (``cpu``, least of the same solves), which a preemption does not count."""
+    us, cpu = [], []
     for pr in problems:
-        best = np.inf
+        best = best_cpu = np.inf
         for _ in range(repeats):
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             search.solve(pr, P)
-            best = min(best, time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            best, best_cpu = min(best, t1 - t0), min(best_cpu, time.thread_time() - c0)
         us.append(best * 1e6)
-    us = np.array(us)
+        cpu.append(best_cpu * 1e6)
+    us, cpu = np.array(us), np.array(cpu)
     return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)), "max": float(us.max()),
-            "over_1ms": int(np.sum(us > 1000.0)), "over_600us": int(np.sum(us > 600.0)), "searches": int(us.size)}
+            "over_1ms": int(np.sum(us > 1000.0)), "over_600us": int(np.sum(us > 600.0)), "searches": int(us.size),
+            "cpu": {"median": float(np.median(cpu)), "p99": float(np.percentile(cpu, 99)), "max": float(cpu.max()),
+                    "over_1ms": int(np.sum(cpu > 1000.0))}}
 
 
 def main():
@@ -197,7 +204,8 @@ def main():
                 row["replayed_search_us"] = replay(ctrl_search(settings), problems)
                 r = row["replayed_search_us"]
                 print(f"    search alone, min of 3 replays per state [us]: median {r['median']:.1f}, p99 {r['p99']:.1f}, "
-                      f"max {r['max']:.1f}, above 1 ms {r['over_1ms']}, above 600 us {r['over_600us']}")
+                      f"max {r['max']:.1f}, above 1 ms {r['over_1ms']}, above 600 us {r['over_600us']}; CPU time: "
+                      f"median {r['cpu']['median']:.1f}, p99 {r['cpu']['p99']:.1f}, max {r['cpu']['max']:.1f}")
             if name.endswith("(exact)"):
                 pick = np.unique(np.linspace(0, len(problems) - 1, args.closed_loop_states).round().astype(int))
                 sel = [dataclasses.replace(problems[i], budget=0) for i in pick]
