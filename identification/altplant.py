@@ -474,12 +474,14 @@ def true_runs(departures: Departures | None = None, *, valve_s: float = 10.0, fr
     ``sweep=False``: the free run without its starting sweep, from rest at mid-stroke (0.3 m),
     its first block drawn like the others (the free runs before the sweep was added)."""
     params = params if params is not None else truth()
-    key = (departures, valve_s, free_s, seed, tuple(params.to_vector()), sweep)
-    if key not in _RUNS:
-        plant = AltPlant(params, departures)
+    base = (departures, seed, tuple(params.to_vector()))
+    plant = AltPlant(params, departures)
+    if ("valve", valve_s) + base not in _RUNS:
+        _RUNS[("valve", valve_s) + base] = valve_test(plant, valve_s, seed=seed)
+    if ("free", free_s, sweep) + base not in _RUNS:
         shape = {} if sweep else {"y0": 0.3, "sweep_speed": None}
-        _RUNS[key] = (valve_test(plant, valve_s, seed=seed), free_run(plant, free_s, seed=seed + 1, **shape))
-    return _RUNS[key]
+        _RUNS[("free", free_s, sweep) + base] = free_run(plant, free_s, seed=seed + 1, **shape)
+    return _RUNS[("valve", valve_s) + base], _RUNS[("free", free_s, sweep) + base]
 
 
 def check_logs(chain: "str | SensorChain" = "declared", *, noise_seed: int = 0, metadata: bool = True,
