@@ -283,7 +283,8 @@ def _solve_in_child(solver, args: dict, timeout: float) -> "dict | None":
             signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent answers signals (and kills us)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             if sys.platform.startswith("linux"):          # die with the parent (PR_SET_PDEATHSIG = 1) ...
-                _LIBC.prctl(1, int(signal.SIGKILL), 0, 0, 0)
+                _LIBC.prctl(1, ctypes.c_ulong(int(signal.SIGKILL)), ctypes.c_ulong(0), ctypes.c_ulong(0),
+                            ctypes.c_ulong(0))
                 if os.getppid() != parent:                 # ... also if it died before that call
                     os._exit(1)
             devnull = os.open(os.devnull, os.O_WRONLY)
