@@ -39,12 +39,16 @@ LAG_KEY = "sensor_lag"
 #: bounds of the fitted sensor lag [s]: 0.1 ms keeps RK4 at h = 0.2 ms stable (h/τ = 2 < 2.78);
 #: 20 ms is an 8 Hz filter, slower than any pressure sensor chain worth fitting through
 LAG_BOUNDS = (1e-4, 2e-2)
-#: continuity defects (scaled: 1e-6 is 0.1 Pa, 0.1 µm, 0.1 µm/s) below which the objective-change
-#: test (FitOptions.obj_change_tol) may stop IPOPT.  At the optimum of logs from another plant the
+#: continuity defects (scaled: 1e-5 is 1 Pa, 1 µm, 1 µm/s; the sensor noise is ~1e3 Pa and the
+#: encoder step 10 µm) below which the objective-change tests (FitOptions.obj_change_tol,
+#: FitOptions.obj_settled) may stop IPOPT.  At the optimum of logs from another plant the
 #: iterates' defects alternated between 1e-12 and 1.3e-8 (steps of 1e-2 in the weakly determined
 #: node states across the kinks of the stick law) with the objective constant to 1e-10: with 1e-8
-#: here three such iterations in a row never came, and IPOPT ran to its iteration cap at the optimum
-ACCEPTABLE_DEFECT = 1e-6
+#: here three such iterations in a row never came, and IPOPT ran to its iteration cap at the
+#: optimum.  Across a kink inside an interval (FitOptions.obj_settled) the defects alternate
+#: between 3.5e-6 and 6.9e-6: the Newton steps cannot take them lower, being second order in steps
+#: that do not shrink
+ACCEPTABLE_DEFECT = 1e-5
 #: name of the pressure sensors' fitted fractional delay among the fitted quantities
 DELAY_KEY = "sensor_delay"
 #: bounds of the fitted fractional delay [sampling periods]: the model's pressures are read
@@ -97,6 +101,23 @@ class FitOptions:
                   excess ``ε`` leaves the parameters ``√(n·ε)`` white-noise standard errors from the
                   optimum (``n`` residuals): 1e-8 with 9e4 residuals is 0.03 of a standard error.
                   The Gauss–Newton iterations converge linearly, and this saves the last ~10 of them
+    obj_settled : the same test with an absolute change: three iterations in a row that change the
+                  objective (``½Σr²`` in the residual scales) by less than this, with the defects
+                  below :data:`ACCEPTABLE_DEFECT`, also stop IPOPT ("solved to acceptable level";
+                  0 or ``obj_change_tol`` 0: off).  The fit model is not smooth everywhere: the
+                  stick law's ``max`` (:func:`identification.shooting.smooth_rhs`) is taken at each
+                  RK4 stage, so an interval's end state has a kink in the parameters where a
+                  breakaway or an arrival at a rest moves across a sub-step (the exact law's
+                  trajectories are continuously differentiable there; the discretised ones are
+                  not).  When the optimum lies on such a kink, each side's linearisation points
+                  across it and IPOPT cycles between two points with full steps, accepted
+                  alternately for a lower objective and for lower defects: on a 4 s check-plant
+                  run through a discrete sensor filter, 0.0053 apart in the objective (5810.43),
+                  0.15 white-noise standard errors apart in the Gauss–Newton metric (``√(δᵀSδ)``),
+                  for 150 iterations.  0.01 is ½·0.14²: a step whose objective change is that of
+                  0.14 standard errors along a parabola.  Applied as the relative tolerance
+                  ``obj_settled / max(1, f₀)`` (``f₀`` the starting objective): not looser than this
+                  absolute change wherever the objective has come below its start
     sensor_lag  : also fit the time constant ``τ_s`` [s] of the logs' first-order pressure filter
                   (one for all logs that declare a filter, started at ``1/(2π·cut-off)``; in the
                   joint fit of logs that include a free piston, whose motion tells a sensor lag
@@ -134,6 +155,7 @@ class FitOptions:
     max_iter: int = 60
     tol: float = 1e-8
     obj_change_tol: float = 1e-8
+    obj_settled: float = 1e-2
     sensor_lag: bool = True
     sensor_delay: bool = True
     nodes_first: bool = True
@@ -651,7 +673,6 @@ class MultipleShooting:
                           "mu_strategy": "adaptive", "sb": "yes", "nlp_scaling_method": "none",
                           "bound_relax_factor": 0.0, "honor_original_bounds": "yes",
                           "print_timing_statistics": "yes" if self.options.verbose else "no", **(ipopt or {})}}
-        solver = ca.nlpsol("identify", "ipopt", {"x": x, "f": out[0], "g": out[1]}, opts)
         lb, ub = self.w_bounds()
         w0 = np.clip(self.pack(theta0, Z0), lb, ub)
         if self.options.nodes_first and nodes_first:
@@ -665,6 +686,14 @@ class MultipleShooting:
             w1 = np.asarray(sol["x"]).ravel()
             if np.all(np.isfinite(w1)):
                 w0 = np.clip(w1, lb, ub)
+        o = self.options
+        if o.obj_change_tol > 0 and o.obj_settled > 0 and "acceptable_obj_change_tol" not in (ipopt or {}):
+            # the absolute objective change of FitOptions.obj_settled, relative to the start's
+            f0 = self.value(w0)[0]
+            if np.isfinite(f0):
+                rel = max(o.obj_change_tol, o.obj_settled / max(1.0, f0))
+                opts = dict(opts, ipopt=dict(opts["ipopt"], acceptable_obj_change_tol=rel))
+        solver = ca.nlpsol("identify", "ipopt", {"x": x, "f": out[0], "g": out[1]}, opts)
         sol = solver(x0=w0, lbx=lb, ubx=ub, lbg=0, ubg=0)
         interrupt.check()
         w = np.asarray(sol["x"]).ravel()

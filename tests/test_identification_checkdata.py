@@ -57,16 +57,17 @@ def test_a_discrete_first_order_sensor_filter_is_fitted_as_a_lead():
     # +10 % / +21 % on these logs, -11 % / -24 % on the benchmark's 22 s).  Now: converged, a
     # negative sensor delay fitted, the valve delays within 0.2 ms (a fifth of the sampling period;
     # -3 % / -8 % here) and the warning says the declared filter does not fit and what would.
-    # The clamped valve test of the test above and a 4 s free run without the starting +y sweep
-    # (from rest at mid-stroke), through a discrete first-order filter at the sampling rate of the
-    # declared 95 Hz.  Convergence through this chain still depends on the run: with the free run of
-    # the test above (the sweep to 1.1 m/s first) IPOPT cycles about the optimum (objective
-    # 5810.43 +- 0.005 for 150 iterations, never three small changes in a row), and so it does
-    # without the sweep for seed 22 (60 iterations, exit 1); seed 25 converges in 11.
+    # The clamped valve test and the 4 s free run (the +y sweep first) of the test above, through a
+    # discrete first-order filter at the sampling rate of the declared 95 Hz.  IPOPT cycled about
+    # the optimum on these logs (objective 5810.43 +- 0.005 for 150 iterations, exit 1 at the cap):
+    # a 14 ms rest inside one shooting interval (arrival from +y, breakaway to -y) sits on a kink of
+    # the discretised stick law, and the Newton steps jumped across it and back
+    # (FitOptions.obj_settled).  Now it stops there with the objective settled (12 iterations,
+    # "solved to acceptable level").
     T = A.truth()
-    res = identify("qi2019", A.check_logs("discrete1", valve_s=2.5, free_s=4.0, seed=21, sweep=False),
+    res = identify("qi2019", A.check_logs("discrete1", valve_s=2.5, free_s=4.0, seed=21),
                    "valve,friction")
-    assert res.success, res.message
+    assert res.success and res.nit < 30, res.message
     assert -0.6e-3 < res.sensor["delay_s"] < -0.1e-3, res.sensor
     for k in ("tau_open", "tau_close"):
         assert abs(res.x[k] - getattr(T, k)) < 2e-4, (k, res.x[k])
