@@ -128,9 +128,11 @@ class FitOptions:
     sensor_delay : estimate a pure delay of the pressure signals from the force balance of the
                   free-piston logs (:func:`identification.starts.pressure_delay_estimate`) and
                   fit the pressures that many whole samples later; with ``sensor_lag``, the
-                  rest of the delay (−1 … +1 sample, :data:`DELAY_KEY`) is fitted with the lag:
-                  a discrete first-order filter at the sampling rate leads its analog version by
-                  about half a sample, and a second-order one is closer to a delay than to a lag
+                  rest of the delay (−1 … +1 sample, :data:`DELAY_KEY`) is fitted with the lag
+                  (beyond whole samples undone, when it is ``identification.fit.REST_MIN`` of a
+                  sample or more): a discrete first-order filter at the sampling rate leads its
+                  analog version by about half a sample, and a second-order one reads as a lag and
+                  a delay that is not a whole number of samples
     nodes_first : before the parameters move, fit the node states alone (4 IPOPT iterations) with the
                   parameters held at their starts: the first parameter step then starts from continuous trajectories
                   that follow the data, not from node velocities differentiated from the position
@@ -395,6 +397,18 @@ class MultipleShooting:
         zhi = np.array([1.01 * L, 10.0] + [3.0 * self.params.p_supply] * 4)
         lb[self.nf:] = np.tile(zlo / Z_SCALE, self.n_nodes)
         ub[self.nf:] = np.tile(zhi / Z_SCALE, self.n_nodes)
+        # a window's first node has no continuity constraint before it: where its log says the
+        # piston is clamped or resting there, its velocity is 0 (the kernels hold a clamped one at 0
+        # after every period, and a resting one starts from rest).  Left free, the first node of a
+        # free run that starts at rest sat on the kink of the stick law at v = 0, and IPOPT cycled
+        # to its iteration cap stepping its velocity across it (±30-50 mm/s, period 4, the friction
+        # fit of the check plant's 12 s free run)
+        first = np.ones(self.n_nodes, dtype=bool)
+        first[self.ib] = False
+        held = np.array([bool(self.exps[j].locked or self.exps[j].rest[k])
+                         for j, k in zip(self.node_exp, self.node_sample)], dtype=bool) & first
+        iv = self.nf + 6 * np.flatnonzero(held) + 1
+        lb[iv] = ub[iv] = 0.0
         return lb, ub
 
     # ---- sparsity patterns --------------------------------------------------------------------
