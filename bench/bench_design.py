@@ -6,9 +6,10 @@
    friction); ``identify --free friction`` on it gives the fitted plant (every friction error
    infinite: a point of a flat valley, e.g. fc_pos 0 and vs_pos 2.4 m/s).
 2. ``design(fitted, "friction", 10 s)``, timed ``--repeat`` times (median reported).  Its ±SE
-   corners (every key off by up to 50 % of its value) drift apart open loop; when no block keeps
-   them all clear of the stops the design ends short (status ``short``) instead of padding the
-   rest with closed valves, as it did before (2.5 s of pulses, 7.5 s of holds).
+   corners (every key off by up to 50 % of its value) drift apart open loop; the design rations
+   their spread over the 10 s (``identification.design.SPREAD_BUDGET``).  It used to spend the
+   room in the first seconds and end short at 2.76 s (status ``short``), and before that to pad
+   the rest with closed valves (2.5 s of pulses, 7.5 s of holds).
 3. The designed modes run on the separately written check plant (``identification.altplant``, its
    own integrator and sensor chain) with the truth, and ``identify --free friction`` on both logs.
 4. If the design was short: round 2, ``design`` from that refit for the rest of the 10 s (timed;

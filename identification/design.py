@@ -39,13 +39,29 @@ those keys while keeping the piston away from the end stops.
   20 ms chunk is the commanded direction (or that of the motion, or of the net force beyond the
   static band).  Greedy search is myopic, but every block ends at rest or slowing down with the
   valves closed, so the next block starts from a state like the one it was chosen from.
-* **Stops.**  A block is accepted only if the predicted position, widened by the linearised effect of
-  every fitted key off by its standard error (``Σ|∂y/∂θ_k|·SE_k``), stays at least
-  :data:`MARGIN_M` from both stops.  The finished sequence is then run on the EXACT simulator with
-  the fitted parameters and with the two worst corners of the ±SE box (signs from the sensitivities
-  at the closest approach to each stop), and those margins are reported.  When no candidate keeps
-  every run clear even after a hold of closed valves, the design ends there (status ``short``): the
-  runs' positions have drifted apart open loop, and only a refit with the new log can narrow them.
+* **Stops.**  Which worst cases are checked: every fitted key with a sensitivity off by its
+  standard error, but by at most :data:`MAX_REL_SHIFT` of its value (an infinite error counts as
+  that share).  A block is accepted only if (1) the predicted position, widened by the linearised
+  effect of each such key off by its error (``Σ|∂y/∂θ_k|·SE_k``: every corner of that box, to first
+  order), stays at least the internal margin (:data:`MARGIN_M` plus :data:`FIRST_EXTRA_M`) from
+  both stops, and (2) the exact simulator, run on from each one's own state, keeps five corners of
+  that box as clear: the nominal parameters; every key at less and at more friction (the piston
+  travels further / less far); and less +y friction with more −y friction and the reverse (it
+  drifts up / down — :func:`_drift_sign`).  Open loop, nothing brings these runs back together:
+  their positions part with every stroke (a ratchet: a short pulse moves the low-friction run and
+  not the other), and the drift corners are the ones that reach the stops.  So the spread of the
+  runs — the linearised box's width and the exact runs' spread at the end of each block — is
+  rationed over the time asked (:data:`SPREAD_BUDGET`, :data:`SPREAD_FREE`): a block that widens it
+  beyond its share at that time is refused, and when only the budget refuses every block the valves
+  stay closed for :data:`FALLBACK_HOLD` samples while it grows.  The finished sequence is run once
+  more on the exact simulator, nominal, the five corners, and four corners with the signs of the
+  linearised sensitivities at the closest approach to each stop, and those margins are reported;
+  a corner closer than 20 mm sends the search back to the block before it with that corner checked
+  too (and a 5 mm wider internal margin, :data:`RETRIES` times).  When no candidate keeps every run
+  clear even so (not the budget: the stops), the design ends there (status ``short``) rather than
+  pad the rest with closed valves; only a refit with the new log can narrow the runs.  This is a
+  worst-case check of a box's corners, not of every point of the box: a parameter set inside it
+  that is not one of the checked corners is covered only to first order (the linearised test).
 * **Prediction.**  The standard errors after the experiment are computed on the finished sequence
   with the friction directions the exact simulator's position shows (what the refit will see).
 """
@@ -102,6 +118,26 @@ RETRIES = 2
 FIRST_EXTRA_M = 0.01
 #: samples of closed valves appended when no candidate block keeps clear of the stops
 FALLBACK_HOLD = 100
+#: the spread of the checked runs (the linearised box's width, and the exact corners' spread at the
+#: end of each block) may take ``SPREAD_FREE`` of the room between the margins, ``L - 2·margin``, at
+#: once, and ``SPREAD_FREE + (SPREAD_BUDGET - SPREAD_FREE)·(t/T)**SPREAD_POWER`` of it after ``t``
+#: of the ``T`` asked: open loop the corners part with every stroke and nothing brings them back
+#: together, so a search that spends the room in the first seconds (it did: the drift corners 0.036
+#: and 0.564 m apart after 2.76 s of a 10 s design) has no safe block left for the rest.  A block
+#: that does not widen the spread is always allowed; when only the budget refuses every block, the
+#: valves stay closed for FALLBACK_HOLD samples (the budget grows with the time) instead of the
+#: design ending short.  Below 1 it keeps a reserve for the end: at 1.0 designs ran out of safe
+#: blocks in their last 0.1-0.4 s (3 s from 0.2 and 0.3 m, and the benchmark's 10 s)
+SPREAD_BUDGET = 0.8
+#: the budget's growth with the time (linear)
+SPREAD_POWER = 1.0
+#: the share of the room free from the start: a short design, or one whose errors are small, is not
+#: held back (the D/E/A designs of 2 s for 8 keys with 30 % errors are the same as without a
+#: budget; with 0.3 the A design no longer had the smallest trace of the inverse of the three).
+#: Measured on the benchmark's 10 s design (bench/bench_design.py, the check plant's refit): from
+#: 0 (budget 0 -> 1) the refit came within 2.9 % (fs, fc) and 21 % (cv, vs) but no pulse was made in
+#: the first second; max(0.5, 0.8·t/T) left 4 s without a pulse and cv_neg at -35 %
+SPREAD_FREE = 0.5
 #: candidate blocks checked on the exact simulator per step (best gains first)
 MAX_CHECKS = 8
 #: samples per kernel call (the fit's shooting interval)
@@ -327,6 +363,23 @@ class _Predictor:
         return X, J, z, T, d
 
 
+def _drift_sign(params, key: str) -> float:
+    """The sign of a shift of ``key`` that makes the piston drift up (+y): travel further in +y
+    and less far in −y (:func:`_travel_sign` for a +y friction key, its opposite for a −y one; 0
+    for a key of neither direction)."""
+    if key.endswith("_pos"):
+        return _travel_sign(params, key)
+    if key.endswith("_neg"):
+        return -_travel_sign(params, key)
+    return 0.0
+
+
+def _width(states) -> float:
+    """The spread [m] of the positions of the checked runs (nominal and corners)."""
+    y = [float(x[0]) for x in states]
+    return max(y) - min(y)
+
+
 def _schur(M, nd):
     """Information of the keys with the initial state (first 6) eliminated."""
     A, B, C = M[:6, :6], M[:6, 6:], M[6:, 6:]
@@ -449,21 +502,29 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all, fixed=N
         # the exact simulator follows every accepted block at the nominal parameters and at the two
         # corners of the ±SE box that make the piston travel further and less far (TRAVEL_SIGN); each
         # block ends with the valves closed longer than any delay, so each run goes on from its own state
+        # and at the two corners that make it drift up and down (less friction in one direction, more
+        # in the other: the positions these part from the nominal grow with the travel, not the net
+        # displacement, so open loop they are the ones that reach the stops)
         sgn = np.array([_travel_sign(params, k) for k in keys_all])
+        drift = np.array([_drift_sign(params, k) for k in keys_all])
         corner_params = [params] + [params.replace(**{k: float(max(getattr(params, k) + c * sg * d, 0.0))
-                                                      for k, sg, d in zip(keys_all, sgn, se_cap) if sg})
-                                    for c in (1.0, -1.0)] + extra_corners
+                                                      for k, sg, d in zip(keys_all, signs, se_cap) if sg})
+                                    for signs in (sgn, drift) for c in (1.0, -1.0)] + extra_corners
         sims = [Simulator(cp, Ts=pred.Ts) for cp in corner_params]
         for cp in corner_params[len(corner_x):]:  # corners new to this attempt: their state so far
             corner_x.append(Simulator(cp, Ts=pred.Ts).run(modes, y0=y0).x_end.copy() if modes.size
                             else np.array([y0, 0.0, params.p_atm, params.p_atm]))
         hold_max = max(HOLD_MS)
+
+        def _budget(n_end):  # the width the runs may spread over by sample n_end (SPREAD_BUDGET)
+            return (L - 2 * margin) * (SPREAD_FREE + (SPREAD_BUDGET - SPREAD_FREE) * (n_end / n_total) ** SPREAD_POWER)
         stuck = False
         while modes.size < n_total:
             snaps.append((modes.size, z, T, M, d_prev, cur, len(blocks), lo_m, hi_m, [x.copy() for x in corner_x]))
             tail = modes[-CHUNK:] if modes.size else np.full(CHUNK, 3, dtype=np.int64)
             left = n_total - modes.size
             ranked = []
+            rationed = False  # a candidate kept clear of the stops but spread the runs too soon
             pairs = [(m, a) for m in (1, 2) for a in PULSE_MS if a <= left or a == PULSE_MS[0]]
 
             def simulate(part, worker):
@@ -477,6 +538,7 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all, fixed=N
 
             parts = [pairs[w::len(pred.kerns)] for w in range(len(pred.kerns))]
             runs_ = [r for part in pool.map(simulate, parts, range(len(parts))) for r in part]
+            spread0 = float(np.abs(T[0, 6:]) @ se_cap)  # the linearised half-width at the present state
             for m, a, blk, (X, J, zs, Ts_, ds) in runs_:
                 spread = (np.abs(J[:, 0, 6:]) / (pred.unit / options.sigma_y)) @ se_cap
                 low = np.minimum.accumulate(X[:, 0] - spread)
@@ -488,24 +550,34 @@ def _design(plant, free, duration, y0, options, criterion, power, t_all, fixed=N
                     if n < min(a, blk.size) or low[n - 1] < margin or high[n - 1] < margin \
                             or not np.all(np.isfinite(X[:n])) or (n < left and abs(X[n - 1, 1]) > REST_SPEED):
                         continue
+                    if spread[n - 1] > spread0 + 1e-9 and 2 * spread[n - 1] > _budget(modes.size + n):
+                        rationed = True  # clear of the stops, but widening the envelope too soon: SPREAD_BUDGET
+                        continue
                     M1 = M + cum[n - 1]
                     gain = (search_value(criterion, I0 + _schur(M1, nd) / inflation, power) - cur) / (n * Ts)
                     ranked.append((gain, blk[:n], zs[n - 1], Ts_[n - 1], ds[(n - 1) // CHUNK], M1, (m, a, n - a),
                                    float(low[n - 1]), float(high[n - 1])))
             best = None
             ranked.sort(key=lambda r: -r[0])
+            width = _width(corner_x)
+            # the corners most likely to fail first (those found by an earlier attempt, the drift ones)
+            order = list(range(len(sims) - 1, 2, -1)) + [0, 1, 2]
             for cand in ranked[:MAX_CHECKS]:
-                ends = []
-                for sim, x in zip(sims, corner_x):
-                    r = sim.run(cand[1], x0=x)
+                budget = max(width + 1e-9, _budget(modes.size + cand[1].size))
+                ends = [None] * len(sims)
+                for i in order:
+                    r = sims[i].run(cand[1], x0=corner_x[i])
                     yy = r.x[:, 0]
                     if not r.success or yy.min() < margin or yy.max() > L - margin:
                         break
-                    ends.append(r.x_end.copy())
+                    ends[i] = r.x_end.copy()
                 else:
+                    if _width(ends) > budget:
+                        rationed = True  # clear of the stops, but spreading the runs too soon: SPREAD_BUDGET
+                        continue
                     best, corner_x = cand, ends
                     break
-            if best is None and blocks and blocks[-1]["mode"] == 3:
+            if best is None and blocks and blocks[-1]["mode"] == 3 and not rationed and left > FALLBACK_HOLD:
                 # a second hold in a row: the valves have been closed and every run at rest since the
                 # last check, so every candidate fails again; more holds would only pad the sequence
                 # with closed valves (they did: 2.5 s of pulses and 7.5 s of holds for a 10 s design

@@ -273,6 +273,42 @@ def test_a_design_that_runs_out_of_safe_blocks_ends_short(tmp_path, capsys):
     assert read_log(tmp_path / "d.csv", require=()).n == round(doc["duration_s"] * 1000)
 
 
+def test_a_design_rations_the_worst_cases_spread_and_fills_the_time_asked(tmp_path, capsys):
+    # The 8 friction keys of the shipped truth with 50 % standard errors, 3 s from 0.2 m.  Open
+    # loop the runs with the friction off by its errors part with every stroke; a search that spends
+    # the room at once has no safe block left: this design used to end short at 1.42 s.  Rationing
+    # the spread of the checked runs over the time asked fills the 3 s.  The safety statement is
+    # checked here on the exact simulator with corners built independently of the design code: the
+    # nominal plant, every key at less / more friction (travel further / less far), and +y friction
+    # less with -y friction more and the reverse (drift up / down) -- fs, fc, cv shifted down for
+    # less friction; vs up, since this truth has fs < fc on both branches (a wider Stribeck dip).
+    T = truth()
+    keys = ("fs_pos", "fc_pos", "cv_pos", "vs_pos") + NEG
+    plant = tmp_path / "fitted.toml"
+    plant.write_text(T.to_toml() + "\n[uncertainty]\n" + "".join(f"{k} = {0.5 * getattr(T, k)!r}\n" for k in keys))
+    code = main(["design", "--plant", str(plant), "--free", "friction", "--duration", "3", "--y0", "0.2",
+                 "--out", str(tmp_path / "d.csv"), "--json"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    doc = json.loads(cap.out)
+    assert doc["status"] == "ok" and doc["duration_s"] == pytest.approx(3.0) and "notice:" not in cap.err
+    modes = read_log(tmp_path / "d.csv", require=()).mode
+    assert modes.size == 3000 and {1, 2} <= set(np.unique(modes))
+
+    def less(k, s):  # the key shifted by s standard errors toward less friction
+        return getattr(T, k) * (1 + 0.5 * s * (1 if k.startswith("vs") else -1))
+    corners = [{}]
+    for s in (1, -1):
+        corners.append({k: less(k, s) for k in keys})  # travel further / less far
+        corners.append({k: less(k, s if k.endswith("_pos") else -s) for k in keys})  # drift up / down
+    ys = [Simulator(T.replace(**c)).run(modes, y0=0.2).x[:, 0] for c in corners]
+    assert min(y.min() for y in ys) >= 0.02 and max(y.max() for y in ys) <= T.stroke - 0.02
+    assert np.ptp(ys[0]) > 0.05  # the nominal piston does move
+    assert all(doc["rel_stderr_after"][k] < 0.5 for k in keys)
+    m = doc["margins"]
+    assert min(m["predicted_lower_m"], m["predicted_upper_m"], m["exact_lower_m"], m["exact_upper_m"]) >= 0.02
+
+
 def test_design_determines_the_undetermined_keys(tmp_path, capsys):
     # The loop: a plant known but for the -y friction (the truth's other keys, the preset's -y
     # friction); a 2 s log that never moves the piston in -y (exact simulator, bench sensors);
