@@ -140,3 +140,26 @@ def test_a_fit_that_does_not_explain_the_data_fails(locked_logs):
     res = identify("qi2019", [e], "valve", options=FitOptions(max_iter=2))
     assert res.status == "not explained" and "did not converge" in res.message
     assert "misses" in res.message and "NRMSE" in res.message and "columns" in res.message
+
+
+def test_a_window_starts_at_rest_where_its_log_is_clamped_or_resting():
+    # A window's first node has no continuity constraint before it.  Where the log is clamped or
+    # resting there, its velocity is held at 0: left free on a free run that starts at rest (the
+    # check plant's, with its +y sweep), it sat on the stick law's kink at v = 0 and IPOPT cycled to
+    # its iteration cap stepping it by 30-50 mm/s.  Every other node's velocity stays free.
+    from identification import FitOptions
+    from identification.fit import _load_logs
+    from identification.problem import MultipleShooting
+    T = A.truth()
+    exps, *_ = _load_logs(A.check_logs("declared", valve_s=0.5, free_s=0.5, seed=33), T, True, FitOptions())
+    assert exps[0].locked and not exps[1].locked and exps[1].rest[0]
+    prob = MultipleShooting(T, ("fs_pos",), {"fs_pos": (1.0, 500.0)}, exps, FitOptions())
+    lb, ub = prob.w_bounds()
+    v_lo, v_hi = lb[prob.nf + 1::6], ub[prob.nf + 1::6]
+    first = np.ones(prob.n_nodes, dtype=bool)
+    first[prob.ib] = False
+    resting = np.array([exps[j].locked or exps[j].rest[k] for j, k in zip(prob.node_exp, prob.node_sample)])
+    held = first & resting
+    assert held.sum() >= 2 and (~held).sum() > held.sum()  # both logs' first nodes, and more free ones
+    assert np.all(v_lo[held] == 0.0) and np.all(v_hi[held] == 0.0)
+    assert np.all(v_lo[~held] < 0.0) and np.all(v_hi[~held] > 0.0)
