@@ -102,17 +102,23 @@ DEPARTURES = {"stribeck1.8": {"stribeck_exponent": 1.8}, "stribeck1.5": {"stribe
               "polytropic1.25": {"polytropic": 1.25}}
 
 
-def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form: bool = True) -> dict:
+def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form: bool = True,
+               friction_law: bool = True) -> dict:
     from identification import altplant
     truth = altplant.truth()
     dep = altplant.Departures(**DEPARTURES[departure]) if departure != "none" else None
     logs = altplant.check_logs(chain, noise_seed=noise_seed, departures=dep)
     t0 = time.perf_counter()
-    res = identify("qi2019", logs, "valve,friction", options=FitOptions(model_form=model_form))
+    res = identify("qi2019", logs, "valve,friction", options=FitOptions(model_form=model_form,
+                                                                         friction_law=friction_law))
     wall = time.perf_counter() - t0
     named = set(res.unidentified) | {k for c in res.undetermined_combinations for k in c["keys"]}
     form = res.model_form
     raw = form.get("uncorrected", res.x)
+    law = res.friction_law
+    # the errors without the friction-law term (the estimate is the same: the step does not move it)
+    before = {k: float(np.sqrt(max(res.stderr[k] ** 2 - law.get("stderr_law", {}).get(k, 0.0) ** 2, 0.0)))
+              for k in res.free}
     row = {"chain": chain, "departure": departure, "noise_seed": noise_seed, "status": res.status,
            "solver_status": res.solver_status, "success": bool(res.success),
            "iterations": res.nit, "stage_iterations": [st["iterations"] for st in res.provenance["stages"]],
@@ -126,17 +132,27 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
            "rel_stderr_stat": {k: res.stderr_stat[k] / abs(getattr(truth, k)) for k in res.free},
            "z": {k: (res.x[k] - getattr(truth, k)) / res.stderr[k] for k in res.free},
            "z_uncorrected_stat": {k: (raw[k] - getattr(truth, k)) / res.stderr_stat[k] for k in res.free},
+           "friction_law": {"applied": bool(law.get("applied")), "s": res.timings.get("friction_law_s"),
+                            "iterations": law.get("iterations"), "status": law.get("status"),
+                            "reason": law.get("reason")},
+           "rel_stderr_law": {k: law.get("stderr_law", {}).get(k, 0.0) / abs(getattr(truth, k)) for k in res.free},
+           "z_without_law": {k: (res.x[k] - getattr(truth, k)) / before[k] for k in res.free},
+           "friction_bands": [{"direction": b["direction"], "speeds_m_s": b["speeds_m_s"],
+                               "force_stderr_n": b["force_stderr_n"], "force_stderr_law_n": b.get("force_stderr_law_n")}
+                              for b in res.friction_bands],
            "undetermined": sorted(named), "combinations": [c["keys"] for c in res.undetermined_combinations],
            "sensor": {k: v for k, v in res.sensor.items() if k not in ("lag_corr", "delay_corr")},
            "nrmse": {v["name"]: v["nrmse"] for v in res.validation}}
     row["covered"] = {k: bool(abs(row["z"][k]) <= 3.0 or k in named) for k in res.free}
     print(f"{chain:<11} {departure:<12} seed {noise_seed}: {res.status}, {res.nit} it (+{form.get('iterations')} "
-          f"model-form), {wall:.1f} s; worst |z| {max(abs(z) for z in row['z'].values()):.1f}; "
+          f"model-form, +{law.get('iterations')} friction-law in {res.timings.get('friction_law_s', 0):.1f} s), "
+          f"{wall:.1f} s; worst |z| {max(abs(z) for z in row['z'].values()):.1f}; "
           f"undetermined {sorted(named)}", flush=True)
     for k in res.free:
         print(f"  {k:<10} error {100 * row['rel_error'][k]:+7.2f} % (uncorrected "
               f"{100 * row['rel_error_uncorrected'][k]:+7.2f} %)  se {100 * row['rel_stderr'][k]:6.2f} % (stat. "
-              f"{100 * row['rel_stderr_stat'][k]:6.2f} %)  z {row['z'][k]:+6.2f}"
+              f"{100 * row['rel_stderr_stat'][k]:6.2f} %, law {100 * row['rel_stderr_law'][k]:6.2f} %)  "
+              f"z {row['z'][k]:+6.2f} (without law {row['z_without_law'][k]:+6.2f})"
               f"{'' if row['covered'][k] else '  NOT COVERED'}", flush=True)
     return row
 
@@ -147,6 +163,13 @@ def _coverage(cover: list[dict], keys) -> dict:
             "coverage_within_3se": {k: float(np.mean([abs(r["z"][k]) <= 3.0 for r in cover])) for k in keys},
             "coverage_uncorrected_statistical": {k: float(np.mean([abs(r["z_uncorrected_stat"][k]) <= 3.0
                                                                    for r in cover])) for k in keys},
+            "coverage_within_3se_without_law": {k: float(np.mean([abs(r.get("z_without_law", r["z"])[k]) <= 3.0
+                                                                  for r in cover])) for k in keys},
+            "median_rel_stderr_law": {k: float(np.median([r.get("rel_stderr_law", {}).get(k, 0.0) for r in cover]))
+                                      for k in keys},
+            "converged": int(sum(r["success"] for r in cover)),
+            "friction_law_s_median": float(np.median([r["friction_law"]["s"] for r in cover
+                                                      if r.get("friction_law", {}).get("s") is not None] or [np.nan])),
             "mean_rel_error": {k: float(np.mean([r["rel_error"][k] for r in cover])) for k in keys},
             "mean_rel_error_uncorrected": {k: float(np.mean([r["rel_error_uncorrected"][k] for r in cover]))
                                            for k in keys},
@@ -182,12 +205,15 @@ def _summary(rows: list[dict]) -> dict:
     return out
 
 
-def check_data(chains, seeds: int, save=None, departures=(), model_form: bool = True) -> dict:
+def check_data(chains, seeds: int, save=None, departures=(), model_form: bool = True, plain: bool = True,
+               first_seed: int = 0) -> dict:
     """The fits in the order: seed 0 of each chain's first two, the declared chain's other seeds,
     the rest of the chains, then ``seeds`` noise seeds of each departure of the plant (declared
     chain); ``save(summary)`` after each fit (a long run keeps what it did)."""
     plan = [(c, 0, "none") for c in chains[:3]] + [("declared", s, "none") for s in range(1, seeds)] + \
-        [(c, 0, "none") for c in chains[3:]] + [("declared", s, d) for d in departures for s in range(seeds)]
+        [(c, 0, "none") for c in chains[3:]]
+    plan = (plan if plain else []) + [("declared", s, d) for d in departures
+                                      for s in range(first_seed, first_seed + seeds)]
     rows = []
     for c, s, d in plan:
         rows.append(_check_fit(c, s, d, model_form))
@@ -252,6 +278,13 @@ def main(argv=None) -> int:
     ap.add_argument("--sensor-chains", action="store_true",
                     help="with --check-data: only seed 0 of each of --chains, saved under check_data_sensor_chains "
                          "(the other figures are left as they are)")
+    ap.add_argument("--only-departures", action="store_true",
+                    help="with --check-data: only the --departures fits (no chains, no noise seeds of the plain plant)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="with --only-departures: the departures' noise seeds start here (runs split over processes)")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                    help="with --check-data: recompute the check-data figures from the rows of these results files "
+                         "(runs made in parallel, each with its own --out) into --out")
     ap.add_argument("--redo-unconverged", action="store_true",
                     help="with --check-data: fit again only the rows of the results file whose fit did not converge "
                          "(after a change that concerns them) and recompute the figures")
@@ -294,7 +327,17 @@ def main(argv=None) -> int:
         for d in deps:
             if d not in DEPARTURES:
                 ap.error(f"--departures: unknown departure {d!r}; expected {', '.join(DEPARTURES)}")
-        check_data(args.chains.split(","), args.seeds, save, deps, not args.no_model_form)
+        if args.merge:
+            rows = []
+            for f in args.merge:
+                cd = json.loads(Path(f).read_text())["check_data"]
+                rows += list(cd.get("coverage_rows", [])) + [r for d in cd.get("departures", {}).values() for r in d["rows"]]
+                rows += [r for r in cd.get("chains", []) if r["chain"] != "declared"]
+            save(_summary(rows))
+            print(f"wrote {out_path}")
+            return 0
+        check_data(args.chains.split(","), args.seeds, save, deps, not args.no_model_form, not args.only_departures,
+                   args.first_seed if args.only_departures else 0)
         print(f"wrote {out_path}")
         return 0
     truth = load_plant(ROOT / "data" / "truth_bench.toml")

@@ -49,6 +49,11 @@ def add_arguments(i) -> None:
                         "parameters is refitted: the shift is the fit model's own bias at reversals without a rest; "
                         "the estimate is corrected by it and its size joins the standard errors as a model-form "
                         "term). Without it the errors are statistical only; the step took 15 s (median) of the 13-key fit of 22 s of logs")
+    i.add_argument("--no-friction-law", action="store_true",
+                   help="skip the friction-law step (by default, for qi2019 with a Stribeck velocity free and a log "
+                        "with the piston free, the friction keys are refitted with Stribeck exponents of 1.75 and 2.25 "
+                        "instead of the paper's 2, and their spread over an exponent of 2 +- 0.5 joins the standard "
+                        "errors as a friction-law term). Without it the errors assume the paper's friction law")
     i.add_argument("--out", required=True, help="fitted plant TOML")
     i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
     i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
@@ -58,7 +63,8 @@ def run(args) -> int:
     out = out_path(args.out, suffix=".toml", what="the fitted plant is a TOML file")
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
-    result = identify(args.plant, args.log, args.free, options=FitOptions(model_form=not args.no_model_form),
+    result = identify(args.plant, args.log, args.free, options=FitOptions(model_form=not args.no_model_form,
+                                                                    friction_law=not args.no_friction_law),
                       locked=args.locked, pressure_cutoff=args.pressure_cutoff,
                       profile=args.profile or (),
                       progress=lambda phrase: print(f"identify: {phrase}", file=sys.stderr, flush=True))

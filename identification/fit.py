@@ -26,7 +26,7 @@ from pneumaopt.results import Result, StatusTable, solver_succeeded
 from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log, replay
 from .identifiability import describe, friction_bands, poor_combinations
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
-from . import modelform
+from . import frictionlaw, modelform
 from .problem import DELAY_KEY, LAG_KEY, Z_SCALE, FitOptions, MultipleShooting
 from .starts import friction_starts, pressure_delay_estimate, valve_starts
 
@@ -75,11 +75,16 @@ class IdentificationResult(Result):
     x            : key -> fitted value [SI]
     start        : key -> starting value [SI]
     stderr       : key -> standard error [SI]: the statistical one (block sandwich: robust to correlated
-                   residuals) and, where the model-form step ran, the fit model's bias, ``√(stat² + bias²)``
+                   residuals) and, where the model-form step ran, the fit model's bias, and where the
+                   friction-law step ran, the friction law's form: ``√(stat² + bias² + law²)``
     stderr_stat  : key -> the statistical part of ``stderr`` [SI]
     model_form   : the model-form step (:mod:`identification.modelform`): ``applied``; ``bias``,
                    ``stderr_model`` per key [SI]; ``uncorrected`` the estimate before the correction;
                    the refit's ``status``, ``iterations``; or the ``reason`` it was not made
+    friction_law : the friction-law step (:mod:`identification.frictionlaw`): ``applied``; the family's
+                   ``exponents``; ``stderr_law`` per friction key [SI]; per direction the exponent's
+                   sd, the refits and the objective at each exponent; the refits' ``status`` and
+                   ``iterations``; or the ``reason`` it was not made
     stderr_white : key -> the purely statistical standard error (independent residuals assumed)
     corr         : (nf, nf) correlation matrix in ``free`` order
     unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
@@ -130,6 +135,7 @@ class IdentificationResult(Result):
     cov_scaled: Any = dataclasses.field(default=None, repr=False)
     stderr_stat: dict = dataclasses.field(default_factory=dict)
     model_form: dict = dataclasses.field(default_factory=dict)
+    friction_law: dict = dataclasses.field(default_factory=dict)
     solver_status: str = ""
 
     STATUS = FIT_STATUS
@@ -142,7 +148,7 @@ class IdentificationResult(Result):
         """The fit as plain data (what ``pneumaopt identify --json`` prints, with ``written``)."""
         return {**self.result_fields(), "solver_status": self.solver_status, "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
                 "stderr": self.stderr, "stderr_white": self.stderr_white, "stderr_stat": self.stderr_stat,
-                "model_form": self.model_form,
+                "model_form": self.model_form, "friction_law": self.friction_law,
                 "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
                 "unidentified": self.unidentified, "warnings": self.warnings, "notices": self.notices,
@@ -701,6 +707,15 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
             else:
                 theta, fitted = theta_c, fitted_c
         timings["model_form_s"] = time.perf_counter() - t0
+    # -- the friction law's form (identification.frictionlaw): the friction keys refitted under
+    # other Stribeck exponents, the spread counted as a friction-law standard error
+    law: dict[str, Any] = {"applied": False}
+    cov_nolaw = cov_s
+    if options.friction_law and frictionlaw.applies(model, free_keys, exps):
+        say("the friction law's form: the friction refitted under other Stribeck exponents")
+        t0 = time.perf_counter()
+        cov_s, se_all, law = _friction_law(prob, w, priors, cov_s, se_all, se_stat_all, cov_info["var_curv"])
+        timings["friction_law_s"] = time.perf_counter() - t0
     nk = len(free_keys)
     se, se_white, corr = se_all[:nk], se_white_all[:nk], corr_all[:nk, :nk]
     sensor = _sensor_report(prob, theta, se_all, corr_all, declared, free_keys, shift * exps[0].Ts)
@@ -728,6 +743,23 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         partners = [free_keys[j] for j in range(len(free_keys)) if j != i and abs(corr[i, j]) > MAX_CORR]
         if not np.isfinite(rel) or rel > MAX_REL_SE or partners:
             unident.append(k)
+            s_law = law.get("stderr_law", {}).get(k, 0.0)
+            if not partners and s_law > max(se_stat_all[i], abs(bias.get(k, 0.0))):
+                side = "+y" if k.endswith("_pos") else "-y"
+                fam = law["directions"][side]
+                lo, hi = law["exponents"][0], law["exponents"][-1]
+                moves = " / ".join(f"{100 * (fam['refits'][f'{d:g}'][k] / fam['refits']['2'][k] - 1):+.0f} %"
+                                   for d in (lo, hi))
+                warns.append(
+                    f"parameter '{k}' is not determined by these logs: it depends on the friction law's form, which "
+                    f"the logs do not pin down (the friction refitted with a Stribeck exponent of {lo:g} and {hi:g} "
+                    f"instead of the paper's 2 moves it by {moves}; "
+                    f"with the exponent 2 ± {fam['exponent_sd']:.2g}, a friction-law error of "
+                    f"{s_law / abs(theta[i]):.0%} against a statistical {se_stat_all[i] / abs(theta[i]):.1%}). The "
+                    f"friction force F(v) over the logs' speeds is determined (see below); to determine '{k}', add a "
+                    f"log that moves the piston over a wider range of speeds in {side} (pneumaopt design proposes "
+                    f"one), or keep '{k}' fixed.")
+                continue
             if not partners and abs(bias.get(k, 0.0)) > se_stat_all[i]:
                 warns.append(
                     f"parameter '{k}' is not determined by these logs: the fit model's own approximations (the "
@@ -778,7 +810,10 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         ref[prob.i_delay] = prob.Ts
     combos = poor_combinations(cov_si, names, ref)
     speeds = np.concatenate([e.velocity()[e.usable & ~e.rest] for e in exps if not e.locked] or [np.zeros(0)])
-    bands = friction_bands(fitted, list(free_keys), cov_si[:nk, :nk], speeds)
+    # (the friction band: the keys' covariance without the friction-law term, whose curves are
+    # judged each with its own law)
+    cov_si_b = cov_nolaw * np.outer(prob.scale, prob.scale)
+    bands = friction_bands(fitted, list(free_keys), cov_si_b[:nk, :nk], speeds, law if law.get("applied") else None)
     undetermined = []
     for c in combos:
         text = describe(c, bands)
@@ -845,6 +880,14 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         prov["held_by_prior"] = [k for k in free_keys if k in priors and share[k] > PRIOR_HOLDS]
         prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
     prov["model_form"] = {k: v for k, v in form.items() if k not in ("names",)}
+    prov["friction_law"] = {k: v for k, v in law.items() if k not in ("directions", "stderr_before")}
+    if law.get("applied"):
+        prov["method"] += ("; the friction keys refitted with Stribeck exponents of "
+                           + " and ".join(f"{d:g}" for d in law["exponents"] if d != 2.0)
+                           + f", their spread over an exponent of 2 +- {law['prior_sd']:g} at most (less where the "
+                           "logs' profile over the exponent is curved) counted as a "
+                           "friction-law standard error ([uncertainty] = sqrt(statistical^2 + model_form^2 + "
+                           "friction_law^2))")
     if form["applied"]:
         prov["method"] += ("; the fit model's bias estimated by refitting the exact simulator's noise-free replay "
                            "with the fitted parameters, the estimate corrected by it and |bias| counted as a "
@@ -863,7 +906,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 sensor=sensor, stderr_blocks=se_blocks, cov_scaled=cov_s,
                                 undetermined_combinations=undetermined, friction_bands=bands,
                                 stderr_stat={k: float(se_stat_all[i]) for i, k in enumerate(free_keys)},
-                                model_form=form)
+                                model_form=form, friction_law=law)
 
 
 def centre_profiles(profiles: list, estimate: dict, stderr: dict) -> list:
@@ -920,6 +963,28 @@ def _apply_model_form(prob: MultipleShooting, theta, b, cov_s, se_all, binfo):
             "uncorrected": {k: float(x) for k, x in zip(names[:npk], raw[:npk])},
             **{k: v for k, v in binfo.items() if k != "names"}}
     return new, cov, se_tot, form
+
+
+def _friction_law(prob: MultipleShooting, w, priors, cov_s, se_all, se_stat_all, var_curv):
+    """The covariance (scaled) and the standard errors with the friction-law term added, and its
+    record (:mod:`identification.frictionlaw`); the estimate is left as it is.  The profile over the
+    exponent is scaled as the reported statistical errors are: per direction, κ is the median over
+    its friction keys of their reported statistical variance over their curvature-only one."""
+    vc = np.asarray(var_curv)[: prob.np_]
+    kappa = {}
+    for side, keys in frictionlaw.DIRECTIONS.items():
+        ratio = [se_stat_all[i] ** 2 / vc[i] for i, k in enumerate(prob.free)
+                 if k in keys and np.isfinite(vc[i]) and vc[i] > 0 and np.isfinite(se_stat_all[i])]
+        if ratio:
+            kappa[side] = float(np.median(ratio))
+    lin, quad, info = frictionlaw.estimate(prob, w, priors, kappa)
+    if lin is None:
+        return cov_s, se_all, {"applied": False, **info}
+    sd_law = np.hypot(lin, quad)
+    a_s, q_s = lin / prob.scale, quad / prob.scale
+    cov = cov_s + np.outer(a_s, a_s) + np.outer(q_s, q_s)
+    info["stderr_before"] = {k: float(se_all[i]) for i, k in enumerate(prob.free) if k in info["stderr_law"]}
+    return cov, np.sqrt(se_all ** 2 + sd_law ** 2), info
 
 
 def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:

@@ -54,16 +54,21 @@ def poor_combinations(cov: np.ndarray, keys, values) -> list[dict]:
     return out
 
 
-def friction_force(P: dict, v: np.ndarray, direction: str) -> np.ndarray:
-    """qi2019's moving friction (eq. 19) of one direction at speeds ``v`` [m/s] (signed)."""
+def friction_force(P: dict, v: np.ndarray, direction: str, exponent: float = 2.0) -> np.ndarray:
+    """qi2019's moving friction (eq. 19) of one direction at speeds ``v`` [m/s] (signed), with the
+    Stribeck term's ``exponent`` (the paper's 2; others: :mod:`identification.frictionlaw`)."""
     s = "pos" if direction == "+y" else "neg"
-    g = P[f"fc_{s}"] + (P[f"fs_{s}"] - P[f"fc_{s}"]) * np.exp(-(np.abs(v) / P[f"vs_{s}"]) ** 2)
+    g = P[f"fc_{s}"] + (P[f"fs_{s}"] - P[f"fc_{s}"]) * np.exp(-(np.abs(v) / P[f"vs_{s}"]) ** exponent)
     return (g if direction == "+y" else -g) + P[f"cv_{s}"] * v
 
 
-def friction_bands(params, keys, cov: np.ndarray, speeds: np.ndarray) -> list[dict]:
+def friction_bands(params, keys, cov: np.ndarray, speeds: np.ndarray, law: dict | None = None) -> list[dict]:
     """Per direction with free friction keys: the speeds the logs contain (5–95 % of the moving
-    samples) and the largest standard error [N] of ``F(v)`` over them (linearised in the keys)."""
+    samples) and the largest standard error [N] of ``F(v)`` over them: linearised in the keys with
+    ``cov``, and, with the friction-law step's record ``law`` (:mod:`identification.frictionlaw`),
+    the spread of ``F(v)`` under the other Stribeck exponents, each curve with its own law and
+    refitted keys (``force_stderr_law_n``; ``cov`` must then leave that term out: a key's move
+    along the family changes ``F(v)`` under the paper's law, not under its own)."""
     keys = list(keys)
     P = {k: float(getattr(params, k)) for k in params.keys()}
     out = []
@@ -83,10 +88,18 @@ def friction_bands(params, keys, cov: np.ndarray, speeds: np.ndarray) -> list[di
             h = 1e-6 * max(abs(P[k]), 1e-9)
             Pp = dict(P, **{k: P[k] + h})
             J[:, i] = (friction_force(Pp, v, direction) - friction_force(P, v, direction)) / h
-        var = np.einsum("vi,ij,vj->v", J, cov, J)
-        out.append({"direction": direction, "keys": [keys[i] for i in idx],
-                    "speeds_m_s": [round(float(sgn * lo), 3), round(float(sgn * hi), 3)],
-                    "force_stderr_n": float(np.sqrt(max(var.max(), 0.0)))})
+        var = np.maximum(np.einsum("vi,ij,vj->v", J, cov, J), 0.0)
+        row = {"direction": direction, "keys": [keys[i] for i in idx],
+               "speeds_m_s": [round(float(sgn * lo), 3), round(float(sgn * hi), 3)],
+               "force_stderr_stat_n": float(np.sqrt(var.max()))}
+        fam = (law or {}).get("directions", {}).get(direction)
+        if fam:
+            from .frictionlaw import curve_spread
+            var_law = curve_spread(P, fam, v, direction, law["exponents"]) ** 2
+            row["force_stderr_law_n"] = float(np.sqrt(var_law.max()))
+            var = var + var_law
+        row["force_stderr_n"] = float(np.sqrt(var.max()))
+        out.append(row)
     return out
 
 

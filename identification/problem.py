@@ -142,6 +142,10 @@ class FitOptions:
                   report the corrected estimate and count the bias as a model-form standard error
                   (:mod:`identification.modelform`); only where it matters: a stick-slip friction key
                   free and a log with the piston free
+    friction_law : estimate the uncertainty due to the friction law's form: the friction keys refitted
+                  under other Stribeck exponents, the spread counted as a friction-law standard
+                  error (:mod:`identification.frictionlaw`); only for qi2019 with a Stribeck velocity
+                  free and a log with the piston free
     threads     : worker threads for the integration
     verbose     : print IPOPT's iteration log
     """
@@ -162,6 +166,7 @@ class FitOptions:
     sensor_delay: bool = True
     nodes_first: bool = True
     model_form: bool = True
+    friction_law: bool = True
     threads: int = 2
     verbose: bool = False
 
@@ -175,7 +180,9 @@ class _Kernels:
         value, sens, idx = kernel_functions(key, n)
         self.idx = idx
         with self._lock:
-            self.sets = [compile_functions([value, sens], f"{key.model}_fit{key.substeps}_{n}_{key.n_slots}")
+            law = "" if key.stribeck == (2.0, 2.0) else \
+                "_d{:g}_{:g}".format(*key.stribeck).replace(".", "p")
+            self.sets = [compile_functions([value, sens], f"{key.model}_fit{key.substeps}_{n}_{key.n_slots}{law}")
                          for _ in range(max(1, threads))]
 
 
@@ -195,13 +202,16 @@ class MultipleShooting:
 
     def __init__(self, params, free, bounds, experiments: list[Experiment], options: FitOptions,
                  prior: dict | None = None, delay_ranges: dict | None = None,
-                 lag: tuple[float, bool] | None = None, sensor_delay: tuple[float, bool] | None = None):
+                 lag: tuple[float, bool] | None = None, sensor_delay: tuple[float, bool] | None = None,
+                 stribeck: tuple = (2.0, 2.0)):
         """``lag``: ``(τ_s, free)``, the first-order pressure filter of every log that declares one
         (:data:`LAG_KEY`, fitted after the plant keys when ``free``), or None for the logs' own
         declared cut-offs.  ``sensor_delay``: ``(d, free)``, a fractional delay [s] of the same
         logs' modelled pressures (:data:`DELAY_KEY`, after the lag; :func:`sensor_weights`), or
-        None for none."""
+        None for none.  ``stribeck``: the Stribeck exponents (+y, −y) of the fit model's friction law
+        (2, the plant's; others for the friction-law step, :mod:`identification.frictionlaw`)."""
         self.params = params
+        self.stribeck = tuple(float(d) for d in stribeck)
         self.model = params.MODEL
         self.free = tuple(free)
         self.options = options
@@ -259,7 +269,7 @@ class MultipleShooting:
         self.n_slots = int(2 ** np.ceil(np.log2(need))) if need > 2 else need
         from .shooting import surface_order
         self.key = StepKey(self.model, float(self.Ts), options.substeps, self.n_slots, float(options.v_eps),
-                           surface_order(params))
+                           surface_order(params), self.stribeck)
         self.D = [pulse_data(e.valves, options.substeps, tuple(lo["tau_open"]), tuple(lo["tau_close"]), e.Ts,
                              self.n_slots)[0] for e in experiments]
         self.kern = _Kernels(self.key, N, options.threads)

@@ -151,7 +151,10 @@ def edges_figure(e, run, tau_open: float, tau_close: float):
 
 def friction_band(result: IdentificationResult, v: np.ndarray, direction: int):
     """The fitted friction force [N] of one branch at speeds ``v`` and its standard error from the
-    reported covariance of the free keys (linear propagation, central differences)."""
+    reported covariance of the free keys (linear propagation, central differences); with the
+    friction-law step, the keys' errors without its term and the spread of the curves under the
+    other Stribeck exponents, each with its own law, added (:func:`identification.frictionlaw.curve_spread`:
+    the law moves the keys along the valley in which ``F(v)`` hardly changes)."""
     import casadi as ca
     from pneumaopt.models import get_model
     model = get_model(result.params.MODEL)
@@ -162,7 +165,9 @@ def friction_band(result: IdentificationResult, v: np.ndarray, direction: int):
     p = result.params.to_vector()
     F = np.array([float(f(x, p)) for x in v])
     free = list(result.free)
-    se = np.array([result.stderr[k] for k in free])
+    law = result.friction_law if result.friction_law.get("applied") else {}
+    s_law = law.get("stderr_law", {})
+    se = np.array([np.sqrt(max(result.stderr[k] ** 2 - s_law.get(k, 0.0) ** 2, 0.0)) for k in free])
     cov = np.asarray(result.corr) * np.outer(se, se)
     G = np.zeros((v.size, len(free)))
     for j, k in enumerate(free):
@@ -179,6 +184,11 @@ def friction_band(result: IdentificationResult, v: np.ndarray, direction: int):
     ok = np.isfinite(cov).all(axis=1) & np.isfinite(cov).all(axis=0)
     G, cov = G[:, ok], cov[np.ix_(ok, ok)]
     var = np.einsum("ni,ij,nj->n", G, cov, G)
+    fam = law.get("directions", {}).get("+y" if direction > 0 else "-y")
+    if fam:
+        from .frictionlaw import curve_spread
+        var = var + curve_spread({k: float(x) for k, x in zip(keys, p)}, fam, np.asarray(v, dtype=float),
+                                 "+y" if direction > 0 else "-y", law["exponents"]) ** 2
     return F, np.sqrt(np.maximum(var, 0.0))
 
 

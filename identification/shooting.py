@@ -166,6 +166,9 @@ class StepKey:
     n_slots: int
     v_eps: float
     order: tuple = ()
+    #: the Stribeck exponents (+y, −y) of the fit model's friction law (qi2019's eq. 19: 2; others only
+    #: for the friction-law step, :mod:`identification.frictionlaw`)
+    stribeck: tuple = (2.0, 2.0)
 
 
 def surface_order(params) -> tuple:
@@ -269,6 +272,32 @@ def fractions_numeric(D: np.ndarray, substeps: int, tau_open: float, tau_close: 
     return out.reshape(N * S, 4)
 
 
+class StribeckLaw:
+    """The plant model with the Stribeck term of its moving friction raised to ``exponents``
+    ``(δ₊, δ₋)`` instead of 2: ``±[Fc + (Fs − Fc)·exp(−(|v|/vs)^δ)] + Cv·v`` in each direction
+    (every other law the model's own).  A law of the family the friction-law step refits under
+    (:mod:`identification.frictionlaw`); for δ > 1 it is continuously differentiable at ``v = 0``."""
+
+    def __init__(self, model, exponents):
+        if model.name != "qi2019":
+            raise ModelError(f"a Stribeck exponent other than 2 is a law of qi2019's friction, not of "
+                             f"{model.name}'s.")
+        exponents = tuple(float(d) for d in exponents)
+        if len(exponents) != 2 or not all(d > 1.0 for d in exponents):
+            raise ModelError(f"the Stribeck exponents (+y, -y) must exceed 1 (a smooth law at rest), got {exponents!r}.")
+        self._model, self.exponents = model, exponents
+
+    def __getattr__(self, name):
+        return getattr(self._model, name)
+
+    def friction_moving(self, v, direction, P):
+        if direction > 0:
+            d = self.exponents[0]
+            return P["fc_pos"] + (P["fs_pos"] - P["fc_pos"]) * ca.exp(-(ca.fabs(v) / P["vs_pos"]) ** d) + P["cv_pos"] * v
+        d = self.exponents[1]
+        return -(P["fc_neg"] + (P["fs_neg"] - P["fc_neg"]) * ca.exp(-(ca.fabs(v) / P["vs_neg"]) ** d)) + P["cv_neg"] * v
+
+
 # ---- compiled kernels with forward sensitivities ------------------------------------------------------
 #: sensitivity columns the kernels carry after SENS_KEYS: the pressure filter's cut-off ``wc``
 SENS_EXTRA = 1
@@ -293,6 +322,8 @@ def kernel_functions(key: StepKey, n: int):
     discretised by the same stages), built from one small compiled right-hand side and its
     Jacobians, so the generated code stays small."""
     model = get_model(key.model)
+    if tuple(key.stribeck) != (2.0, 2.0):
+        model = StribeckLaw(model, key.stribeck)
     keys = model.params_cls.keys()
     idx = [keys.index(k) for k in SENS_KEYS[key.model]]
     m_s = len(idx) + SENS_EXTRA  # the filter cut-off is the last sensitivity column

@@ -210,7 +210,8 @@ def test_noisy_valve_and_friction_fit_from_the_shipped_logs():
     # (exact simulator, 0.01 mm encoder, 1 kPa noise, 95 Hz low-pass).  The bounds: flow
     # coefficients within 5 %, delays within 1 ms, Coulomb and static friction within 10 %; the
     # rest (viscous coefficients, Stribeck velocities) within three of the reported standard
-    # errors; and those errors not absurd (positive, under 10 % of the value).  Measured: flow
+    # errors; and those errors not absurd (positive, under 10 % of the value without the friction
+    # law's form, under 20 % with it).  Measured: flow
     # coefficients within 0.2 %, delays within 12 us, static and Coulomb friction within 1 %,
     # viscous and Stribeck within 2.7 standard errors.
     T = truth()
@@ -226,8 +227,13 @@ def test_noisy_valve_and_friction_fit_from_the_shipped_logs():
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.10, (k, res.x[k])
     for k in ("cv_pos", "cv_neg", "vs_pos", "vs_neg"):
         assert abs(res.x[k] - getattr(T, k)) < 3.0 * res.stderr[k], (k, res.x[k], res.stderr[k])
+    law = res.friction_law["stderr_law"]
     for k in res.free:
-        assert 0 < res.stderr[k] < 0.1 * abs(res.x[k]), (k, res.stderr[k])
+        # (without the friction-law term: the law's form moves cv_neg along the -y valley by 11 % of
+        # its value even with the exponent pinned to +-0.04 by these logs, identification.frictionlaw)
+        within = np.sqrt(max(res.stderr[k] ** 2 - law.get(k, 0.0) ** 2, 0.0))
+        assert 0 < within < 0.1 * abs(res.x[k]), (k, res.stderr[k], law.get(k))
+        assert res.stderr[k] < 0.2 * abs(res.x[k]), (k, res.stderr[k], law.get(k))  # measured 13 % (cv_neg)
         # the reported errors allow for correlated residuals: never below the white-noise ones
         assert res.stderr[k] >= res.stderr_white[k]
     stages = res.provenance["stages"]

@@ -34,7 +34,8 @@ def fit():
     # or 8 s the fit without the step names the biased keys too)
     T = A.truth()
     free = A.check_logs("declared", valve_s=0.5, free_s=12.0, departures=DEPARTURE)[1]
-    return T, identify(T, [free], "friction")
+    # (without the friction-law step, whose term test_identification_frictionlaw checks)
+    return T, identify(T, [free], "friction", options=FitOptions(friction_law=False))
 
 
 def test_the_truth_lies_within_three_reported_errors_or_the_key_is_named(fit):
@@ -95,8 +96,8 @@ def test_where_the_step_applies():
 
 
 def test_the_command_line_can_skip_the_step(tmp_path, capsys):
-    # identify --no-model-form: the fit's errors are statistical only, and the JSON says the step was
-    # not made (a 1.5 s free-piston run of the check plant, friction free, the valve keys known)
+    # identify --no-model-form --no-friction-law: the fit's errors are statistical only, and the JSON
+    # says the steps were not made (a 1.5 s free-piston run of the check plant, friction free, the valve keys known)
     import json
     from pneumaopt.cli import main
     from pneumaopt.logs import write_log
@@ -106,8 +107,8 @@ def test_the_command_line_can_skip_the_step(tmp_path, capsys):
     free = A.check_logs("declared", valve_s=0.5, free_s=1.5, seed=37)[1]
     log = write_log(tmp_path / "free.csv", free.to_columns(), meta=dict(free.meta))
     code = main(["identify", "--plant", str(plant), "--log", str(log), "--free", "friction", "--no-model-form",
-                 "--out", str(tmp_path / "fit.toml"), "--json"])
+                 "--no-friction-law", "--out", str(tmp_path / "fit.toml"), "--json"])
     doc = json.loads(capsys.readouterr().out)
-    assert code in (0, 1) and doc["model_form"] == {"applied": False}
+    assert code in (0, 1) and doc["model_form"] == {"applied": False} and doc["friction_law"] == {"applied": False}
     assert doc["stderr"] == doc["stderr_stat"]
     assert "model_form" in read_plant(tmp_path / "fit.toml").provenance
