@@ -282,6 +282,8 @@ def main(argv=None) -> int:
                     help="with --check-data: only the --departures fits (no chains, no noise seeds of the plain plant)")
     ap.add_argument("--first-seed", type=int, default=0,
                     help="with --only-departures: the departures' noise seeds start here (runs split over processes)")
+    ap.add_argument("--section", default="check_data",
+                    help="with --check-data: the key of the results file the figures go under (the others are kept)")
     ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
                     help="with --check-data: recompute the check-data figures from the rows of these results files "
                          "(runs made in parallel, each with its own --out) into --out")
@@ -295,7 +297,7 @@ def main(argv=None) -> int:
         def save(summary):
             doc = json.loads(out_path.read_text()) if out_path.is_file() else {}
             # chains this run did not fit keep their rows from the run before, marked as such
-            old = doc.get("check_data", {})
+            old = doc.get(args.section, {})
             ran = {r["chain"] for r in summary["chains"]}
             kept = [dict(r, measured=old.get("date", "before")) for r in old.get("chains", []) + old.get("chains_kept", [])
                     if r["chain"] not in ran and not r.get("model_form", {}).get("applied")]
@@ -306,7 +308,7 @@ def main(argv=None) -> int:
             summary["date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
             summary["machine"] = {"platform": platform.platform(), "python": platform.python_version(),
                                   "cpus": os.cpu_count(), "load_average": list(os.getloadavg())}
-            doc["check_data"] = summary
+            doc[args.section] = summary
             out_path.write_text(json.dumps(doc, indent=2, sort_keys=True, default=float))
 
         if args.sensor_chains:
