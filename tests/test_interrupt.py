@@ -63,6 +63,20 @@ def _lines(path: Path) -> int:
     return path.read_bytes().count(b"\n") if path.exists() else 0
 
 
+def _signal_at_call(monkeypatch, cls, name, n, sig):
+    """Patch ``cls.name`` so that its ``n``-th call sends ``sig`` to this process before running."""
+    real = getattr(cls, name)
+    calls = []
+
+    def patched(self, *args):
+        calls.append(1)
+        if len(calls) == n:
+            os.kill(os.getpid(), sig)
+        return real(self, *args)
+    monkeypatch.setattr(cls, name, patched)
+    return calls
+
+
 # ---- tune: NOMAD (which catches Ctrl-C itself) and NLopt (which turns it into a forced stop) --------
 @pytest.mark.parametrize("backend,sig", [("nomad", signal.SIGINT), ("nlopt:cobyla", signal.SIGTERM)])
 def test_tune_interrupted_keeps_the_journal_and_writes_no_tuned_config(tmp_path, backend, sig):
@@ -151,15 +165,7 @@ def test_identify_sigterm_inside_ipopt_writes_no_plant(tmp_path, valve_log, monk
     # the signal arrives inside IPOPT's objective callback: CasADi swallows the exception and IPOPT
     # returns "NonIpopt_Exception_Thrown", which must not become a "not converged" fit on disk
     from identification.problem import MultipleShooting
-    real = MultipleShooting.value
-    calls = []
-
-    def value(self, w):
-        calls.append(1)
-        if len(calls) == 3:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return real(self, w)
-    monkeypatch.setattr(MultipleShooting, "value", value)
+    _signal_at_call(monkeypatch, MultipleShooting, "value", 3, signal.SIGTERM)
     out = tmp_path / "fit.toml"
     code = main(["identify", "--plant", "qi2019", "--log", str(valve_log), "--free", "valve", "--out", str(out)])
     err = capsys.readouterr().err
@@ -185,15 +191,7 @@ def test_simulate_mimpc_sigint_keeps_the_samples_before_it(tmp_path):
 
 def test_simulate_sigterm_in_process_without_out_writes_nothing(tmp_path, monkeypatch, capsys):
     from pneumaopt.controllers.smc3 import SMC3
-    real = SMC3.step
-    calls = []
-
-    def step(self, m):
-        calls.append(1)
-        if len(calls) == 500:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return real(self, m)
-    monkeypatch.setattr(SMC3, "step", step)
+    calls = _signal_at_call(monkeypatch, SMC3, "step", 500, signal.SIGTERM)
     assert main(["simulate", "--plant", "qi2019", "--controller", "smc3", "--json"]) == 130
     captured = capsys.readouterr()
     assert captured.out == ""
@@ -239,15 +237,7 @@ def test_compare_sigterm_in_the_second_table_names_the_first(tmp_path, monkeypat
 def test_simulate_interrupted_after_one_sample_writes_nothing_and_exits_130(tmp_path, monkeypatch, capsys):
     # one sample before the signal is no log (a log needs its sampling period): exit 130, not a data error
     from pneumaopt.controllers.smc3 import SMC3
-    real = SMC3.step
-    calls = []
-
-    def step(self, m):
-        calls.append(1)
-        if len(calls) == 2:
-            os.kill(os.getpid(), signal.SIGINT)
-        return real(self, m)
-    monkeypatch.setattr(SMC3, "step", step)
+    _signal_at_call(monkeypatch, SMC3, "step", 2, signal.SIGINT)
     out = tmp_path / "run.csv"
     assert main(["simulate", "--plant", "qi2019", "--controller", "smc3", "--out", str(out)]) == 130
     assert _last_line(capsys.readouterr().err) == "interrupted: pneumaopt simulate stopped by Ctrl-C; nothing was written"
