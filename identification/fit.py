@@ -785,12 +785,12 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # -- profile likelihoods of the chosen keys
     profiles = []
     if profile:
-        from .profile import profile_keys
+        from .profile import centre, profile_keys
         t0 = time.perf_counter()
         vc = {k: float(x) for k, x in zip(free_keys, cov_info["var_curv"])}
         vr = {k: float(x) for k, x in zip(free_keys, cov_info["var_robust"])}
-        profiles = centre_profiles(profile_keys(prob, w, profile, stderr, vc, vr, priors),
-                                   dict(zip(free_keys, (float(x) for x in theta))), stderr)
+        profiles = centre(profile_keys(prob, w, profile, stderr, vc, vr, priors),
+                          dict(zip(free_keys, (float(x) for x in theta))), stderr)
         timings["profile_s"] = time.perf_counter() - t0
         for row in profiles:
             if row["note"]:
@@ -907,28 +907,6 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 undetermined_combinations=undetermined, friction_bands=bands,
                                 stderr_stat={k: float(se_stat_all[i]) for i, k in enumerate(free_keys)},
                                 model_form=form, friction_law=law)
-
-
-def centre_profiles(profiles: list, estimate: dict, stderr: dict) -> list:
-    """Move each profile (computed about the fit's optimum) onto the reported ``estimate``: where
-    the model-form step corrected a key (:mod:`identification.modelform`), the reported value is the
-    optimum minus the fit model's bias, and a profile left at the optimum showed its minimum and
-    interval beside the value reported (fc_neg: minimum 88.1, reported 91.5).  The grid, the ends
-    and the quadratic interval move by the same correction (``model_form_shift``); the profile's
-    width stays the statistical one (the reported error also counts the bias's size)."""
-    for row in profiles:
-        d = float(estimate[row["key"]]) - float(row["value"])
-        row["model_form_shift"] = d
-        if d == 0.0:
-            continue
-        row["value"] = float(estimate[row["key"]])
-        row["grid"] = [float(g) + d for g in row["grid"]]
-        for side in ("lower", "upper"):
-            if row[side] is not None:
-                row[side] = float(row[side]) + d
-        se = float(stderr[row["key"]])
-        row["quadratic"] = [row["value"] - 1.959964 * se, row["value"] + 1.959964 * se]
-    return profiles
 
 
 def _worst_nrmse(rows) -> float:

@@ -50,7 +50,7 @@ import time
 
 import numpy as np
 
-from .problem import MultipleShooting
+from .problem import WARM_START, MultipleShooting
 
 #: the family of Stribeck exponents refitted under (the paper's 2 in the middle: the fit itself);
 #: close enough to 2 for a few warm-started iterations, far enough for the parabola's curvature
@@ -60,8 +60,6 @@ FAMILY = (1.75, 2.0, 2.25)
 PRIOR_SD = 0.5
 #: IPOPT iterations of each refit at most (warm-started next to its answer)
 MAX_ITER = 4
-#: IPOPT options of the warm-started refits (see identification.profile)
-WARM = {"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9}
 #: the friction keys of each direction's law (qi2019)
 DIRECTIONS = {"+y": ("fs_pos", "fc_pos", "cv_pos", "vs_pos"), "-y": ("fs_neg", "fc_neg", "cv_neg", "vs_neg")}
 LAW_KEYS = DIRECTIONS["+y"] + DIRECTIONS["-y"]
@@ -107,14 +105,13 @@ def estimate(prob: MultipleShooting, w: np.ndarray, priors: dict | None = None, 
         if d == 2.0:  # the fit itself: its objective on these logs
             th, ws, st = th0, sub.pack(th0, Zm), {"return_status": "the fit", "iter_count": 0}
         else:
-            th, _, st, ws = sub.solve(th0, Zm, nodes_first=False, ipopt=dict(WARM, max_iter=MAX_ITER))
+            th, _, st, ws = sub.solve(th0, Zm, nodes_first=False, ipopt=dict(WARM_START, max_iter=MAX_ITER))
         f = float(sub.value(ws)[0])
         # the objective per direction: the intervals in which the data move mostly in +y / -y
         r, _, _ = sub.residuals(ws)
         per = sub.loss(r)[0].sum(axis=(1, 2))
         dmov = sub.motion[:, 1, :]
-        side_of = np.where((dmov > 0).sum(axis=1) > (dmov < 0).sum(axis=1), 1,
-                           np.where((dmov < 0).sum(axis=1) > (dmov > 0).sum(axis=1), -1, 0))
+        side_of = np.sign((dmov > 0).sum(axis=1) - (dmov < 0).sum(axis=1))
         split.append({"+y": float(per[side_of > 0].sum()), "-y": float(per[side_of < 0].sum())})
         if not (np.all(np.isfinite(th)) and np.isfinite(f)):
             return None, None, {"reason": f"the refit under a Stribeck exponent of {d:g} returned non-finite values"}
@@ -122,8 +119,7 @@ def estimate(prob: MultipleShooting, w: np.ndarray, priors: dict | None = None, 
         costs.append(f)
         status.append(str(st.get("return_status", "unknown")))
         iters.append(int(st.get("iter_count", -1)))
-    dl = np.array(FAMILY) - 2.0
-    A = np.stack([np.ones(3), dl, 0.5 * dl ** 2], axis=1)
+    A = _parabola(FAMILY)
     # per direction the exponent's sd: the prior's, combined with the data's precision, the
     # curvature of that direction's profile (its objective over the family; scaled by κ as the
     # reported errors are) where it is convex
@@ -161,9 +157,15 @@ def curve_spread(P: dict, fam: dict, v: np.ndarray, direction: str, exponents=FA
     exponent, as a parabola in the exponent at each speed, its root-mean-square departure from the
     paper's law's curve (as the keys', see :func:`estimate`)."""
     from .identifiability import friction_force
-    dl = np.asarray(exponents, dtype=float) - 2.0
-    A = np.stack([np.ones(3), dl, 0.5 * dl ** 2], axis=1)
+    A = _parabola(exponents)
     F = np.stack([friction_force(dict(P, **fam["refits"][f"{d:g}"]), v, direction, d) for d in exponents])
     coef = np.linalg.solve(A, F)
     sd = fam["exponent_sd"]
     return np.sqrt((coef[1] * sd) ** 2 + 0.75 * (coef[2] * sd ** 2) ** 2)
+
+
+def _parabola(exponents) -> np.ndarray:
+    """The matrix that maps ``(θ(2), θ', θ'')`` to the values ``θ(δ)`` at the three ``exponents``
+    (``θ(δ) = θ(2) + θ'·x + ½θ''·x²``, ``x = δ − 2``); solved for a parabola through them."""
+    dl = np.asarray(exponents, dtype=float) - 2.0
+    return np.stack([np.ones(3), dl, 0.5 * dl ** 2], axis=1)

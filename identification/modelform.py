@@ -40,7 +40,7 @@ import time
 import numpy as np
 
 from .experiments import REST_TOL_QUANTA, Experiment, direction_mask, replay, rest_mask
-from .problem import DELAY_KEY, LAG_KEY, MultipleShooting
+from .problem import DELAY_KEY, LAG_KEY, WARM_START, MultipleShooting
 
 #: IPOPT iterations of the refit at most: it starts next to its answer (θ̂, the replay's own states
 #: on the nodes).  Measured on the check plant's 22 s logs (13 keys and the lag): after 4 iterations
@@ -54,8 +54,6 @@ MAX_ITER = 5
 #: Stribeck exponent sent fs_pos 70 statistical errors away and the replay of the corrected
 #: parameters missed the position by 56 % of its span)
 DAMP = 10.0
-#: IPOPT options of the warm-started refit (see identification.profile)
-WARM = {"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9}
 #: the friction keys of the stick-slip laws whose branch approximations bias the fit (the step is
 #: made when one of them is free and a log has the piston free)
 BRANCH_KEYS = frozenset({"fs_pos", "fs_neg", "fc_pos", "fc_neg", "cv_pos", "cv_neg", "vs_pos", "vs_neg"})
@@ -129,7 +127,7 @@ def estimate(prob: MultipleShooting, theta: np.ndarray, bounds: dict, priors: di
         x, r = runs[j].x[k], runs[j]
         Z0[i] = (x[0], 0.0 if syn[j].locked else x[1], x[2], x[3],
                  r.pa[k] if syn[j].has_pressures else x[2], r.pb[k] if syn[j].has_pressures else x[3])
-    opts = dict(WARM, max_iter=MAX_ITER)
+    opts = dict(WARM_START, max_iter=MAX_ITER)
     # (a fitted sensor delay is not refitted: the replays carry the fitted filter without it; its
     # bias is taken as 0)
     th0 = np.asarray(theta, dtype=float)[: prob.nk]

@@ -51,6 +51,9 @@ LAG_BOUNDS = (1e-4, 2e-2)
 ACCEPTABLE_DEFECT = 1e-5
 #: name of the pressure sensors' fitted fractional delay among the fitted quantities
 DELAY_KEY = "sensor_delay"
+#: IPOPT options of a re-fit warm-started next to its answer (the profiles, the model-form and the
+#: friction-law steps): a start next to the solution needs no large barrier
+WARM_START = {"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9}
 #: bounds of the fitted fractional delay [sampling periods]: the model's pressures are read
 #: between the neighbouring samples (see sensor_weights), where the interpolation is exact at both ends
 DELAY_BOUNDS_SAMPLES = (-1.0, 1.0)

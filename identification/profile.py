@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .problem import MultipleShooting
+from .problem import WARM_START, MultipleShooting
 
 #: the threshold of λ: χ²₁ at 95 %
 CHI2_95 = 3.841458820694124
@@ -34,8 +34,6 @@ CHI2_95 = 3.841458820694124
 STEP_SE = 1.0
 #: steps per side at most (8 standard errors)
 MAX_STEPS = 8
-#: IPOPT options of the warm-started re-fits (a start next to the solution needs no large barrier)
-WARM = {"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9}
 #: a side ends once λ exceeds the threshold by this factor
 OVERSHOOT = 1.5
 
@@ -56,7 +54,7 @@ def _profile_one(prob: MultipleShooting, w: np.ndarray, key: str, se: float, vc:
     others = [k for k in prob.free if k != key]
     row = {"key": key, "value": k_hat, "stderr": float(se), "threshold": CHI2_95, "level": 0.95,
            "scale_factor": float(vr / vc) if vc > 0 and np.isfinite(vr) else None,
-           "quadratic": [k_hat - 1.959964 * se, k_hat + 1.959964 * se], "grid": [k_hat], "stat": [0.0],
+           "quadratic": _quadratic(k_hat, se), "grid": [k_hat], "stat": [0.0],
            "status": ["estimate"], "lower": None, "upper": None, "lower_open": True, "upper_open": True,
            "note": ""}
     if not (np.isfinite(se) and se > 0 and vc > 0 and np.isfinite(vr) and vr > 0):
@@ -81,7 +79,7 @@ def _profile_one(prob: MultipleShooting, w: np.ndarray, key: str, se: float, vc:
             hit = v <= lo_b if side < 0 else v >= hi_b
             v = min(max(v, lo_b), hi_b)
             sub.set_held(key, v)
-            th, Zs, st, ws = sub.solve(th_w, Z_w, nodes_first=False, ipopt=WARM)
+            th, Zs, st, ws = sub.solve(th_w, Z_w, nodes_first=False, ipopt=WARM_START)
             f = sub.value(ws)[0] + (0.5 * ((v - pk[0]) / pk[1]) ** 2 if pk else 0.0)
             if np.all(np.isfinite(th)) and np.isfinite(f):
                 th_w, Z_w = th, Zs
@@ -118,3 +116,30 @@ def _profile_one(prob: MultipleShooting, w: np.ndarray, key: str, se: float, vc:
         else:
             row[name] = None
     return row
+
+
+def _quadratic(value: float, se: float) -> list:
+    """The 95 % interval of a quadratic profile: ``value ± 1.96·SE``."""
+    return [value - 1.959964 * se, value + 1.959964 * se]
+
+
+def centre(profiles: list, estimate: dict, stderr: dict) -> list:
+    """Move each profile (computed about the fit's optimum) onto the reported ``estimate``: where
+    the model-form step corrected a key (:mod:`identification.modelform`), the reported value is the
+    optimum minus the fit model's bias, and a profile left at the optimum showed its minimum and
+    interval beside the value reported (fc_neg: minimum 88.1, reported 91.5).  The grid, the ends
+    and the quadratic interval move by the same correction (``model_form_shift``); the profile's
+    width stays the statistical one (the reported error also counts the bias's size)."""
+    for row in profiles:
+        d = float(estimate[row["key"]]) - float(row["value"])
+        row["model_form_shift"] = d
+        if d == 0.0:
+            continue
+        row["value"] = float(estimate[row["key"]])
+        row["grid"] = [float(g) + d for g in row["grid"]]
+        for side in ("lower", "upper"):
+            if row[side] is not None:
+                row[side] = float(row[side]) + d
+        se = float(stderr[row["key"]])
+        row["quadratic"] = _quadratic(row["value"], se)
+    return profiles

@@ -80,12 +80,12 @@ def test_profiles_are_centred_on_the_reported_estimate():
     # With the model-form step the reported fc_neg was 91.5 but its profile's minimum and interval
     # stayed at the uncorrected optimum 88.1 (check plant, 3 s free run): the profile moves with the
     # correction; a key the step did not move keeps its profile as it was.
-    from identification.fit import centre_profiles
+    from identification.profile import centre
     rows = [{"key": "fc_neg", "value": 88.1, "grid": [86.0, 88.1, 90.2], "stat": [1.0, 0.0, 1.0],
              "lower": 84.0, "upper": None, "quadratic": [0.0, 0.0]},
             {"key": "fs_pos", "value": 60.0, "grid": [59.0, 60.0], "stat": [1.0, 0.0],
              "lower": 58.0, "upper": 62.0, "quadratic": [58.04, 61.96]}]
-    out = centre_profiles(rows, {"fc_neg": 91.5, "fs_pos": 60.0}, {"fc_neg": 5.3, "fs_pos": 1.0})
+    out = centre(rows, {"fc_neg": 91.5, "fs_pos": 60.0}, {"fc_neg": 5.3, "fs_pos": 1.0})
     a, b = out
     assert a["model_form_shift"] == pytest.approx(3.4) and a["value"] == 91.5
     assert a["grid"] == pytest.approx([89.4, 91.5, 93.6]) and a["lower"] == pytest.approx(87.4) and a["upper"] is None
