@@ -155,6 +155,12 @@ CRITERIA = {"D": "D-optimal (max log det S)", "E": "E-optimal (max smallest eige
             "A": "A-optimal (min trace of S^-1)"}
 
 
+def _check_criterion(criterion: str) -> None:
+    if criterion not in CRITERIA:
+        raise ConfigError(f"design: unknown criterion {criterion!r}; expected one of "
+                          f"{', '.join(CRITERIA)} ({'; '.join(f'{k}: {v}' for k, v in CRITERIA.items())}).")
+
+
 def _eig(S):
     return np.linalg.eigvalsh(0.5 * (S + S.T))
 
@@ -400,9 +406,7 @@ def design(plant, free, duration: float, *, y0: float | None = None, options: Fi
     keys, which the fitted ``plant`` file must hold standard errors of), by ``criterion`` (``"D"``,
     ``"E"`` or ``"A"``, :data:`CRITERIA`) — see the module doc."""
     t_all = time.perf_counter()
-    if criterion not in CRITERIA:
-        raise ConfigError(f"design: unknown criterion {criterion!r}; expected one of "
-                          f"{', '.join(CRITERIA)} ({'; '.join(f'{k}: {v}' for k, v in CRITERIA.items())}).")
+    _check_criterion(criterion)
     if criterion != "E":
         return _design(plant, free, duration, y0, options, criterion, 1.0, t_all)
     tried = [_design(plant, free, duration, y0, options, "E", p, t_all) for p in E_POWERS]
@@ -420,8 +424,7 @@ def predict(plant, free, modes, *, y0: float | None = None, options: FitOptions 
     ``y0``), predicted as :func:`design` predicts them for its own sequence, and the same stop
     checks on the exact simulator: what a given experiment (another design, a sequence made by
     hand) is worth at the fitted ``plant``'s values."""
-    if criterion not in CRITERIA:
-        raise ConfigError(f"design: unknown criterion {criterion!r}; expected one of {', '.join(CRITERIA)}.")
+    _check_criterion(criterion)
     modes = np.asarray(modes, dtype=np.int64)
     return _design(plant, free, modes.size * 1e-3, y0, options, criterion, E_POWERS[0], time.perf_counter(),
                    fixed=modes)
