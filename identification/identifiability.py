@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pneumaopt.models.qi2019 import stribeck_friction
+
 #: a principal direction of the relative covariance with a standard deviation above this is poorly
 #: determined (a 10 % move along it is within one standard error)
 MAX_REL_SD_COMBINATION = 0.1
@@ -56,10 +58,9 @@ def poor_combinations(cov: np.ndarray, keys, values) -> list[dict]:
 
 def friction_force(P: dict, v: np.ndarray, direction: str, exponent: float = 2.0) -> np.ndarray:
     """qi2019's moving friction (eq. 19) of one direction at speeds ``v`` [m/s] (signed), with the
-    Stribeck term's ``exponent`` (the paper's 2; others: :mod:`identification.frictionlaw`)."""
-    s = "pos" if direction == "+y" else "neg"
-    g = P[f"fc_{s}"] + (P[f"fs_{s}"] - P[f"fc_{s}"]) * np.exp(-(np.abs(v) / P[f"vs_{s}"]) ** exponent)
-    return (g if direction == "+y" else -g) + P[f"cv_{s}"] * v
+    Stribeck term's ``exponent`` (the paper's 2; others: :mod:`identification.frictionlaw`): the
+    model's own law evaluated with NumPy (:func:`pneumaopt.models.qi2019.stribeck_friction`)."""
+    return stribeck_friction(v, 1 if direction == "+y" else -1, P, exponent, lib=np)
 
 
 def friction_bands(params, keys, cov: np.ndarray, speeds: np.ndarray, law: dict | None = None) -> list[dict]:

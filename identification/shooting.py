@@ -274,8 +274,9 @@ def fractions_numeric(D: np.ndarray, substeps: int, tau_open: float, tau_close: 
 
 class StribeckLaw:
     """The plant model with the Stribeck term of its moving friction raised to ``exponents``
-    ``(δ₊, δ₋)`` instead of 2: ``±[Fc + (Fs − Fc)·exp(−(|v|/vs)^δ)] + Cv·v`` in each direction
-    (every other law the model's own).  A law of the family the friction-law step refits under
+    ``(δ₊, δ₋)`` instead of 2: ``±[Fc + (Fs − Fc)·exp(−(|v|/vs)^δ)] + Cv·v`` in each direction, the
+    model's own law with its exponent argument (:func:`pneumaopt.models.qi2019.stribeck_friction`;
+    every other law the model's own).  A law of the family the friction-law step refits under
     (:mod:`identification.frictionlaw`); for δ > 1 it is continuously differentiable at ``v = 0``."""
 
     def __init__(self, model, exponents):
@@ -291,11 +292,7 @@ class StribeckLaw:
         return getattr(self._model, name)
 
     def friction_moving(self, v, direction, P):
-        if direction > 0:
-            d = self.exponents[0]
-            return P["fc_pos"] + (P["fs_pos"] - P["fc_pos"]) * ca.exp(-(ca.fabs(v) / P["vs_pos"]) ** d) + P["cv_pos"] * v
-        d = self.exponents[1]
-        return -(P["fc_neg"] + (P["fs_neg"] - P["fc_neg"]) * ca.exp(-(ca.fabs(v) / P["vs_neg"]) ** d)) + P["cv_neg"] * v
+        return self._model.friction_moving(v, direction, P, self.exponents[0 if direction > 0 else 1])
 
 
 # ---- compiled kernels with forward sensitivities ------------------------------------------------------

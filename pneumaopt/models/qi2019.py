@@ -31,6 +31,24 @@ from .base import PlantModel, laminar_sqrt
 CHOKE_RATIO = 0.53
 
 
+def stribeck_friction(v, direction, P, exponent=2.0, lib=ca):
+    """The moving friction of eq. 19 [N] (positive for motion in +y) on the branch ``direction``
+    (+1 or −1) at velocity ``v`` [m/s], with the Stribeck term ``exp(−(|v|/vs)^exponent)``::
+
+        ±[Fc + (Fs − Fc)·exp(−(|v|/vs)^δ)] + Cv·v        (the paper: δ = 2)
+
+    The one implementation of the law: ``lib = casadi`` (the default) for the model's symbolic
+    expressions, ``lib = numpy`` for arrays of speeds with ``P`` a dict of floats
+    (:mod:`identification.identifiability`).  ``exponent`` [1] must be a number; δ = 2 is written
+    ``(v/vs)²`` (the model's expression graph, and so its generated code, as before), other
+    exponents through ``|v|`` (for δ > 1 the law is continuously differentiable at ``v = 0``)."""
+    s = "pos" if direction > 0 else "neg"
+    fs, fc, cv, vs = P[f"fs_{s}"], P[f"fc_{s}"], P[f"cv_{s}"], P[f"vs_{s}"]
+    x = (v / vs) ** 2 if exponent == 2 else (lib.fabs(v) / vs) ** exponent
+    g = fc + (fs - fc) * lib.exp(-x)
+    return (g if direction > 0 else -g) + cv * v
+
+
 class Qi2019Model(PlantModel):
     name = "qi2019"
     params_cls = Qi2019Parameters
@@ -56,10 +74,10 @@ class Qi2019Model(PlantModel):
         return (flow(fill_law, ps, pa, False, sa), flow(dis_law, pa, p0, True, sa),
                 flow(fill_law, ps, pb, False, sb), flow(dis_law, pb, p0, True, sb))
 
-    def friction_moving(self, v, direction, P):
-        if direction > 0:
-            return P["fc_pos"] + (P["fs_pos"] - P["fc_pos"]) * ca.exp(-(v / P["vs_pos"]) ** 2) + P["cv_pos"] * v
-        return -(P["fc_neg"] + (P["fs_neg"] - P["fc_neg"]) * ca.exp(-(v / P["vs_neg"]) ** 2)) + P["cv_neg"] * v
+    def friction_moving(self, v, direction, P, exponent=2.0):
+        """Eq. 19's moving branch ``direction`` (±1) at ``v`` [m/s]; ``exponent`` the Stribeck
+        term's (the paper's 2; others for the friction-law step, :func:`stribeck_friction`)."""
+        return stribeck_friction(v, direction, P, exponent)
 
     def static_band(self, P):
         return P["fs_pos"], P["fs_neg"]
