@@ -168,7 +168,8 @@ class RunResult(Result):
     duration   : the simulated length [s] when only the first seconds of the scenario ran
                  (``--duration``); None for the whole scenario (see :attr:`length`)
     warnings   : sentences about the run that do not stop it (a config tuned on another plant:
-                 :func:`plant_mismatch`)
+                 :func:`plant_mismatch`; steps the controller says were not what it promises, e.g.
+                 MI-MPC solves stopped by their time limit: ``step_warnings`` of the controller)
     """
 
     plant: str
@@ -389,6 +390,12 @@ def _is_bundle(spec) -> bool:
         return False
 
 
+def _step_warnings(ctrl, res) -> list[str]:
+    """The controller's sentences about the run's step statuses (:meth:`ControllerBase.step_warnings`)."""
+    hook = getattr(ctrl, "step_warnings", None)
+    return list(hook(Counter(res.statuses or []))) if hook is not None else []
+
+
 def _plant_name(plant) -> str:
     if isinstance(plant, PlantParameters):
         return plant.MODEL
@@ -453,7 +460,8 @@ def run_scenario(plant, controller, scenario: "str | Scenario" = "multistep", *,
         return RunResult(plant=_plant_name(plant), params=params, scenario=sc, config=config, sensors=sensors,
                          seed=int(seed), mass=float(simulated.mass), model_mass=model_mass, result=res,
                          wall_s=time.perf_counter() - t0, controller=ctrl,
-                         duration=None if duration is None else length, warnings=list(warnings))
+                         duration=None if duration is None else length,
+                         warnings=list(warnings) + _step_warnings(ctrl, res))
     mismatch = plant_mismatch(config, params, _plant_name(plant))
     warnings = [mismatch] if mismatch else []
     try:

@@ -253,3 +253,47 @@ def test_a_step_stopped_by_the_time_limit_says_whether_it_applies_an_incumbent(m
     assert res.to_dict()["incumbent"] == res.incumbent
     if res.incumbent:
         assert res.seq == (2, 1) and res.objective == objective
+
+
+def test_a_run_with_a_tiny_time_limit_counts_and_says_what_its_steps_applied(tmp_path, monkeypatch):
+    # a real closed loop (pneumaopt simulate's run) whose every solve is stopped by a 0.05 s limit: a
+    # horizon shape no other test builds (Nm 3, Ndelta 20), so the one-off building of its problem and
+    # solvers (about 0.5 s here) happens in this run and must not use up the first step's limit
+    from pneumaopt.run import run_scenario
+    limit = 0.05
+    seen = []
+    step = MIMPC.step
+
+    def recorded(self, m):
+        out = step(self, m)
+        seen.append((self.status, self.last_result))
+        return out
+    monkeypatch.setattr(MIMPC, "step", recorded)
+    cfg = tmp_path / "mimpc.toml"
+    cfg.write_text(f'[controller]\nname = "mimpc"\nsettings = {{ n_moves = 3, n_delta = 20, time_limit = {limit} }}\n')
+    run = run_scenario("qi2019", str(cfg), "multistep", duration=0.003)
+    ctrl = run.controller
+    counts = run.status_counts()
+    steps = len(run.result.statuses)
+    assert steps == len(seen) == 3 and sum(counts.values()) == steps
+    assert [w for w, _ in seen] == run.result.statuses
+    # every solve was stopped: no step is "ok" or "fallback"; each says what it applied
+    assert set(counts) <= {"time-limit", "solver-failed", "hold"} and counts.keys() - {"hold"}, counts
+    for word, res in seen:
+        assert res.status == "time limit" and res.time_limit == limit and res.solve_s <= limit + 1.0
+        assert word in ("hold", "time-limit" if res.incumbent else "solver-failed")
+        # the building was excluded from the limit: each solve started and was stopped, none skipped
+        assert "not started" not in res.solver_status, res.solver_status
+    assert seen[0][1].build_s > 0
+    # the summary counts them as it counts every status, and says in words what they applied
+    doc = run.to_dict()
+    assert doc["statuses"] == counts
+    n_solves = steps - counts.get("hold", 0)
+    warn = [w for w in doc["warnings"] if w.startswith("mimpc:")]
+    assert len(warn) == 1 and f"{n_solves} of {n_solves} solves did not converge (time_limit {limit:g} s)" in warn[0]
+    assert f"{counts.get('time-limit', 0)} stopped by the limit" in warn[0]
+    assert f"{counts.get('solver-failed', 0)} had nothing converged" in warn[0]
+    text = run.format()
+    assert "statuses" in text and "warning: mimpc:" in text
+    # a run whose solves converge says nothing of the kind
+    assert ctrl.step_warnings({"ok": 3, "hold": 9}) == []

@@ -128,6 +128,11 @@ class ControllerBase:
     def step(self, measurement: Measurement):  # pragma: no cover - interface
         raise NotImplementedError
 
+    def step_warnings(self, counts: Mapping[str, int]) -> list[str]:
+        """Sentences for a run's summary about its step statuses (``counts``: how many steps
+        reported each), for statuses a reader must not miss in the counts; none by default."""
+        return []
+
 
 #: controller name -> "module:Class" (imported on first use: one module per controller)
 REGISTRY = Registry("controller", {

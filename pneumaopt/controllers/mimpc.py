@@ -42,8 +42,9 @@ so costs of all solvers compare on one yardstick.
 Time limit
 ----------
 ``time_limit`` [s] is the wall time of one :meth:`MinlpSearch.solve`, both attempts (with and
-without (38)) together; building a solver for a new problem shape (seconds, once per process and
-shape) is not counted, and is reported as ``build_s``.  Bonmin's own limits cannot hold it: its
+without (38)) together; building the problem and its solvers for a new problem shape, and DVMPC2's
+search that gives the warm start (seconds, once per process and shape), is not counted, and is
+reported as ``build_s`` (counted, it used up a small limit before the first solve could start).  Bonmin's own limits cannot hold it: its
 ``time_limit`` is CPU time checked between nodes, while a single NLP of a dive heuristic or of a node
 runs on unchecked (free-switching solves given 5 s ran 23-117 s, one of them mostly in a 527-iteration IPOPT
 solve of the DiveMIPFractional heuristic), and on a loaded machine CPU time runs slower than the
@@ -399,24 +400,27 @@ class MinlpSearch:
         """Solve the horizon problem ``pr`` within ``time_limit`` seconds of wall time (module doc)."""
         n_slots, slot = self._shape(pr)
         nm = pr.n_modes
+        # building the problem for a new shape and DVMPC2's search (the warm start) is not solving:
+        # once per process, excluded from the limit as the solvers' building is (build_s)
         t0 = time.perf_counter()
+        pb = _problem(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist), nm)
+        fast = searcher(self.model_name) if self.warm_start else None
+        build_s = time.perf_counter() - t0
         hist = np.zeros((nm, len(pr.hist)))
         hist[np.asarray(pr.hist, dtype=int) - 1, np.arange(len(pr.hist))] = 1.0
         v_bound = max(pr.v_now, pr.v_threshold)
         v_bound -= 1e-9 * (1.0 + v_bound)  # (38) is strict: V_end equal to the bound is infeasible
         q = [pr.lambda1, pr.lambda2, pr.ts, pr.d, v_bound, pr.yref_end, pr.vref_end]
         pv = np.concatenate([pr.x0, hist.ravel(order="F"), pr.yref[:n_slots * slot], q, p])
-        pb = _problem(self.model_name, n_slots, slot, pr.d_open, pr.d_close, len(pr.hist), nm)
         w0 = np.full((n_slots, nm), 1.0 / nm)
         if self.warm_start:  # DVMPC2's choice, spread over the slots (see the module doc)
-            seq = np.repeat(searcher(self.model_name).solve(pr, p).seq, pr.n_delta)[::slot]
+            seq = np.repeat(fast.solve(pr, p).seq, pr.n_delta)[::slot]
             w0 = np.eye(nm)[seq - 1]
         x0 = np.concatenate([w0.ravel(), np.zeros(pb["n_x"] - nm * n_slots)])
         lbx = np.concatenate([np.zeros(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, -np.inf)])
         ubx = np.concatenate([np.ones(nm * n_slots), np.full(pb["n_x"] - nm * n_slots, np.inf)])
         statuses, modes, objective, last_w = [], None, float("nan"), None
         fallback = timed_out = from_incumbent = False
-        build_s = 0.0
         for with_lyapunov in ((True, False) if pr.lyapunov else (False,)):
             lbg, ubg = (pb["lbg"], pb["ubg"]) if with_lyapunov else (pb["lbg"][:-1], pb["ubg"][:-1])
             tb = time.perf_counter()
@@ -506,7 +510,8 @@ class MIMPC(ModeMPC):
     Step statuses: DVMPC2's ``ok``, ``fallback`` and ``hold``; ``time-limit`` when the solve was stopped by
     ``time_limit`` and Bonmin's best integer point is applied (an answer that is not proven optimal, as
     DVMPC2's ``budget``); ``solver-failed`` when no solve converged and none had an integer point (the
-    last iterate rounded, or the applied mode kept)."""
+    last iterate rounded, or the applied mode kept).  Both are counted with the other statuses in
+    the run's summary, which also says in words what they applied (:meth:`step_warnings`)."""
 
     name = "mimpc"
     settings_cls = MIMPCSettings
@@ -525,3 +530,17 @@ class MIMPC(ModeMPC):
             # answer (like DVMPC2's "budget"), not a failure; else no converged solve was usable
             self.status = "time-limit" if res.incumbent else "solver-failed"
         return mode
+
+    def step_warnings(self, counts) -> list[str]:
+        """A sentence for the run's summary when some solves did not converge (the counts alone do not
+        say what was applied): how many of the solves (the steps outside the hold) applied Bonmin's
+        best integer point at the time limit, how many had nothing converged to apply."""
+        limited, failed = counts.get("time-limit", 0), counts.get("solver-failed", 0)
+        if not limited and not failed:
+            return []
+        solves = sum(counts.values()) - counts.get("hold", 0)
+        return [f"mimpc: {limited + failed} of {solves} solves did not converge (time_limit {self.settings.time_limit:g} s): "
+                f"{limited} stopped by the limit applied Bonmin's best integer point ('time-limit', not proven "
+                f"optimal), {failed} had nothing converged to apply and rounded the last iterate or kept the applied "
+                f"mode ('solver-failed'). Those steps are not the MINLP optimum; raise time_limit (a solve at the "
+                f"paper's size takes seconds) for a reference run."]
