@@ -42,7 +42,7 @@ def add_arguments(i) -> None:
                         "declare its own (# pressure_cutoff_hz or # sensors); 0: unfiltered")
     i.add_argument("--profile", default=None, metavar="KEYS",
                    help="comma-separated free keys: profile-likelihood 95 %% intervals (re-fits with each key "
-                        "held on a grid), in the JSON and, with --report, as figures")
+                        "held on a grid, each end refined by further re-fits), in the JSON and, with --report, as figures")
     i.add_argument("--no-model-form", action="store_true",
                    help="skip the model-form step (by default, when a stick-slip friction key is free and a log has "
                         "the piston free, the exact simulator's noise-free replay of the logs with the fitted "

@@ -181,7 +181,8 @@ class IdentificationResult(Result):
         for row in self.profiles:
             lo = "unbounded" if row["lower"] is None else f"{row['lower']:.5g}"
             hi = "unbounded" if row["upper"] is None else f"{row['upper']:.5g}"
-            lines.append(f"profile {row['key']}: 95 % interval [{lo}, {hi}] (quadratic from the reported error: "
+            unit = f" {row['unit']}" if row.get("unit") else ""
+            lines.append(f"profile {row['key']}: 95 % interval [{lo}, {hi}]{unit} (quadratic from the reported error: "
                          f"[{row['quadratic'][0]:.5g}, {row['quadratic'][1]:.5g}])")
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
@@ -798,7 +799,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
             for side in ("lower", "upper"):
                 if row[f"{side}_open"]:
                     warns.append(f"profile of '{row['key']}': the 95 % interval has no {side} end within "
-                                 f"{len(row['grid'])} grid points (to {row['grid'][0 if side == 'lower' else -1]:.4g}"
+                                 f"{len(row['grid']) - sum(row['refined'])} grid points (to {row['grid'][0 if side == 'lower' else -1]:.4g}"
                                  f"); the data do not bound it on that side: keep it fixed, give it a prior "
                                  f"([fit.prior]) or add an experiment that excites it (pneumaopt design).")
     # -- combinations the logs do not determine (principal directions of the relative covariance)

@@ -16,8 +16,9 @@
   covariance of the free keys through the friction law), above a histogram of the speeds the free
   logs contain (Savitzky–Golay velocity of the measured position): the curve is determined where
   the logs have speeds, and only there.
-* ``profile_<key>.png`` — per ``--profile`` key the profile statistic, its χ² threshold, the
-  quadratic curve of the reported standard error and the interval.
+* ``profile_<key>.png`` — per ``--profile`` key the profile statistic at its refits (those that
+  did not converge marked, those that refined an interval end apart), its χ² threshold, the
+  quadratic curve of the reported standard error and the interval, the x axis in the key's unit.
 * ``validation.csv`` — NRMSE per log and signal.
 """
 from __future__ import annotations
@@ -220,27 +221,82 @@ def friction_figure(result: IdentificationResult):
     return fig
 
 
+#: superscripts of the unit text of the parameter fields (``m^2`` -> ``m²``)
+_SUPERSCRIPT = {"^2": "²", "^3": "³", "^0.5": "^½", "^-1": "⁻¹"}
+
+
+def unit_text(unit: str) -> str:
+    """A parameter field's unit (its metadata, e.g. ``N*s/m``, ``kg/(Pa*s)``, ``m^2``) as an axis
+    label writes it (``N·s/m``, ``kg/(Pa·s)``, ``m²``); ``1`` (dimensionless) stays ``1``."""
+    out = str(unit).replace("*", "·")
+    for a, b in _SUPERSCRIPT.items():
+        out = out.replace(a, b)
+    return out
+
+
+#: a line of the plotted profile is not drawn between neighbours whose λ differ by more than this
+#: factor (a wall: the profile between them is not the straight line)
+WALL_RATIO = 10.0
+
+
 def profile_figure(row: dict):
+    """The profile of one key: its refits (converged, not converged, refined ends), the χ² threshold,
+    the quadratic of the reported error, the interval and, shaded, the final bracket of an end that
+    lies in a wall (the end is the bracket's middle);
+    the x axis in the key's unit.  No line joins neighbours across a wall (:data:`WALL_RATIO`); λ
+    above the plot's top (4× the threshold, or the largest λ if lower) is drawn at the top."""
     fig = _figure((7, 4.5))
     ax = fig.subplots()
-    g, s = np.array(row["grid"]), np.array(row["stat"])
+    g, s = np.array(row["grid"], dtype=float), np.array(row["stat"], dtype=float)
+    ok = np.array(row.get("converged", [True] * g.size), dtype=bool)
+    refined = np.array(row.get("refined", [False] * g.size), dtype=bool)
+    thr = float(row["threshold"])
+    top = max(2.0 * thr, min(float(np.nanmax(s)) if s.size else 1.0, 4.0 * thr)) * 1.05
     shift = row.get("model_form_shift") or 0.0
-    ax.plot(g, s, "o-", ms=3, label="profile (others re-fitted)" + (
-        f", moved by the model-form correction {shift:+.4g}" if shift else ""))
+    # the line: broken at walls and at refits that did not converge
+    lo_s, hi_s = np.minimum(s[:-1], s[1:]), np.maximum(s[:-1], s[1:])
+    wall = (hi_s > WALL_RATIO * np.maximum(lo_s, 1e-3 * thr)) & (hi_s > thr)
+    xs, ys = [], []
+    for j in range(g.size):
+        if j and (wall[j - 1] or not ok[j] or not ok[j - 1]):
+            xs.append(np.nan)
+            ys.append(np.nan)
+        xs.append(g[j])
+        ys.append(min(s[j], top))
+    ax.plot(xs, ys, "-", lw=1.0, color="C0", label="profile (others re-fitted)" + (
+        f", moved by the model-form correction {shift:+.4g}" if shift else "")
+        + (", not drawn across walls" if wall.any() else ""))
+    clip = s > top
+    for sel, marker, label, kw in (
+            (ok & ~refined, "o", "refit", {"color": "C0"}),
+            (ok & refined, "D", "refit refining an interval end", {"color": "C2"}),
+            (~ok, "x", "refit did not converge (λ an upper bound)", {"color": "C3"})):
+        m = sel & ~clip
+        if m.any():
+            ax.plot(g[m], s[m], marker, ms=4, ls="none", label=label, **kw)
+        m = sel & clip
+        if m.any():
+            ax.plot(g[m], np.full(m.sum(), top / 1.05), "^", ms=5, ls="none", color=kw["color"],
+                    label=f"{label}, λ above the plot")
     if row["stderr"] and math.isfinite(row["stderr"]) and row["stderr"] > 0:
         x = np.linspace(g.min(), g.max(), 200)
-        ax.plot(x, ((x - row["value"]) / row["stderr"]) ** 2, "--", lw=0.8, label="quadratic from the reported SE")
-    ax.axhline(row["threshold"], color="C3", lw=0.8, label="χ²₁ 95 % (3.84)")
+        ax.plot(x, ((x - row["value"]) / row["stderr"]) ** 2, "--", lw=0.8, color="0.5",
+                label="quadratic from the reported SE")
+    ax.axhline(thr, color="C3", lw=0.8, label="χ²₁ 95 % (3.84)")
     for side in ("lower", "upper"):
         if row[side] is not None:
             ax.axvline(row[side], color="C2", lw=0.8)
+        br = row.get(f"{side}_bracket")
+        if br and row[side] not in br:   # an end in a bracket's middle (a wall), not at a refit
+            ax.axvspan(min(br), max(br), color="C2", alpha=0.15, lw=0)
+    unit = unit_text(row.get("unit", "")) if row.get("unit") else "unit unknown"
     lo = "unbounded" if row["lower"] is None else f"{row['lower']:.5g}"
     hi = "unbounded" if row["upper"] is None else f"{row['upper']:.5g}"
-    ax.set_title(f"profile likelihood of {row['key']}: 95 % interval [{lo}, {hi}]", fontsize=9)
-    ax.set_xlabel(row["key"] + " [SI]")
+    ax.set_title(f"profile likelihood of {row['key']}: 95 % interval [{lo}, {hi}] {unit}", fontsize=9)
+    ax.set_xlabel(f"{row['key']} [{unit}]")
     ax.set_ylabel("λ = 2Δf · var_curv / var_robust")
-    ax.set_ylim(0, max(2 * row["threshold"], float(np.nanmax(s)) if s.size else 1.0) * 1.05)
-    ax.legend(fontsize=8)
+    ax.set_ylim(0, top)
+    ax.legend(fontsize=7, loc="best")
     return fig
 
 

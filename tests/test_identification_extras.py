@@ -71,6 +71,15 @@ def test_clamped_log_found_without_metadata_with_a_cutoff_profile_and_report(tmp
     assert prof["lower"] < doc["x"]["c_fill"] < prof["upper"]
     assert abs((prof["upper"] - prof["lower"]) / (2 * 1.959964 * se) - 1) < 0.1
     assert prof["scale_factor"] < 0.5  # the robust errors differ from the curvature ones
+    # the ends come from refits between the bracketing grid points (nearly quadratic here: few), each
+    # within the stated tolerance of the threshold or of a narrow bracket; the unit is the key's
+    assert prof["unit"] == "(m*kg)^0.5" and 2 <= sum(prof["refined"]) <= 2 * 4, prof
+    assert len(prof["converged"]) == len(prof["grid"]) == len(prof["stat"])
+    for side in ("lower", "upper"):
+        a, b = sorted(prof[f"{side}_bracket"])
+        assert a <= prof[side] <= b
+        near = [s for g, s in zip(prof["grid"], prof["stat"]) if g == prof[side]]
+        assert (near and abs(np.sqrt(near[0]) - np.sqrt(prof["threshold"])) <= 0.01) or b - a <= 0.05 * se
     names = {p.split("/")[-1] for p in doc["written"]["report"]}
     assert {"fit_bare.png", "edges_bare.png", "profile_c_fill.png", "validation.csv"} <= names
     assert "friction.png" not in names  # no friction key was fitted
