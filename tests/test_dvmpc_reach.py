@@ -11,8 +11,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pneumaopt.controllers.predictor import (CompiledSearch, ReferenceSearch, SearchProblem, _horizon_fn,
-                                             reach_bound, reach_constants, searcher)
+from pneumaopt.controllers.predictor import (COUPLE_PIECES, CompiledSearch, ReferenceSearch, SearchProblem,
+                                             _horizon_fn, reach_bound, reach_constants, searcher)
 from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
 from pneumaopt.models import get_model
 from pneumaopt.params import load_plant
@@ -92,25 +92,37 @@ def _problem(params, x0, target, n_moves, n_delta, v_threshold=S.v_threshold, ju
                          float(target), 0.0, 7)
 
 
-@pytest.mark.parametrize("name", PLANTS)
-def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
-    """Any valve openings, changed at every sample (more than any mode sequence can do): every
-    predicted state lies in the box of its step, the lower bound of the cost is below the cost,
-    and a certified state has no trajectory that satisfies (38)."""
+def _bound_violations(name, patch=None):
+    """Any valve openings, changed at every sample (more than any mode sequence can do), from random
+    states, with a reference step early in the horizon and one entering its last samples: the
+    predicted states that leave the box of their step, the lower bounds of the cost (from sample 0,
+    from mid-horizon, and the tail) above a trajectory's cost, and certified states with a trajectory
+    that satisfies (38).  ``patch(bound)`` may alter the bound first (a deliberately broken one).
+    Also counts where each refinement of docs/dvmpc7.md (Lemma 3's one-way velocity step and adiabatic
+    pressure bound, Lemma 3b's coupled bound) tightened the bound, so that the check exercises them."""
     params, states = _states(name, 12, seed=11)
     # lin2021's 100 mm stroke is spanned by the boxes in ~35 samples: a shorter horizon there
     (n_moves, n_delta), p = ((2, 32) if name == "qi2019" else (1, 24)), params.to_vector()
     np_ = n_moves * n_delta
     horizon = _horizon_fn(name, np_).map(40)
     rng = np.random.default_rng(3)
-    certified = 0
-    for x0 in states:
+    bad, active = [], {"certified": 0, "coupled": 0, "one_way": 0, "adiabatic": 0}
+    for k, x0 in enumerate(states):
         target = float(np.clip(x0[0] + rng.choice([-1, 1]) * rng.uniform(0.05, 0.4) * params.stroke, 0, params.stroke))
-        pr = _problem(params, x0, target, n_moves, n_delta)
+        pr = _problem(params, x0, target, n_moves, n_delta, jump_at=np_ // 3 if k % 2 else np_ - 3)
         bound = reach_bound(name, pr, p)
         assert bound.friction is not None  # the friction law at the boxes' speeds, not the constant bound
+        if patch is not None:
+            patch(bound)
         boxes = []
         cert, lb, _ = bound(x0, 0, 0, boxes=boxes)
+        _, lb_mid, tail = bound(x0, 0, np_ // 2, i_tail=2 * np_ // 3)
+        plain = reach_bound(name, pr, p, pieces=0)
+        plain.qbound = False
+        plain_boxes = []
+        active["coupled"] += lb > plain(x0, 0, 0, boxes=plain_boxes)[1] * (1 + 1e-9)
+        active["adiabatic"] += any(b[5] < a[5] or b[7] < a[7] for a, b in zip(plain_boxes, boxes))
+        active["one_way"] += any(b[2] > 0 or b[3] < 0 for b in boxes[1:])
         # openings: 38 random ones and the two extreme modes held (the box's corners are reached first)
         modes = np.concatenate([rng.integers(1, 8, size=(38, np_)), np.full((1, np_), 1), np.full((1, np_), 2)])
         U = np.concatenate([VALVE_TABLE[m].T for m in modes], axis=1)
@@ -118,15 +130,53 @@ def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
         X = X.reshape(4, 40, np_)
         for t, (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) in enumerate(boxes):
             lo, hi = np.array([ylo, vlo, pal, pbl]), np.array([yhi, vhi, pah, pbh])
-            assert np.all(X[:, :, t] >= lo[:, None]) and np.all(X[:, :, t] <= hi[:, None]), (name, t)
+            if not (np.all(X[:, :, t] >= lo[:, None]) and np.all(X[:, :, t] <= hi[:, None])):
+                bad.append(("box", k, t))
         e = (np.asarray(pr.yref) - X[0]) * 1e3
-        cost = (e ** 2 + pr.lambda1 * np.arange(1, np_ + 1) * pr.ts * np.abs(e)).sum(1)
-        assert np.all(lb <= cost)
+        terms = e ** 2 + pr.lambda1 * np.arange(1, np_ + 1) * pr.ts * np.abs(e)
+        for what, value, first in (("lb", lb, 0), ("lb_mid", lb_mid, np_ // 2), ("tail", tail, 2 * np_ // 3)):
+            if not np.all(value <= terms[:, first:].sum(1)):
+                bad.append((what, k))
         if cert:
-            certified += 1
+            active["certified"] += 1
             ee, eed = (pr.yref_end - X[0, :, -1]) * 1e3, (pr.vref_end - X[1, :, -1]) * 1e3
-            assert np.all(ee * ee + pr.d * eed * eed >= max(pr.v_now, pr.v_threshold))
-    assert certified > 0 and len(boxes) > 0
+            if not np.all(ee * ee + pr.d * eed * eed >= max(pr.v_now, pr.v_threshold)):
+                bad.append(("certificate", k))
+    return bad, active
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
+    """Every predicted state lies in the box of its step, the lower bounds of the cost are below the
+    cost, a certified state has no trajectory that satisfies (38) — with each refinement of the bound
+    active on some of the states."""
+    bad, active = _bound_violations(name)
+    assert bad == []
+    assert all(n > 0 for n in active.values()), active
+
+
+def _no_rises(bound):
+    """Lemma 3b without the later steps' rises: claims the terminal position is below every earlier one"""
+    couple = bound.couple
+    bound.couple = lambda w0, win, *a: couple(w0, [(lo, hi, 0.0, dn, t) for lo, hi, _, dn, t in win], *a)
+
+
+def _slow_braking(bound):
+    """Lemma 3's one-way step with 5 cm/s per step less braking than the largest force allows"""
+    step = bound.velocity_step
+    bound.velocity_step = lambda vhi, vlo, *a: (lambda r: (r[0], r[1] + 0.05 if vlo > 0 else r[1]))(step(vhi, vlo, *a))
+
+
+def _no_inflow(bound):
+    """the adiabatic bound without the inflow: Q as if no valve ever filled the chamber"""
+    q_up = bound.q_up
+    bound.q_up = lambda qh, ph, v0, v1, v2, tv, km, ok: q_up(qh, ph, v0, v1, v2, tv, 0.0, ok)
+
+
+@pytest.mark.parametrize("broken", (_no_rises, _slow_braking, _no_inflow))
+def test_a_broken_bound_is_caught_by_the_trajectories(broken):
+    bad, _ = _bound_violations("qi2019", broken)
+    assert bad, broken.__doc__
 
 
 def _enumerate(name, pr, p):
@@ -222,6 +272,35 @@ def test_the_paper_size_search_is_exact_on_a_previewed_step_and_prunes_it(tmp_pa
     assert b.feasible
 
 
+def test_the_paper_size_search_is_exact_where_the_coupled_bound_prunes():
+    """Nm 4, Ndelta 32: the deepest searches of the multistep run are those at which a reference step
+    enters the horizon's last samples.  States at rest and moving (towards the step and away from it),
+    the step entering at the last sample or a few before: the answer is the enumeration's, and the
+    coupled bound (Lemma 3b) prunes blocks that the boxes alone predict, on the same answer."""
+    fast = searcher("qi2019")
+    if not isinstance(fast, CompiledSearch):
+        pytest.skip("no C compiler: the compiled search is not available")
+    params = load_plant("qi2019")
+    p = params.to_vector()
+    cases = ((np.array([0.2, 0.0, 2.0e5, 1.2e5]), 0.3, 127), (np.array([0.4, 0.3, 2.5e5, 2.5e5]), 0.2, 120),
+             (np.array([0.25, -0.2, 1.5e5, 3.0e5]), 0.45, 124))
+    saved, fewer = fast.pieces, 0
+    try:
+        for x0, target, jump in cases:
+            pr = dataclasses.replace(_problem(params, x0, target, 4, 32, jump_at=jump), v_now=0.0)
+            brute, _ = _enumerate("qi2019", pr, p)
+            fast.pieces = COUPLE_PIECES
+            a = fast.solve(pr, p)
+            fast.pieces = 0
+            b = fast.solve(pr, p)
+            _check(a, brute)
+            assert (a.seq, a.cost) == (b.seq, b.cost) and a.nodes <= b.nodes
+            fewer += a.nodes < b.nodes
+    finally:
+        fast.pieces = saved
+    assert fewer > 0
+
+
 def test_a_plant_that_replaces_a_law_the_proof_reads_gets_no_certificate(monkeypatch):
     from pneumaopt.controllers import predictor
     from pneumaopt.models.qi2019 import Qi2019Model
@@ -252,7 +331,7 @@ def test_the_hints_path_and_the_early_exit_change_no_decision():
     params = load_plant("qi2019")
     p = params.to_vector()
     ref = ReferenceSearch("qi2019")
-    # at rest, a 200 mm step entering the horizon's last sample: one of the deepest searches (~800 blocks)
+    # at rest, a 200 mm step entering the horizon's last sample: one of the deepest searches (~500 blocks)
     step = dataclasses.replace(_problem(params, np.array([0.2, 0.0, 3.0e5, 3.0e5]), 0.4, 4, 32, jump_at=127),
                                v_now=0.0)
     near = _problem(params, np.array([0.2, 0.05, 3.2e5, 2.8e5]), 0.21, 4, 32, jump_at=0)
@@ -267,4 +346,4 @@ def test_the_hints_path_and_the_early_exit_change_no_decision():
             assert a.cost == pytest.approx(b.cost, rel=1e-9) and a.seq == best.seq
             seen.add(a.fallback)
             deepest = max(deepest, a.nodes)
-    assert seen == {True, False} and deepest > 500
+    assert seen == {True, False} and deepest > 300

@@ -175,6 +175,12 @@ def position_lag(model: PlantModel) -> int:
     return 4 if dep[0].any() else 8  # no dependence within 4 steps: no valve ever moves it (bound stays exact)
 
 
+#: pieces of the terminal-position range in the reachable-set bound's coupled bound (``dv_couple``);
+#: 0: the boxes alone
+COUPLE_PIECES = 16
+#: the coupled bound's window: the last this many samples of the horizon (DV_COUPLE_MAX)
+COUPLE_MAX = 128
+
 #: the order of the reachable-set bound's constants (``csrc/dvmpc_search.c``, enum DV_RC_*)
 REACH_CONSTANTS = ("area_a", "area_b", "v_dead_a", "v_dead_b", "stroke", "mass", "f_ext", "k", "gamma",
                    "m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg", "slope_pos",
@@ -295,12 +301,14 @@ class ReachBound:
     ``certified`` when no completion can satisfy (38), ``lb`` and ``tail`` lower bounds of the cost of
     samples ``i_from`` .. Np−1 and ``i_tail`` .. Np−1.
     ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step.
+    ``lb`` and ``tail`` are raised to the coupled bound (:meth:`couple`, ``dv_couple``) over ``pieces``
+    pieces of the terminal position (0: the boxes alone); ``qbound``: the adiabatic pressure bound.
     ``stop`` (optional, with ``base``): return (None, lb so far, 0.0) as soon as ``(base + lb) * (1 − 10⁻¹²)``
     reaches it (``dv_reach``'s early exit: the child's key reaches the pruning bound whatever follows)."""
 
-    RMARGIN, PMARGIN = 1e-9, 1e-3  # DV_RMARGIN, DV_PMARGIN
+    RMARGIN, PMARGIN, YMARGIN = 1e-9, 1e-3, 1e-12  # DV_RMARGIN, DV_PMARGIN, DV_YMARGIN
 
-    def __init__(self, consts, pr: SearchProblem, friction=None):
+    def __init__(self, consts, pr: SearchProblem, friction=None, pieces=None):
         c = [float(v) for v in np.asarray(consts, dtype=float).ravel()]
         (self.AA, self.AB, self.V0A, self.V0B, self.L, self.M, self.FEXT, K, G, MIN, self.PIN, MINHI, KAP,
          self.POUT, KAPLO, self.FPOS, self.FNEG, SPOS, SNEG, self.FSP, self.FSN) = c
@@ -309,10 +317,28 @@ class ReachBound:
                                      and pr.ts * SNEG <= self.M * (1.0 - 1e-9)) else None
         self.K_MIN, self.K_MINHI, self.K_KAP, self.K_KAPLO = K * MIN, K * MINHI, K * KAP, K * KAPLO
         self.GA, self.GB, self.INV_M = G * self.AA, G * self.AB, 1.0 / self.M
+        self.G = G
+        # the adiabatic pressure bounds (dv_solve's qbound)
+        self.qbound = 1.0 <= G <= 2.0 and MIN >= 0.0 and self.V0A > 0.0 and self.V0B > 0.0
+        self.pieces = COUPLE_PIECES if pieces is None else int(pieces)
         self.pr = pr
         self.np_ = pr.n_moves * pr.n_delta
         self.yref = [float(v) for v in pr.yref[:self.np_]]
         self.weights = [pr.lambda1 * (float(i + 1) * pr.ts) for i in range(self.np_)]
+
+    def pow_up(self, r):
+        """dv_pow_up: an upper bound of r**gamma (1 <= gamma <= 2)"""
+        g = self.G
+        if r >= 1.0:
+            z = r - 1.0
+            return 1.0 + g * z + 0.5 * g * (g - 1.0) * (z * z)
+        return 1.0 / (1.0 + g * (1.0 - r))
+
+    def q_up(self, qh, ph, v0, v1, v2, tv, km, ok):
+        """dv_q_up: the adiabatic bound of a chamber's next pressure (at its least volume v1)"""
+        r = self.pow_up(v2 / v1)
+        u = qh * self.pow_up(v0 / v1) + tv * km * r if ok else ph * r
+        return u * (1.0 + self.RMARGIN) + self.PMARGIN
 
     def p_up(self, ph, pl, gc, tv):
         """dv_p_up: upper bound of the next pressure over [pl, ph]"""
@@ -343,9 +369,11 @@ class ReachBound:
         lo = lo * (1.0 - RM) - PM
         return lo if lo >= 0.0 else -1.0
 
-    def velocity_step(self, vhi, vlo, fup, fdn, ts):
+    def velocity_step(self, vhi, vlo, fup, fdn, ts, top=True, bottom=True):
         """dv_vstep: the next velocity box from [vlo, vhi] and the net force bounds (fup upwards, fdn
-        downwards), with the friction law at the box's extreme speeds"""
+        downwards), with the friction law at the box's extreme speeds; when the whole box moves one
+        way, its slowest edge steps with the largest force against it (``top``/``bottom``: a completion
+        may reach the stop at the stroke's end / at 0)"""
         RM, inv_m = self.RMARGIN, self.INV_M
         ra, rb = (fup - self.FSP) * inv_m, (fdn - self.FSN) * inv_m
         ra = ra * (1.0 + RM) + RM if ra > 0.0 else 0.0
@@ -365,7 +393,68 @@ class ReachBound:
                 h = vlo - ts * a
                 h = h - RM * abs(h) - VMARGIN
                 nvlo = h if h < nvlo else nvlo
+        if vlo > 0.0 or vhi < 0.0:
+            fp, fn = self.friction([vlo if vlo > 0.0 else 0.0, vhi if vhi < 0.0 else 0.0])
+            if vlo > 0.0:
+                a = (fdn + fp) * inv_m
+                a = a + RM * (abs(fdn) + abs(fp)) * inv_m + RM
+                h = vlo - ts * a
+                h = h - RM * abs(h) - VMARGIN
+                nvlo = 0.0 if (top or not (h > 0.0)) else h
+            if vhi < 0.0:
+                a = (fup + fn) * inv_m
+                a = a + RM * (abs(fup) + abs(fn)) * inv_m + RM
+                h = vhi + ts * a
+                h = h + RM * abs(h) + VMARGIN
+                nvhi = 0.0 if (bottom or not (h < 0.0)) else h
         return nvhi, nvlo
+
+    def couple(self, w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl):
+        """dv_couple: the coupled bound over the window of samples w0..Np−1; ``win`` holds (ylo, yhi,
+        widened rise, widened fall, box term) per sample.  Returns (acc, tail) raised to it."""
+        n, K, yref, weights = len(win), self.pieces, self.yref, self.weights
+        U, D = [0.0] * n, [0.0] * n
+        su = sd = 0.0
+        for j in range(n - 1, -1, -1):
+            U[j], D[j] = su, sd
+            su += win[j][2]
+            sd += win[j][3]
+        ylo_end, yhi_end = win[n - 1][0], win[n - 1][1]
+        c0 = n - 1
+        while c0 > 0 and (yhi_end - U[c0 - 1] > win[c0 - 1][0] or ylo_end + D[c0 - 1] < win[c0 - 1][1]):
+            c0 -= 1
+        pre_lb, pre_tl = acc_w0, tl_w0
+        for j in range(c0):
+            if w0 + j >= i_from:
+                pre_lb += win[j][4]
+            if w0 + j >= i_tail:
+                pre_tl += win[j][4]
+        h = (yhi_end - ylo_end) / float(K)
+        best_lb = best_tl = 0.0
+        for k in range(K):
+            a = ylo_end if k == 0 else ylo_end + float(k) * h
+            b = yhi_end if k == K - 1 else ylo_end + float(k + 1) * h
+            a = yhi_end if a > yhi_end else a
+            b = yhi_end if b > yhi_end else b
+            sl, st = pre_lb, pre_tl
+            for j in range(c0, n):
+                t = w0 + j
+                if t < i_from and t < i_tail:
+                    continue
+                lo, hi, r = a - U[j], b + D[j], yref[t]
+                lo = win[j][0] if lo < win[j][0] else lo
+                hi = win[j][1] if hi > win[j][1] else hi
+                e = (r - hi) * 1e3 if r > hi else (r - lo) * 1e3 if r < lo else 0.0
+                term = e * e + weights[t] * abs(e)
+                if t >= i_from:
+                    sl += term
+                if t >= i_tail:
+                    st += term
+            if k == 0 or sl < best_lb:
+                best_lb = sl
+            if k == 0 or st < best_tl:
+                best_tl = st
+        return (best_lb if best_lb > acc else acc), (best_tl if best_tl > tl else tl)
 
     def __call__(self, x, s, i_from, i_tail=None, boxes=None, base=0.0, stop=None):
         pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
@@ -377,6 +466,12 @@ class ReachBound:
         pbh = pbl = pb0
         acc = tl = 0.0
         i_tail = self.np_ if i_tail is None else i_tail
+        np_ = self.np_
+        w0 = (np_ - COUPLE_MAX if np_ - s > COUPLE_MAX else s) if self.pieces > 0 else np_
+        acc_w0 = tl_w0 = 0.0
+        ym = self.YMARGIN * (1.0 + L)
+        qah, qbh = pa0, pb0
+        win = []
         if not (y0 >= 0.0 and y0 <= L and pa0 >= 0.0 and pb0 >= 0.0 and v0 == v0):
             return False, 0.0, 0.0
         for t in range(s, self.np_):
@@ -387,14 +482,16 @@ class ReachBound:
             vn = -vlo if vlo < 0.0 else 0.0
             fup = pah * AA - pbl * AB + self.FEXT
             fdn = pbh * AB - pal * AA - self.FEXT
+            yh, yl = yhi + ts * vhi, ylo + ts * vlo
+            kma = self.K_MINHI if pal >= self.PIN else self.K_MIN
+            kmb = self.K_MINHI if pbl >= self.PIN else self.K_MIN
             if self.friction is not None:
-                nvhi, nvlo = self.velocity_step(vhi, vlo, fup, fdn, ts)
+                nvhi, nvlo = self.velocity_step(vhi, vlo, fup, fdn, ts, yh > L, yl < 0.0)
             else:
                 up = (fup - self.FPOS) * self.INV_M
                 dn = (fdn - self.FNEG) * self.INV_M
             pah1, pal1 = self.p_up(pah, pal, self.GA * vn, ta), self.p_lo(pal, pah, self.GA * vp, ta)
             pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vp, tb), self.p_lo(pbl, pbh, self.GB * vn, tb)
-            yh, yl = yhi + ts * vhi, ylo + ts * vlo
             if not (pal1 >= 0.0 and pbl1 >= 0.0):
                 return False, acc, tl
             pah, pal, pbh, pbl = pah1, pal1, pbh1, pbl1
@@ -402,27 +499,46 @@ class ReachBound:
                 up = (up if up > 0.0 else 0.0) * (1.0 + RM) + RM
                 dn = (dn if dn > 0.0 else 0.0) * (1.0 + RM) + RM
                 nvhi, nvlo = vp + ts * up, -vn - ts * dn
-            yhi = yh if yh > yhi else yhi
-            ylo = yl if yl < ylo else ylo
+            yhi, ylo = yh, yl
             if yhi > L:
                 yhi = L
+            if yhi < 0.0:
+                yhi = 0.0
             if ylo < 0.0:
                 ylo = 0.0
+            if ylo > L:
+                ylo = L
             if yhi >= L and ylo <= 0.0:
                 return False, acc, tl
+            if self.qbound:
+                va1, va2 = AA * ylo + self.V0A, AA * yhi + self.V0A
+                vb1, vb2 = AB * (L - yhi) + self.V0B, AB * (L - ylo) + self.V0B
+                qah = self.q_up(qah, pah, AA * ya + self.V0A, va1, va2, ta, kma, not (yl < 0.0))
+                qbh = self.q_up(qbh, pbh, AB * (L - yb) + self.V0B, vb1, vb2, tb, kmb, not (yh > L))
+                pah = qah if qah < pah else pah
+                pbh = qbh if qbh < pbh else pbh
             vhi, vlo = nvhi, nvlo
             if boxes is not None:
                 boxes.append((ylo, yhi, vlo, vhi, pal, pah, pbl, pbh))
+            if t == w0:
+                acc_w0, tl_w0 = acc, tl
+            term = 0.0
             if t >= i_from or t >= i_tail:
                 r = yref[t]
                 e = (r - yhi) * 1e3 if r > yhi else (r - ylo) * 1e3 if r < ylo else 0.0
                 term = e * e + weights[t] * abs(e)
+            if t >= w0:
+                up, dn = ts * (vhi if vhi > 0.0 else 0.0), ts * (-vlo if vlo < 0.0 else 0.0)
+                win.append((ylo, yhi, up + RM * up + ym, dn + RM * dn + ym, term))
+            if t >= i_from or t >= i_tail:
                 if t >= i_from:
                     acc += term
                     if stop is not None and (base + acc) * (1.0 - 1e-12) >= stop:
                         return None, acc, 0.0
                 if t >= i_tail:
                     tl += term
+        if w0 < np_:
+            acc, tl = self.couple(w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl)
         if not pr.lyapunov:
             return False, acc, tl
         r, rv = float(pr.yref_end), float(pr.vref_end)
@@ -437,9 +553,10 @@ def _friction_py(model_name: str):
     return _python_function(reach_friction(model_name))
 
 
-def reach_bound(model_name: str, pr: SearchProblem, p) -> "ReachBound | None":
+def reach_bound(model_name: str, pr: SearchProblem, p, pieces=None) -> "ReachBound | None":
     """The search's reachable-set bound for a horizon problem at the plant parameters ``p``, with the
-    friction law evaluated as ``dv_friction`` does; ``None`` when the plant supplies no bounds."""
+    friction law evaluated as ``dv_friction`` does and ``pieces`` pieces of the coupled bound (default
+    :data:`COUPLE_PIECES`); ``None`` when the plant supplies no bounds."""
     consts = reach_constants(model_name)
     if consts is None:
         return None
@@ -450,7 +567,7 @@ def reach_bound(model_name: str, pr: SearchProblem, p) -> "ReachBound | None":
     else:
         fr = reach_friction(model_name)
         fric = lambda v: tuple(float(a) for a in np.array(fr(v, pl)).ravel())  # noqa: E731
-    return ReachBound(consts(pl), pr, fric)
+    return ReachBound(consts(pl), pr, fric, pieces)
 
 
 class ReferenceSearch:
@@ -464,6 +581,7 @@ class ReferenceSearch:
         self.step = build_pred_step(self.model)
         self.lag = position_lag(self.model)
         self._name = model_name
+        self.pieces = COUPLE_PIECES
         self._blocks = {}
 
     def _block_fn(self, n):
@@ -525,7 +643,7 @@ class ReferenceSearch:
                 acc += e * e + weights[start + j] * abs(e)
             return acc
 
-        rc = reach_bound(self._name, pr, p)
+        rc = reach_bound(self._name, pr, p, self.pieces)
 
         def leaf(x, cost):
             feasible = True
@@ -626,8 +744,9 @@ class CompiledSearch:
         self._fn.argtypes = [ctypes.c_void_p] * 8
         self.lag = position_lag(get_model(model_name))
         self.reach = int(reach_constants(model_name) is not None)
+        self.pieces = COUPLE_PIECES
         self._look = {}
-        self._ints = np.zeros(13, dtype=np.int64)
+        self._ints = np.zeros(14, dtype=np.int64)
         self._reals = np.zeros(8)
         self._p = np.zeros(64)
         self._x0 = np.zeros(4)
@@ -651,7 +770,8 @@ class CompiledSearch:
         if look is None:
             look = self._look[delays] = lookahead_samples(self.lag, *delays)
         self._ints[:] = (nm, pr.n_delta, pr.d_open, pr.d_close, nh, pr.lyapunov, pr.prune,
-                         hist[-1] if nh else 3, pr.n_modes, look, pr.budget, hint is not None, self.reach)
+                         hist[-1] if nh else 3, pr.n_modes, look, pr.budget, hint is not None, self.reach,
+                         self.pieces)
         if hint is not None:
             self._seq[:nm] = hint
         self._reals[:] = (pr.ts, pr.lambda1, pr.lambda2, pr.d, pr.v_threshold, pr.v_now, pr.yref_end, pr.vref_end)

@@ -26,7 +26,10 @@
  *     state, boxes that hold every predicted state whatever modes follow give a lower bound of the
  *     cost of the samples after the lookahead (added to the key) and, when the least V_end over the
  *     final box fails (38), a certificate that no sequence below the child is feasible; its sum stops
- *     as soon as the child's key reaches the pruning bound (the child is pruned either way);
+ *     as soon as the child's key reaches the pruning bound (the child is pruned either way).  The
+ *     boxes follow the motion (a box moving one way keeps its slowest edge moving, braked by the
+ *     largest force against it) and bound the pressures also through Q = p V^gamma, which grows only
+ *     by the inflow; the coupled bound (dv_couple) ties every sample's position to the terminal one;
  *   - two incumbents: the best feasible cost B_f and the best cost of all leaves B_a.  A child is
  *     pruned (or stops being predicted) when its key reaches B_f, or reaches B_a below a certified
  *     node: if a feasible sequence exists none is below it, and if none exists, the answer is the
@@ -39,7 +42,8 @@
  * controller defines it as `static` so that the search stays internal to its translation unit.
  *
  * C99, no heap, no stdio, no mutable globals; worst-case stack: one dv_ctx (< 1 KiB plus the hint's trace,
- * DV_TRACE_MAX * 32 bytes, and the CasADi work arrays) and DV_MAX_MOVES frames of < 700 bytes.
+ * DV_TRACE_MAX * 32 bytes, with DV_REACH the coupled bound's window, DV_COUPLE_MAX * 40 bytes, and the
+ * CasADi work arrays) and DV_MAX_MOVES frames of < 700 bytes.
  */
 #include <math.h>
 #include <stddef.h>
@@ -71,6 +75,15 @@ enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, D
 #define DV_TRACE_MAX 128
 #endif
 
+/* the coupled bound of dv_reach ties the cost of the last DV_COUPLE_MAX samples to the terminal position
+ * (5 KiB of the context at 128) */
+#ifndef DV_COUPLE_MAX
+#define DV_COUPLE_MAX 128
+#endif
+/* the position's rise (fall) over one step is bounded by Ts * (largest speed) widened by DV_RMARGIN
+ * relative and by this much [m] times (1 + stroke): far above the rounding of y + Ts * v (docs/dvmpc7.md) */
+#define DV_YMARGIN 1e-12
+
 /* valve bits of the modes: v1 = 8, v2 = 4, v3 = 2, v4 = 1 (index 0 unused) */
 static const unsigned char dv_bits[8] = {0, 9, 6, 0, 8, 1, 4, 2};
 /* valve bits -> mode (0: not a mode; never produced by intersections of modes) */
@@ -83,6 +96,8 @@ typedef struct {
     double rc[DV_RC_N];    /* the plant's constants of the reachable-set bound (dv_reach_consts) */
     double k_min, k_minhi, k_kap, k_kaplo, ga, gb, inv_m; /* products of them, computed once */
     int fric;              /* the friction law at the boxes' speeds (Ts * slope < mass), else f_lo */
+    long long pieces;      /* pieces of the terminal-position range of the coupled bound (0: boxes alone) */
+    int qbound;            /* the adiabatic pressure bounds (1 <= gamma <= 2, m_in >= 0, dead volumes > 0) */
     /* problem data */
     const double *p;       /* plant parameters */
     const double *yref;    /* y_d(t_{k+1}) .. y_d(t_{k+Np}) [m] */
@@ -100,6 +115,12 @@ typedef struct {
     int has_trace;
     long long hint[DV_MAX_MOVES];
     double trace[DV_TRACE_MAX][4];
+#ifdef DV_REACH
+    /* the boxes' position bounds, the widened largest rise and fall of the position over the next step
+     * and the box's cost term after each of the last DV_COUPLE_MAX samples (dv_reach's coupled bound) */
+    double cb_ylo[DV_COUPLE_MAX], cb_yhi[DV_COUPLE_MAX], cb_up[DV_COUPLE_MAX], cb_dn[DV_COUPLE_MAX];
+    double cb_term[DV_COUPLE_MAX];
+#endif
     casadi_real w[PRED_SZ_W + 1];
     casadi_int iw[PRED_SZ_IW + 1];
 } dv_ctx;
@@ -266,21 +287,25 @@ static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double t
 #ifdef DV_REACH
 /* the next velocity box from [vlo, vhi] and the largest net forces fup (upwards) and fdn (downwards):
  * at rest the breakaway band, moving the friction law at the box's extreme speeds (the velocity step
- * v + Ts*(F - Ff(v))/M is non-decreasing in v when Ts * slope < M; docs/dvmpc7.md) */
-static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, double *nvhi, double *nvlo) {
+ * v + Ts*(F - Ff(v))/M is non-decreasing in v when Ts * slope < M; docs/dvmpc7.md).  When every
+ * completion moves up (vlo > 0) none is at rest and none reverses: the next speed is at least the step
+ * from vlo with the least upward force (-fdn), or 0 (a reversal or, when `top`, the end stop at the
+ * stroke's end); likewise downwards (vhi < 0, `bottom`: the stop at 0). */
+static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, int top, int bottom, double *nvhi,
+                     double *nvlo) {
     const double *q = c->rc;
     double ts = c->ts, ra = (fup - q[DV_RC_FSP]) * c->inv_m, rb = (fdn - q[DV_RC_FSN]) * c->inv_m;
+    double v[2], f[2], a, h;
+    const casadi_real *arg[2];
+    casadi_real *res[1];
     ra = ra > 0.0 ? ra * (1.0 + DV_RMARGIN) + DV_RMARGIN : 0.0;
     rb = rb > 0.0 ? rb * (1.0 + DV_RMARGIN) + DV_RMARGIN : 0.0;
     *nvhi = ts * ra;
     *nvlo = -(ts * rb);
+    arg[0] = v; arg[1] = c->p; res[0] = f;
     if (vhi > 0.0 || vlo < 0.0) {
-        double v[2], f[2], a, h;
-        const casadi_real *arg[2];
-        casadi_real *res[1];
         v[0] = vhi > 0.0 ? vhi : 0.0;
         v[1] = vlo < 0.0 ? vlo : 0.0;
-        arg[0] = v; arg[1] = c->p; res[0] = f;
         dv_friction(arg, res, c->iw, c->w, 0);
         if (vhi > 0.0) {
             a = (fup - f[0]) * c->inv_m;
@@ -297,6 +322,113 @@ static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, 
             if (h < *nvlo) *nvlo = h;
         }
     }
+    if (vlo > 0.0 || vhi < 0.0) {
+        /* one direction only: the slowest completion's step with the force against it at its largest */
+        v[0] = vlo > 0.0 ? vlo : 0.0;
+        v[1] = vhi < 0.0 ? vhi : 0.0;
+        dv_friction(arg, res, c->iw, c->w, 0);
+        if (vlo > 0.0) {
+            a = (fdn + f[0]) * c->inv_m;
+            a = a + DV_RMARGIN * (fabs(fdn) + fabs(f[0])) * c->inv_m + DV_RMARGIN;
+            h = vlo - ts * a;
+            h = h - DV_RMARGIN * fabs(h) - DV_VMARGIN;
+            *nvlo = (top || !(h > 0.0)) ? 0.0 : h;
+        }
+        if (vhi < 0.0) {
+            a = (fup + f[1]) * c->inv_m;
+            a = a + DV_RMARGIN * (fabs(fup) + fabs(f[1])) * c->inv_m + DV_RMARGIN;
+            h = vhi + ts * a;
+            h = h + DV_RMARGIN * fabs(h) + DV_VMARGIN;
+            *nvhi = (bottom || !(h < 0.0)) ? 0.0 : h;
+        }
+    }
+}
+#endif
+
+#ifdef DV_REACH
+/* The coupled bound (docs/dvmpc7.md, "Lemma 3b").  Every completion's position after step t (t in the
+ * window w0..np-1) lies in its box [cb_ylo, cb_yhi], and it differs from the terminal position Y (after
+ * step np-1) by at most the sums of the later steps' largest rises U_t and falls D_t:
+ * Y - U_t <= y_t <= Y + D_t.  For Y in a piece [a, b] of the terminal box, y_t lies in
+ * [max(ylo_t, a - U_t), min(yhi_t, b + D_t)]; the cost terms at those intervals' points nearest the
+ * reference, summed, bound the cost of every completion whose Y is in the piece, and the least over
+ * the pieces (which cover the terminal box) bounds every completion's.  Before the first sample at
+ * which the coupling can narrow a box (c0) the piece's terms are the box's.  *acc and *tail (the boxes'
+ * sums of samples i_from.. and i_tail..) are raised to the coupled bounds; acc_w0, tl_w0 are the boxes'
+ * sums before the window. */
+static void dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, long long i_tail, double acc_w0,
+                      double tl_w0, double *acc, double *tail) {
+    double *U = c->cb_up, *D = c->cb_dn;  /* overwritten by the suffix sums: U[j] = sum of rises after j */
+    double su = 0.0, sd = 0.0, ylo_end, yhi_end, h, best_lb = 0.0, best_tl = 0.0, pre_lb, pre_tl;
+    long long n = np - w0, j, c0, k, K = c->pieces;
+    for (j = n - 1; j >= 0; --j) {
+        double u = U[j], d = D[j];
+        U[j] = su;
+        D[j] = sd;
+        su += u;
+        sd += d;
+    }
+    ylo_end = c->cb_ylo[n - 1];
+    yhi_end = c->cb_yhi[n - 1];
+    /* c0: the coupling can narrow the box of step j >= c0 only (the rises' sums grow backwards) */
+    c0 = n - 1;
+    while (c0 > 0 && (yhi_end - U[c0 - 1] > c->cb_ylo[c0 - 1] || ylo_end + D[c0 - 1] < c->cb_yhi[c0 - 1])) --c0;
+    pre_lb = acc_w0;
+    pre_tl = tl_w0;
+    for (j = 0; j < c0; ++j) {
+        if (w0 + j >= i_from) pre_lb += c->cb_term[j];
+        if (w0 + j >= i_tail) pre_tl += c->cb_term[j];
+    }
+    h = (yhi_end - ylo_end) / (double)K;
+    for (k = 0; k < K; ++k) {
+        double a = k == 0 ? ylo_end : ylo_end + (double)k * h, b = k == K - 1 ? yhi_end : ylo_end + (double)(k + 1) * h;
+        double sl = pre_lb, st = pre_tl;
+        if (a > yhi_end) a = yhi_end;
+        if (b > yhi_end) b = yhi_end;
+        for (j = c0; j < n; ++j) {
+            long long t = w0 + j;
+            double lo = a - U[j], hi = b + D[j], r = c->yref[t], e, term, w;
+            if (t < i_from && t < i_tail) continue;
+            if (lo < c->cb_ylo[j]) lo = c->cb_ylo[j];
+            if (hi > c->cb_yhi[j]) hi = c->cb_yhi[j];
+            if (r > hi) e = (r - hi) * 1e3;
+            else if (r < lo) e = (r - lo) * 1e3;
+            else e = 0.0;
+            w = c->lambda1 * ((double)(t + 1) * c->ts);
+            term = e * e + w * fabs(e);
+            if (t >= i_from) sl += term;
+            if (t >= i_tail) st += term;
+        }
+        if (k == 0 || sl < best_lb) best_lb = sl;
+        if (k == 0 || st < best_tl) best_tl = st;
+    }
+    if (best_lb > *acc) *acc = best_lb;
+    if (best_tl > *tail) *tail = best_tl;
+}
+#endif
+
+#ifdef DV_REACH
+/* an upper bound of r^gamma for 1 <= gamma <= 2 and r > 0: 1 + gamma z + gamma (gamma - 1) z^2 / 2 for
+ * r = 1 + z >= 1 (Taylor's remainder of order 3 is <= 0), 1 / (1 + gamma (1 - r)) for r < 1
+ * ((1 - d)^gamma <= exp(-gamma d) <= 1 / (1 + gamma d)) */
+static double dv_pow_up(const dv_ctx *c, double r) {
+    const double g = c->rc[DV_RC_G];
+    if (r >= 1.0) {
+        double z = r - 1.0;
+        return 1.0 + g * z + 0.5 * g * (g - 1.0) * (z * z);
+    }
+    return 1.0 / (1.0 + g * (1.0 - r));
+}
+
+/* the adiabatic bound of a chamber's next pressure: qh bounds Q / v0^gamma for every completion (Q = p V^gamma,
+ * v0 the chamber's least volume over the box before the step, tv = Ts / v0, km = k times the largest inflow);
+ * after the step the least and largest volumes are v1 and v2.  Q grows by at most tv km V'^gamma, and not
+ * at all by the volume's change unless the stop clips the step (ok = 0): then Q <= ph V'^gamma only, ph
+ * the box's bound of the next pressure.  Returns the bound of Q / v1^gamma, widened (docs/dvmpc7.md). */
+static double dv_q_up(const dv_ctx *c, double qh, double ph, double v0, double v1, double v2, double tv, double km,
+                      int ok) {
+    double r = dv_pow_up(c, v2 / v1), u = ok ? qh * dv_pow_up(c, v0 / v1) + tv * km * r : ph * r;
+    return u * (1.0 + DV_RMARGIN) + DV_PMARGIN;
 }
 #endif
 
@@ -310,6 +442,13 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
     long long np = c->n_moves * c->n_delta, t;
     double yhi = x[0], ylo = x[0], vhi = x[1], vlo = x[1], pah = x[2], pal = x[2], pbh = x[3], pbl = x[3];
     double acc = 0.0, tl = 0.0, ts = c->ts, L = q[DV_RC_L];
+#ifdef DV_REACH
+    /* the coupled bound's window: the last DV_COUPLE_MAX samples (w0 = np: no coupling) */
+    long long w0 = c->pieces > 0 ? (np - s > DV_COUPLE_MAX ? np - DV_COUPLE_MAX : s) : np;
+    double acc_w0 = 0.0, tl_w0 = 0.0, ym = DV_YMARGIN * (1.0 + L);
+    /* the adiabatic pressure bounds: Q_A / (least volume of A)^gamma, likewise B */
+    double qah = x[2], qbh = x[3];
+#endif
     *lb = 0.0;
     *tail = 0.0;
     if (!(x[0] >= 0.0 && x[0] <= L && x[2] >= 0.0 && x[3] >= 0.0 && x[1] == x[1])) return 0;
@@ -324,10 +463,14 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
         double pah1 = dv_p_up(c, pah, pal, c->ga * vn, ta), pal1 = dv_p_lo(c, pal, pah, c->ga * vp, ta);
         double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vp, tb), pbl1 = dv_p_lo(c, pbl, pbh, c->gb * vn, tb);
         double yh = yhi + ts * vhi, yl = ylo + ts * vlo;
+#ifdef DV_REACH
+        /* the largest inflow (times k) into A and into B at their pressures over the step */
+        double kma = pal >= q[DV_RC_PIN] ? c->k_minhi : c->k_min, kmb = pbl >= q[DV_RC_PIN] ? c->k_minhi : c->k_min;
+#endif
         if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; *tail = tl; return 0; }
         pah = pah1; pal = pal1; pbh = pbh1; pbl = pbl1;
 #ifdef DV_REACH
-        if (c->fric) dv_vstep(c, vhi, vlo, fup, fdn, &nvhi, &nvlo);
+        if (c->fric) dv_vstep(c, vhi, vlo, fup, fdn, yh > L, yl < 0.0, &nvhi, &nvlo);
         else
 #endif
         {
@@ -338,19 +481,48 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
             nvhi = vp + ts * up;
             nvlo = -vn - ts * dn;
         }
-        yhi = yh > yhi ? yh : yhi;
-        ylo = yl < ylo ? yl : ylo;
+        yhi = yh;
+        ylo = yl;
         if (yhi > L) yhi = L;
+        if (yhi < 0.0) yhi = 0.0;
         if (ylo < 0.0) ylo = 0.0;
+        if (ylo > L) ylo = L;
         if (yhi >= L && ylo <= 0.0) { *lb = acc; *tail = tl; return 0; } /* the box spans the stroke */
+#ifdef DV_REACH
+        if (c->qbound) {
+            /* the adiabatic bounds: Q = p V^gamma of a chamber grows only by its inflow (docs/dvmpc7.md) */
+            double va1 = q[DV_RC_AA] * ylo + q[DV_RC_V0A], va2 = q[DV_RC_AA] * yhi + q[DV_RC_V0A];
+            double vb1 = q[DV_RC_AB] * (L - yhi) + q[DV_RC_V0B], vb2 = q[DV_RC_AB] * (L - ylo) + q[DV_RC_V0B];
+            qah = dv_q_up(c, qah, pah, q[DV_RC_AA] * ya + q[DV_RC_V0A], va1, va2, ta, kma, !(yl < 0.0));
+            qbh = dv_q_up(c, qbh, pbh, q[DV_RC_AB] * (L - yb) + q[DV_RC_V0B], vb1, vb2, tb, kmb, !(yh > L));
+            if (qah < pah) pah = qah;
+            if (qbh < pbh) pbh = qbh;
+        }
+#endif
         vhi = nvhi;
         vlo = nvlo;
+#ifdef DV_REACH
+        if (t == w0) { acc_w0 = acc; tl_w0 = tl; }
+        if (t >= w0) {
+            /* the position's largest rise and fall over the next step, from this box's speeds */
+            double up = ts * (vhi > 0.0 ? vhi : 0.0), dn = ts * (vlo < 0.0 ? -vlo : 0.0);
+            long long j = t - w0;
+            c->cb_ylo[j] = ylo;
+            c->cb_yhi[j] = yhi;
+            c->cb_up[j] = up + DV_RMARGIN * up + ym;
+            c->cb_dn[j] = dn + DV_RMARGIN * dn + ym;
+            c->cb_term[j] = 0.0;
+        }
+#endif
         if (t >= i_from || t >= i_tail) {
             double r = c->yref[t], e, term, w = c->lambda1 * ((double)(t + 1) * c->ts);
             if (r > yhi) e = (r - yhi) * 1e3;
             else if (r < ylo) e = (r - ylo) * 1e3;
             else e = 0.0;
             term = e * e + w * fabs(e);
+#ifdef DV_REACH
+            if (t >= w0) c->cb_term[t - w0] = term;
+#endif
             if (t >= i_from) {
                 acc += term;
                 if (has_stop && (base + acc) * (1.0 - DV_MARGIN) >= stop) { *lb = acc; *tail = 0.0; return 2; }
@@ -358,6 +530,9 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
             if (t >= i_tail) tl += term;
         }
     }
+#ifdef DV_REACH
+    if (w0 < np) dv_couple(c, w0, np, i_from, i_tail, acc_w0, tl_w0, &acc, &tl);
+#endif
     *lb = acc;
     *tail = tl;
     if (!c->lyapunov) return 0;
@@ -474,8 +649,9 @@ static void dv_sequence(dv_ctx *c, const long long *seq, const double *x0) {
 }
 
 /* ints[12]: n_moves, n_delta, d_open, d_close, n_hist, lyapunov, prune, last_mode, n_modes,
- *           lookahead, budget (per phase), has_hint; with DV_REACH defined ints[13], the last one
- *           1 to prune with the reachable-set bound (0: without it).
+ *           lookahead, budget (per phase), has_hint; with DV_REACH defined ints[14]: then ints[12] is
+ *           1 to prune with the reachable-set bound (0: without it) and ints[13] the number of pieces of
+ *           the coupled bound (0: the boxes alone).
  * reals[8]: ts, lambda1, lambda2, d, v_threshold, v_now, yref_end, vref_end.
  * x0[4]: measured y, estimated v, measured pa, pb.  hist[n_hist]: modes applied at t_{k-n_hist}..t_{k-1}.
  * seq[n_moves]: in: the hint (when has_hint), out: the chosen modes.
@@ -493,6 +669,8 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
     c.n_moves = ints[0]; c.n_delta = ints[1]; c.d_open = ints[2]; c.d_close = ints[3];
     c.n_hist = ints[4]; c.lyapunov = ints[5]; c.prune = ints[6]; c.last_mode = ints[7];
     c.n_modes = ints[8]; c.lookahead = ints[9]; c.budget = ints[10]; c.reach = 0;
+    c.ts = reals[0]; c.lambda1 = reals[1]; c.lambda2 = reals[2]; c.d = reals[3]; c.v_threshold = reals[4];
+    c.v_now = reals[5]; c.yref_end = reals[6]; c.vref_end = reals[7];
 #ifdef DV_REACH
     /* ints[12]: 1 = prune with the reachable-set bound (the plant supplies dv_reach_consts) */
     c.reach = ints[12];
@@ -507,9 +685,14 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
         c.fric = c.ts * c.rc[DV_RC_SPOS] <= c.rc[DV_RC_M] * (1.0 - 1e-9) &&
                  c.ts * c.rc[DV_RC_SNEG] <= c.rc[DV_RC_M] * (1.0 - 1e-9);
     }
+    c.qbound = c.reach && c.rc[DV_RC_G] >= 1.0 && c.rc[DV_RC_G] <= 2.0 && c.rc[DV_RC_MIN] >= 0.0 &&
+               c.rc[DV_RC_V0A] > 0.0 && c.rc[DV_RC_V0B] > 0.0;
+    c.pieces = c.reach ? ints[13] : 0;
+    if (c.pieces < 0) return -1;
+#else
+    c.pieces = 0;
+    c.qbound = 0;
 #endif
-    c.ts = reals[0]; c.lambda1 = reals[1]; c.lambda2 = reals[2]; c.d = reals[3]; c.v_threshold = reals[4];
-    c.v_now = reals[5]; c.yref_end = reals[6]; c.vref_end = reals[7];
     if (c.n_moves < 1 || c.n_moves > DV_MAX_MOVES || c.n_delta < 1 || (c.n_modes != 3 && c.n_modes != 7) ||
         c.d_open > c.n_hist || c.d_close > c.n_hist || c.d_open < 0 || c.d_close < 0 || c.lookahead < 0 ||
         c.last_mode < 1 || c.last_mode > 7)
