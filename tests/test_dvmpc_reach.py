@@ -98,15 +98,16 @@ def _bound_violations(name, patch=None):
     predicted states that leave the box of their step, the lower bounds of the cost (from sample 0,
     from mid-horizon, and the tail) above a trajectory's cost, and certified states with a trajectory
     that satisfies (38).  ``patch(bound)`` may alter the bound first (a deliberately broken one).
-    Also counts where each refinement of docs/dvmpc7.md (Lemma 3's one-way velocity step and adiabatic
-    pressure bound, Lemma 3b's coupled bound) tightened the bound, so that the check exercises them."""
+    Also counts where each refinement of docs/dvmpc7.md (Lemma 3's one-way velocity step and the
+    pressures' least expansion and compression, Lemma 3b's coupled bound) is in force, so that the
+    check exercises them."""
     params, states = _states(name, 12, seed=11)
     # lin2021's 100 mm stroke is spanned by the boxes in ~35 samples: a shorter horizon there
     (n_moves, n_delta), p = ((2, 32) if name == "qi2019" else (1, 24)), params.to_vector()
     np_ = n_moves * n_delta
     horizon = _horizon_fn(name, np_).map(40)
     rng = np.random.default_rng(3)
-    bad, active = [], {"certified": 0, "coupled": 0, "one_way": 0, "adiabatic": 0}
+    bad, active = [], {"certified": 0, "coupled": 0, "one_way": 0}
     for k, x0 in enumerate(states):
         target = float(np.clip(x0[0] + rng.choice([-1, 1]) * rng.uniform(0.05, 0.4) * params.stroke, 0, params.stroke))
         pr = _problem(params, x0, target, n_moves, n_delta, jump_at=np_ // 3 if k % 2 else np_ - 3)
@@ -117,11 +118,8 @@ def _bound_violations(name, patch=None):
         boxes = []
         cert, lb, _ = bound(x0, 0, 0, boxes=boxes)
         _, lb_mid, tail = bound(x0, 0, np_ // 2, i_tail=2 * np_ // 3)
-        plain = reach_bound(name, pr, p, pieces=0)
-        plain.qbound = False
-        plain_boxes = []
-        active["coupled"] += lb > plain(x0, 0, 0, boxes=plain_boxes)[1] * (1 + 1e-9)
-        active["adiabatic"] += any(b[5] < a[5] or b[7] < a[7] for a, b in zip(plain_boxes, boxes))
+        active["coupled"] += lb > reach_bound(name, pr, p, pieces=0)(x0, 0, 0)[1] * (1 + 1e-9)
+        # a box moving one way: its speed keeps a sign, and its chambers expand or compress for sure
         active["one_way"] += any(b[2] > 0 or b[3] < 0 for b in boxes[1:])
         # openings: 38 random ones and the two extreme modes held (the box's corners are reached first)
         modes = np.concatenate([rng.integers(1, 8, size=(38, np_)), np.full((1, np_), 1), np.full((1, np_), 2)])
@@ -167,13 +165,14 @@ def _slow_braking(bound):
     bound.velocity_step = lambda vhi, vlo, *a: (lambda r: (r[0], r[1] + 0.05 if vlo > 0 else r[1]))(step(vhi, vlo, *a))
 
 
-def _no_inflow(bound):
-    """the adiabatic bound without the inflow: Q as if no valve ever filled the chamber"""
-    q_up = bound.q_up
-    bound.q_up = lambda qh, ph, v0, v1, v2, tv, km, ok: q_up(qh, ph, v0, v1, v2, tv, 0.0, ok)
+def _fastest_expansion(bound):
+    """the pressures' upper bounds crediting a chamber that every completion expands with three times
+    its least expansion (as if the slowest completion moved three times as fast)"""
+    p_up = bound.p_up
+    bound.p_up = lambda ph, pl, gc, tv, tvx: p_up(ph, pl, 3.0 * gc if gc < 0 else gc, tv, tvx)
 
 
-@pytest.mark.parametrize("broken", (_no_rises, _slow_braking, _no_inflow))
+@pytest.mark.parametrize("broken", (_no_rises, _slow_braking, _fastest_expansion))
 def test_a_broken_bound_is_caught_by_the_trajectories(broken):
     bad, _ = _bound_violations("qi2019", broken)
     assert bad, broken.__doc__

@@ -302,7 +302,7 @@ class ReachBound:
     samples ``i_from`` .. Np−1 and ``i_tail`` .. Np−1.
     ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step.
     ``lb`` and ``tail`` are raised to the coupled bound (:meth:`couple`, ``dv_couple``) over ``pieces``
-    pieces of the terminal position (0: the boxes alone); ``qbound``: the adiabatic pressure bound.
+    pieces of the terminal position (0: the boxes alone).
     ``stop`` (optional, with ``base``): return (None, lb so far, 0.0) as soon as ``(base + lb) * (1 − 10⁻¹²)``
     reaches it (``dv_reach``'s early exit: the child's key reaches the pruning bound whatever follows)."""
 
@@ -317,46 +317,37 @@ class ReachBound:
                                      and pr.ts * SNEG <= self.M * (1.0 - 1e-9)) else None
         self.K_MIN, self.K_MINHI, self.K_KAP, self.K_KAPLO = K * MIN, K * MINHI, K * KAP, K * KAPLO
         self.GA, self.GB, self.INV_M = G * self.AA, G * self.AB, 1.0 / self.M
-        self.G = G
-        # the adiabatic pressure bounds (dv_solve's qbound)
-        self.qbound = 1.0 <= G <= 2.0 and MIN >= 0.0 and self.V0A > 0.0 and self.V0B > 0.0
         self.pieces = COUPLE_PIECES if pieces is None else int(pieces)
         self.pr = pr
         self.np_ = pr.n_moves * pr.n_delta
         self.yref = [float(v) for v in pr.yref[:self.np_]]
         self.weights = [pr.lambda1 * (float(i + 1) * pr.ts) for i in range(self.np_)]
 
-    def pow_up(self, r):
-        """dv_pow_up: an upper bound of r**gamma (1 <= gamma <= 2)"""
-        g = self.G
-        if r >= 1.0:
-            z = r - 1.0
-            return 1.0 + g * z + 0.5 * g * (g - 1.0) * (z * z)
-        return 1.0 / (1.0 + g * (1.0 - r))
+    @staticmethod
+    def p_next(p, n, tv, tvx):
+        """dv_p_next"""
+        return p + (tv if n >= 0.0 else tvx) * n
 
-    def q_up(self, qh, ph, v0, v1, v2, tv, km, ok):
-        """dv_q_up: the adiabatic bound of a chamber's next pressure (at its least volume v1)"""
-        r = self.pow_up(v2 / v1)
-        u = qh * self.pow_up(v0 / v1) + tv * km * r if ok else ph * r
-        return u * (1.0 + self.RMARGIN) + self.PMARGIN
-
-    def p_up(self, ph, pl, gc, tv):
-        """dv_p_up: upper bound of the next pressure over [pl, ph]"""
-        RM, PM = self.RMARGIN, self.PMARGIN
+    def p_up(self, ph, pl, gc, tv, tvx):
+        """dv_p_up: upper bound of the next pressure over [pl, ph] (gc signed)"""
+        RM, PM, nxt = self.RMARGIN, self.PMARGIN, self.p_next
+        if gc < 0.0 and not (1.0 + tv * gc >= 0.0):
+            gc = 0.0
         if ph >= self.PIN:
-            u = ph + tv * (self.K_MINHI + ph * gc)
+            u = nxt(ph, self.K_MINHI + ph * gc, tv, tvx)
             if pl < self.PIN:
-                u2 = self.PIN + tv * (self.K_MIN + self.PIN * gc)
+                u2 = nxt(self.PIN, self.K_MIN + self.PIN * gc, tv, tvx)
                 u = u2 if u2 > u else u
         else:
-            u = ph + tv * (self.K_MIN + ph * gc)
+            u = nxt(ph, self.K_MIN + ph * gc, tv, tvx)
         return u * (1.0 + RM) + PM
 
-    def p_lo(self, pl, ph, ge, tv):
-        """dv_p_lo: lower bound of the next pressure over [pl, ph], or -1 (no bound)"""
+    def p_lo(self, pl, ph, ge, tv, tvx):
+        """dv_p_lo: lower bound of the next pressure over [pl, ph] (ge signed), or -1 (no bound)"""
         RM, PM = self.RMARGIN, self.PMARGIN
-        kh = 1.0 - tv * (self.K_KAP + ge)
-        kl = 1.0 - tv * (self.K_KAPLO + ge)
+        sh, sl = self.K_KAP + ge, self.K_KAPLO + ge
+        kh = 1.0 - (tv if sh >= 0.0 else tvx) * sh
+        kl = 1.0 - (tv if sl >= 0.0 else tvx) * sl
         if not (kh >= 0.0 and kl >= 0.0):
             return -1.0
         if pl > self.POUT:
@@ -470,7 +461,6 @@ class ReachBound:
         w0 = (np_ - COUPLE_MAX if np_ - s > COUPLE_MAX else s) if self.pieces > 0 else np_
         acc_w0 = tl_w0 = 0.0
         ym = self.YMARGIN * (1.0 + L)
-        qah, qbh = pa0, pb0
         win = []
         if not (y0 >= 0.0 and y0 <= L and pa0 >= 0.0 and pb0 >= 0.0 and v0 == v0):
             return False, 0.0, 0.0
@@ -483,15 +473,14 @@ class ReachBound:
             fup = pah * AA - pbl * AB + self.FEXT
             fdn = pbh * AB - pal * AA - self.FEXT
             yh, yl = yhi + ts * vhi, ylo + ts * vlo
-            kma = self.K_MINHI if pal >= self.PIN else self.K_MIN
-            kmb = self.K_MINHI if pbl >= self.PIN else self.K_MIN
             if self.friction is not None:
                 nvhi, nvlo = self.velocity_step(vhi, vlo, fup, fdn, ts, yh > L, yl < 0.0)
             else:
                 up = (fup - self.FPOS) * self.INV_M
                 dn = (fdn - self.FNEG) * self.INV_M
-            pah1, pal1 = self.p_up(pah, pal, self.GA * vn, ta), self.p_lo(pal, pah, self.GA * vp, ta)
-            pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vp, tb), self.p_lo(pbl, pbh, self.GB * vn, tb)
+            tax, tbx = ts / (AA * yb + self.V0A), ts / (AB * (L - ya) + self.V0B)
+            pah1, pal1 = self.p_up(pah, pal, -(self.GA * vlo), ta, tax), self.p_lo(pal, pah, self.GA * vhi, ta, tax)
+            pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vhi, tb, tbx), self.p_lo(pbl, pbh, -(self.GB * vlo), tb, tbx)
             if not (pal1 >= 0.0 and pbl1 >= 0.0):
                 return False, acc, tl
             pah, pal, pbh, pbl = pah1, pal1, pbh1, pbl1
@@ -510,13 +499,6 @@ class ReachBound:
                 ylo = L
             if yhi >= L and ylo <= 0.0:
                 return False, acc, tl
-            if self.qbound:
-                va1, va2 = AA * ylo + self.V0A, AA * yhi + self.V0A
-                vb1, vb2 = AB * (L - yhi) + self.V0B, AB * (L - ylo) + self.V0B
-                qah = self.q_up(qah, pah, AA * ya + self.V0A, va1, va2, ta, kma, not (yl < 0.0))
-                qbh = self.q_up(qbh, pbh, AB * (L - yb) + self.V0B, vb1, vb2, tb, kmb, not (yh > L))
-                pah = qah if qah < pah else pah
-                pbh = qbh if qbh < pbh else pbh
             vhi, vlo = nvhi, nvlo
             if boxes is not None:
                 boxes.append((ylo, yhi, vlo, vhi, pal, pah, pbl, pbh))

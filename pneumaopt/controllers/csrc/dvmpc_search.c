@@ -28,8 +28,8 @@
  *     final box fails (38), a certificate that no sequence below the child is feasible; its sum stops
  *     as soon as the child's key reaches the pruning bound (the child is pruned either way).  The
  *     boxes follow the motion (a box moving one way keeps its slowest edge moving, braked by the
- *     largest force against it) and bound the pressures also through Q = p V^gamma, which grows only
- *     by the inflow; the coupled bound (dv_couple) ties every sample's position to the terminal one;
+ *     largest force against it, and its chambers' pressures follow the least expansion and
+ *     compression); the coupled bound (dv_couple) ties every sample's position to the terminal one;
  *   - two incumbents: the best feasible cost B_f and the best cost of all leaves B_a.  A child is
  *     pruned (or stops being predicted) when its key reaches B_f, or reaches B_a below a certified
  *     node: if a feasible sequence exists none is below it, and if none exists, the answer is the
@@ -97,7 +97,6 @@ typedef struct {
     double k_min, k_minhi, k_kap, k_kaplo, ga, gb, inv_m; /* products of them, computed once */
     int fric;              /* the friction law at the boxes' speeds (Ts * slope < mass), else f_lo */
     long long pieces;      /* pieces of the terminal-position range of the coupled bound (0: boxes alone) */
-    int qbound;            /* the adiabatic pressure bounds (1 <= gamma <= 2, m_in >= 0, dead volumes > 0) */
     /* problem data */
     const double *p;       /* plant parameters */
     const double *yref;    /* y_d(t_{k+1}) .. y_d(t_{k+Np}) [m] */
@@ -248,28 +247,38 @@ static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double 
  * fails the test of dv_leaf), and sets *lb and *tail to lower bounds of the cost of the samples
  * i_from..Np-1 and i_tail..Np-1 (each term at the point of its box nearest the reference).  When a bound cannot be kept (a chamber
  * could be emptied within a step) it returns 0 with the terms summed so far. */
+/* the bound of a chamber's next pressure p + Ts * n / V from a bound n of the rate's numerator: tv = Ts / (least
+ * volume) where n >= 0, tvx = Ts / (largest volume) where n < 0 (upper bounds; swapped for lower bounds) */
+static double dv_p_next(double p, double n, double tv, double tvx) {
+    return p + (n >= 0.0 ? tv : tvx) * n;
+}
+
 /* an upper bound of a chamber's next predicted pressure over pressures in [pl, ph]: inflow at most
- * m_in (m_in_hi at or above p_in), compression gc = gamma * area * (largest compressing speed) */
-static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv) {
+ * m_in (m_in_hi at or above p_in), gc = -gamma * area * (the chamber's least expanding speed, signed: a
+ * chamber that every completion expands gets gc < 0); tv, tvx = Ts / (least, largest volume) */
+static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv, double tvx) {
     const double pin = c->rc[DV_RC_PIN];
     double u;
+    if (gc < 0.0 && !(1.0 + tv * gc >= 0.0)) gc = 0.0; /* the bound is then no longer increasing in p */
     if (ph >= pin) {
-        u = ph + tv * (c->k_minhi + ph * gc);
+        u = dv_p_next(ph, c->k_minhi + ph * gc, tv, tvx);
         if (pl < pin) {
-            double u2 = pin + tv * (c->k_min + pin * gc);
+            double u2 = dv_p_next(pin, c->k_min + pin * gc, tv, tvx);
             if (u2 > u) u = u2;
         }
     } else
-        u = ph + tv * (c->k_min + ph * gc);
+        u = dv_p_next(ph, c->k_min + ph * gc, tv, tvx);
     return u * (1.0 + DV_RMARGIN) + DV_PMARGIN;
 }
 
 /* a lower bound of a chamber's next predicted pressure over pressures in [pl, ph]: outflow at most
- * kappa * p (kappa_lo * p at or below p_out), expansion ge = gamma * area * (largest expanding speed);
- * -1 when a chamber could be emptied within the step (no bound) */
-static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv) {
+ * kappa * p (kappa_lo * p at or below p_out), ge = gamma * area * (the chamber's largest expanding speed,
+ * signed: < 0 when every completion compresses it); -1 when a chamber could be emptied within the step
+ * (no bound) */
+static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv, double tvx) {
     const double pout = c->rc[DV_RC_POUT];
-    double l, kh = 1.0 - tv * (c->k_kap + ge), kl = 1.0 - tv * (c->k_kaplo + ge);
+    double sh = c->k_kap + ge, sl = c->k_kaplo + ge, l;
+    double kh = 1.0 - (sh >= 0.0 ? tv : tvx) * sh, kl = 1.0 - (sl >= 0.0 ? tv : tvx) * sl;
     if (!(kh >= 0.0 && kl >= 0.0)) return -1.0;
     if (pl > pout)
         l = pl * kh;
@@ -407,31 +416,6 @@ static void dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, l
 }
 #endif
 
-#ifdef DV_REACH
-/* an upper bound of r^gamma for 1 <= gamma <= 2 and r > 0: 1 + gamma z + gamma (gamma - 1) z^2 / 2 for
- * r = 1 + z >= 1 (Taylor's remainder of order 3 is <= 0), 1 / (1 + gamma (1 - r)) for r < 1
- * ((1 - d)^gamma <= exp(-gamma d) <= 1 / (1 + gamma d)) */
-static double dv_pow_up(const dv_ctx *c, double r) {
-    const double g = c->rc[DV_RC_G];
-    if (r >= 1.0) {
-        double z = r - 1.0;
-        return 1.0 + g * z + 0.5 * g * (g - 1.0) * (z * z);
-    }
-    return 1.0 / (1.0 + g * (1.0 - r));
-}
-
-/* the adiabatic bound of a chamber's next pressure: qh bounds Q / v0^gamma for every completion (Q = p V^gamma,
- * v0 the chamber's least volume over the box before the step, tv = Ts / v0, km = k times the largest inflow);
- * after the step the least and largest volumes are v1 and v2.  Q grows by at most tv km V'^gamma, and not
- * at all by the volume's change unless the stop clips the step (ok = 0): then Q <= ph V'^gamma only, ph
- * the box's bound of the next pressure.  Returns the bound of Q / v1^gamma, widened (docs/dvmpc7.md). */
-static double dv_q_up(const dv_ctx *c, double qh, double ph, double v0, double v1, double v2, double tv, double km,
-                      int ok) {
-    double r = dv_pow_up(c, v2 / v1), u = ok ? qh * dv_pow_up(c, v0 / v1) + tv * km * r : ph * r;
-    return u * (1.0 + DV_RMARGIN) + DV_PMARGIN;
-}
-#endif
-
 /* has_stop: stop as soon as (base + the bound so far) * (1 - DV_MARGIN) reaches `stop` (the child's key
  * with the lookahead, base = its key after the block plus the lookahead cost, would reach the pruning
  * bound whatever the rest adds, as every term is >= 0): returns 2 with *lb the bound so far, *tail 0
@@ -446,8 +430,6 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
     /* the coupled bound's window: the last DV_COUPLE_MAX samples (w0 = np: no coupling) */
     long long w0 = c->pieces > 0 ? (np - s > DV_COUPLE_MAX ? np - DV_COUPLE_MAX : s) : np;
     double acc_w0 = 0.0, tl_w0 = 0.0, ym = DV_YMARGIN * (1.0 + L);
-    /* the adiabatic pressure bounds: Q_A / (least volume of A)^gamma, likewise B */
-    double qah = x[2], qbh = x[3];
 #endif
     *lb = 0.0;
     *tail = 0.0;
@@ -460,13 +442,11 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
         double fup = pah * q[DV_RC_AA] - pbl * q[DV_RC_AB] + q[DV_RC_FEXT];
         double fdn = pbh * q[DV_RC_AB] - pal * q[DV_RC_AA] - q[DV_RC_FEXT];
         double up = 0.0, dn = 0.0, nvhi = 0.0, nvlo = 0.0;
-        double pah1 = dv_p_up(c, pah, pal, c->ga * vn, ta), pal1 = dv_p_lo(c, pal, pah, c->ga * vp, ta);
-        double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vp, tb), pbl1 = dv_p_lo(c, pbl, pbh, c->gb * vn, tb);
+        /* ts / (largest chamber volumes), for the steps in which a chamber's pressure falls */
+        double tax = ts / (q[DV_RC_AA] * yb + q[DV_RC_V0A]), tbx = ts / (q[DV_RC_AB] * (L - ya) + q[DV_RC_V0B]);
+        double pah1 = dv_p_up(c, pah, pal, -(c->ga * vlo), ta, tax), pal1 = dv_p_lo(c, pal, pah, c->ga * vhi, ta, tax);
+        double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vhi, tb, tbx), pbl1 = dv_p_lo(c, pbl, pbh, -(c->gb * vlo), tb, tbx);
         double yh = yhi + ts * vhi, yl = ylo + ts * vlo;
-#ifdef DV_REACH
-        /* the largest inflow (times k) into A and into B at their pressures over the step */
-        double kma = pal >= q[DV_RC_PIN] ? c->k_minhi : c->k_min, kmb = pbl >= q[DV_RC_PIN] ? c->k_minhi : c->k_min;
-#endif
         if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; *tail = tl; return 0; }
         pah = pah1; pal = pal1; pbh = pbh1; pbl = pbl1;
 #ifdef DV_REACH
@@ -488,17 +468,6 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
         if (ylo < 0.0) ylo = 0.0;
         if (ylo > L) ylo = L;
         if (yhi >= L && ylo <= 0.0) { *lb = acc; *tail = tl; return 0; } /* the box spans the stroke */
-#ifdef DV_REACH
-        if (c->qbound) {
-            /* the adiabatic bounds: Q = p V^gamma of a chamber grows only by its inflow (docs/dvmpc7.md) */
-            double va1 = q[DV_RC_AA] * ylo + q[DV_RC_V0A], va2 = q[DV_RC_AA] * yhi + q[DV_RC_V0A];
-            double vb1 = q[DV_RC_AB] * (L - yhi) + q[DV_RC_V0B], vb2 = q[DV_RC_AB] * (L - ylo) + q[DV_RC_V0B];
-            qah = dv_q_up(c, qah, pah, q[DV_RC_AA] * ya + q[DV_RC_V0A], va1, va2, ta, kma, !(yl < 0.0));
-            qbh = dv_q_up(c, qbh, pbh, q[DV_RC_AB] * (L - yb) + q[DV_RC_V0B], vb1, vb2, tb, kmb, !(yh > L));
-            if (qah < pah) pah = qah;
-            if (qbh < pbh) pbh = qbh;
-        }
-#endif
         vhi = nvhi;
         vlo = nvlo;
 #ifdef DV_REACH
@@ -685,13 +654,10 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
         c.fric = c.ts * c.rc[DV_RC_SPOS] <= c.rc[DV_RC_M] * (1.0 - 1e-9) &&
                  c.ts * c.rc[DV_RC_SNEG] <= c.rc[DV_RC_M] * (1.0 - 1e-9);
     }
-    c.qbound = c.reach && c.rc[DV_RC_G] >= 1.0 && c.rc[DV_RC_G] <= 2.0 && c.rc[DV_RC_MIN] >= 0.0 &&
-               c.rc[DV_RC_V0A] > 0.0 && c.rc[DV_RC_V0B] > 0.0;
     c.pieces = c.reach ? ints[13] : 0;
     if (c.pieces < 0) return -1;
 #else
     c.pieces = 0;
-    c.qbound = 0;
 #endif
     if (c.n_moves < 1 || c.n_moves > DV_MAX_MOVES || c.n_delta < 1 || (c.n_modes != 3 && c.n_modes != 7) ||
         c.d_open > c.n_hist || c.d_close > c.n_hist || c.d_open < 0 || c.d_close < 0 || c.lookahead < 0 ||
