@@ -177,9 +177,10 @@ def position_lag(model: PlantModel) -> int:
 
 #: pieces of the terminal-position range in the reachable-set bound's coupled bound (``dv_couple``);
 #: 0: the boxes alone
-COUPLE_PIECES = 16
-#: the coupled bound's window: the last this many samples of the horizon (DV_COUPLE_MAX)
-COUPLE_MAX = 128
+COUPLE_PIECES = 24
+#: the coupled bound's window: the last this many samples of the horizon (DV_COUPLE_MAX); its pieces
+#: at most (DV_COUPLE_PIECES_MAX) and the narrowest piece it halves [m] (DV_COUPLE_RES)
+COUPLE_MAX, COUPLE_PIECES_MAX, COUPLE_RES = 128, 64, 1e-6
 
 #: the order of the reachable-set bound's constants (``csrc/dvmpc_search.c``, enum DV_RC_*)
 REACH_CONSTANTS = ("area_a", "area_b", "v_dead_a", "v_dead_b", "stroke", "mass", "f_ext", "k", "gamma",
@@ -400,10 +401,11 @@ class ReachBound:
                 nvhi = 0.0 if (bottom or not (h < 0.0)) else h
         return nvhi, nvlo
 
-    def couple(self, w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl):
+    def couple(self, w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl, base=0.0, stop=None):
         """dv_couple: the coupled bound over the window of samples w0..Np−1; ``win`` holds (ylo, yhi,
-        widened rise, widened fall, box term) per sample.  Returns (acc, tail) raised to it."""
-        n, K, yref, weights = len(win), self.pieces, self.yref, self.weights
+        widened rise, widened fall, box term) per sample.  Returns (acc, tail) raised to it, or
+        (None, the least piece's bound, 0.0) when ``stop`` is reached (the early exit)."""
+        n, K, yref, weights = len(win), min(self.pieces, COUPLE_PIECES_MAX), self.yref, self.weights
         U, D = [0.0] * n, [0.0] * n
         su = sd = 0.0
         for j in range(n - 1, -1, -1):
@@ -420,32 +422,54 @@ class ReachBound:
                 pre_lb += win[j][4]
             if w0 + j >= i_tail:
                 pre_tl += win[j][4]
-        h = (yhi_end - ylo_end) / float(K)
-        best_lb = best_tl = 0.0
-        for k in range(K):
-            a = ylo_end if k == 0 else ylo_end + float(k) * h
-            b = yhi_end if k == K - 1 else ylo_end + float(k + 1) * h
-            a = yhi_end if a > yhi_end else a
-            b = yhi_end if b > yhi_end else b
-            sl, st = pre_lb, pre_tl
+
+        def fg(y):
+            """dv_fg: F and G of samples i_from.., F and G of samples i_tail.."""
+            f0 = g0 = f1 = g1 = 0.0
             for j in range(c0, n):
                 t = w0 + j
                 if t < i_from and t < i_tail:
                     continue
-                lo, hi, r = a - U[j], b + D[j], yref[t]
+                lo, hi, r = y - U[j], y + D[j], yref[t]
                 lo = win[j][0] if lo < win[j][0] else lo
                 hi = win[j][1] if hi > win[j][1] else hi
-                e = (r - hi) * 1e3 if r > hi else (r - lo) * 1e3 if r < lo else 0.0
-                term = e * e + weights[t] * abs(e)
-                if t >= i_from:
-                    sl += term
-                if t >= i_tail:
-                    st += term
-            if k == 0 or sl < best_lb:
-                best_lb = sl
-            if k == 0 or st < best_tl:
-                best_tl = st
-        return (best_lb if best_lb > acc else acc), (best_tl if best_tl > tl else tl)
+                w = weights[t]
+                if r < lo:
+                    e = (r - lo) * 1e3
+                    term = e * e + w * abs(e)
+                    if t >= i_from:
+                        f0 += term
+                    if t >= i_tail:
+                        f1 += term
+                if r > hi:
+                    e = (r - hi) * 1e3
+                    term = e * e + w * abs(e)
+                    if t >= i_from:
+                        g0 += term
+                    if t >= i_tail:
+                        g1 += term
+            return f0, g0, f1, g1
+
+        pts, vals = [ylo_end, yhi_end], [fg(ylo_end), fg(yhi_end)]
+        while True:
+            best, jb = 0.0, 0
+            for k in range(len(pts) - 1):
+                b = pre_lb + vals[k][0] + vals[k + 1][1]
+                if k == 0 or b < best:
+                    best, jb = b, k
+            if stop is not None and (base + best) * (1.0 - 1e-12) >= stop:
+                return None, best, 0.0
+            if len(pts) - 1 >= K or not (pts[jb + 1] - pts[jb] > COUPLE_RES):
+                break
+            m = pts[jb] + 0.5 * (pts[jb + 1] - pts[jb])
+            pts.insert(jb + 1, m)
+            vals.insert(jb + 1, fg(m))
+        best_tl = 0.0
+        for k in range(len(pts) - 1):
+            b = pre_tl + vals[k][2] + vals[k + 1][3]
+            if k == 0 or b < best_tl:
+                best_tl = b
+        return (best if best > acc else acc), (best_tl if best_tl > tl else tl)
 
     def __call__(self, x, s, i_from, i_tail=None, boxes=None, base=0.0, stop=None):
         pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
@@ -520,7 +544,10 @@ class ReachBound:
                 if t >= i_tail:
                     tl += term
         if w0 < np_:
-            acc, tl = self.couple(w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl)
+            r = self.couple(w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl, base, stop)
+            if r[0] is None:
+                return None, r[1], 0.0
+            acc, tl = r
         if not pr.lyapunov:
             return False, acc, tl
         r, rv = float(pr.yref_end), float(pr.vref_end)

@@ -359,17 +359,52 @@ static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, 
  * window w0..np-1) lies in its box [cb_ylo, cb_yhi], and it differs from the terminal position Y (after
  * step np-1) by at most the sums of the later steps' largest rises U_t and falls D_t:
  * Y - U_t <= y_t <= Y + D_t.  For Y in a piece [a, b] of the terminal box, y_t lies in
- * [max(ylo_t, a - U_t), min(yhi_t, b + D_t)]; the cost terms at those intervals' points nearest the
- * reference, summed, bound the cost of every completion whose Y is in the piece, and the least over
- * the pieces (which cover the terminal box) bounds every completion's.  Before the first sample at
- * which the coupling can narrow a box (c0) the piece's terms are the box's.  *acc and *tail (the boxes'
- * sums of samples i_from.. and i_tail..) are raised to the coupled bounds; acc_w0, tl_w0 are the boxes'
- * sums before the window. */
-static void dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, long long i_tail, double acc_w0,
-                      double tl_w0, double *acc, double *tail) {
+ * [max(ylo_t, a - U_t), min(yhi_t, b + D_t)], so its cost term is at least f_t(a) + g_t(b): the term at
+ * the distance by which the reference lies below (f, non-decreasing in a) or above (g, non-increasing
+ * in b) that interval.  The least over pieces that cover the terminal box of pre + F(a) + G(b) bounds
+ * every completion's cost; the pieces are refined best first, the cheapest piece halved, up to
+ * c->pieces pieces or a piece of DV_COUPLE_RES.  Before the first sample at which the coupling can
+ * narrow a box (c0) the terms are the box's (pre).  *acc and *tail (the boxes' sums of samples i_from..
+ * and i_tail..) are raised to the coupled bounds; acc_w0, tl_w0 are the boxes' sums before the window.
+ * has_stop: returns 2 (with *acc the least piece's bound, *tail 0) as soon as (base + that) *
+ * (1 - DV_MARGIN) reaches stop, as dv_reach's early exit. */
+#define DV_COUPLE_PIECES_MAX 64
+#define DV_COUPLE_RES 1e-6
+static void dv_fg(const dv_ctx *c, double y, long long w0, long long c0, long long n, long long i_from,
+                  long long i_tail, double *fg) {
+    long long j;
+    fg[0] = fg[1] = fg[2] = fg[3] = 0.0; /* F and G of samples i_from.., F and G of samples i_tail.. */
+    for (j = c0; j < n; ++j) {
+        long long t = w0 + j;
+        double lo = y - c->cb_up[j], hi = y + c->cb_dn[j], r = c->yref[t], w, e;
+        if (t < i_from && t < i_tail) continue;
+        if (lo < c->cb_ylo[j]) lo = c->cb_ylo[j];
+        if (hi > c->cb_yhi[j]) hi = c->cb_yhi[j];
+        w = c->lambda1 * ((double)(t + 1) * c->ts);
+        if (r < lo) {
+            double term;
+            e = (r - lo) * 1e3;
+            term = e * e + w * fabs(e);
+            if (t >= i_from) fg[0] += term;
+            if (t >= i_tail) fg[2] += term;
+        }
+        if (r > hi) {
+            double term;
+            e = (r - hi) * 1e3;
+            term = e * e + w * fabs(e);
+            if (t >= i_from) fg[1] += term;
+            if (t >= i_tail) fg[3] += term;
+        }
+    }
+}
+
+static int dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, long long i_tail, double acc_w0,
+                     double tl_w0, double *acc, double *tail, int has_stop, double base, double stop) {
     double *U = c->cb_up, *D = c->cb_dn;  /* overwritten by the suffix sums: U[j] = sum of rises after j */
-    double su = 0.0, sd = 0.0, ylo_end, yhi_end, h, best_lb = 0.0, best_tl = 0.0, pre_lb, pre_tl;
-    long long n = np - w0, j, c0, k, K = c->pieces;
+    double pts[DV_COUPLE_PIECES_MAX + 1], fg[DV_COUPLE_PIECES_MAX + 1][4];
+    double su = 0.0, sd = 0.0, ylo_end, yhi_end, pre_lb, pre_tl, best = 0.0, best_tl = 0.0;
+    long long n = np - w0, j, c0, k, K = c->pieces < DV_COUPLE_PIECES_MAX ? c->pieces : DV_COUPLE_PIECES_MAX;
+    int npts = 2;
     for (j = n - 1; j >= 0; --j) {
         double u = U[j], d = D[j];
         U[j] = su;
@@ -388,31 +423,35 @@ static void dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, l
         if (w0 + j >= i_from) pre_lb += c->cb_term[j];
         if (w0 + j >= i_tail) pre_tl += c->cb_term[j];
     }
-    h = (yhi_end - ylo_end) / (double)K;
-    for (k = 0; k < K; ++k) {
-        double a = k == 0 ? ylo_end : ylo_end + (double)k * h, b = k == K - 1 ? yhi_end : ylo_end + (double)(k + 1) * h;
-        double sl = pre_lb, st = pre_tl;
-        if (a > yhi_end) a = yhi_end;
-        if (b > yhi_end) b = yhi_end;
-        for (j = c0; j < n; ++j) {
-            long long t = w0 + j;
-            double lo = a - U[j], hi = b + D[j], r = c->yref[t], e, term, w;
-            if (t < i_from && t < i_tail) continue;
-            if (lo < c->cb_ylo[j]) lo = c->cb_ylo[j];
-            if (hi > c->cb_yhi[j]) hi = c->cb_yhi[j];
-            if (r > hi) e = (r - hi) * 1e3;
-            else if (r < lo) e = (r - lo) * 1e3;
-            else e = 0.0;
-            w = c->lambda1 * ((double)(t + 1) * c->ts);
-            term = e * e + w * fabs(e);
-            if (t >= i_from) sl += term;
-            if (t >= i_tail) st += term;
+    pts[0] = ylo_end;
+    pts[1] = yhi_end;
+    dv_fg(c, ylo_end, w0, c0, n, i_from, i_tail, fg[0]);
+    dv_fg(c, yhi_end, w0, c0, n, i_from, i_tail, fg[1]);
+    for (;;) {
+        long long jb = 0;
+        double m;
+        for (k = 0; k + 1 < npts; ++k) {
+            double b = pre_lb + fg[k][0] + fg[k + 1][1];
+            if (k == 0 || b < best) { best = b; jb = k; }
         }
-        if (k == 0 || sl < best_lb) best_lb = sl;
-        if (k == 0 || st < best_tl) best_tl = st;
+        if (has_stop && (base + best) * (1.0 - DV_MARGIN) >= stop) { *acc = best; *tail = 0.0; return 2; }
+        if (npts - 1 >= K || !(pts[jb + 1] - pts[jb] > DV_COUPLE_RES)) break;
+        m = pts[jb] + 0.5 * (pts[jb + 1] - pts[jb]);
+        for (k = npts; k > jb + 1; --k) {
+            pts[k] = pts[k - 1];
+            memcpy(fg[k], fg[k - 1], sizeof fg[k]);
+        }
+        pts[jb + 1] = m;
+        dv_fg(c, m, w0, c0, n, i_from, i_tail, fg[jb + 1]);
+        ++npts;
     }
-    if (best_lb > *acc) *acc = best_lb;
+    for (k = 0; k + 1 < npts; ++k) {
+        double b = pre_tl + fg[k][2] + fg[k + 1][3];
+        if (k == 0 || b < best_tl) best_tl = b;
+    }
+    if (best > *acc) *acc = best;
     if (best_tl > *tail) *tail = best_tl;
+    return 0;
 }
 #endif
 
@@ -500,7 +539,11 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
         }
     }
 #ifdef DV_REACH
-    if (w0 < np) dv_couple(c, w0, np, i_from, i_tail, acc_w0, tl_w0, &acc, &tl);
+    if (w0 < np && dv_couple(c, w0, np, i_from, i_tail, acc_w0, tl_w0, &acc, &tl, has_stop, base, stop) == 2) {
+        *lb = acc;
+        *tail = 0.0;
+        return 2;
+    }
 #endif
     *lb = acc;
     *tail = tl;
