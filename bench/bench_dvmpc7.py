@@ -7,7 +7,8 @@
    equal cost (rel. 1e-9) with another sequence of the same cost, mismatches.
 2. Step times of ``DVMPC2.step`` [µs] over the whole multistep run (4000 calls, hold steps included)
    at the masses 2.14, 3.36 and 0.95 kg (the controller keeps the nominal model), for: three modes;
-   seven modes (the exact search); seven modes with a node budget (flagged safety net); the plain
+   seven modes (the exact search); the same with the reachable-set boxes alone (no coupled bound);
+   seven modes with a node budget (flagged safety net); the plain
    sorted DFS over seven modes (children predicted whole, no bound, no incumbent).  Median, p99, max,
    the steps above 1 ms, the predicted blocks per search (median, p99, max; the searches above 300
    blocks; median and max of the fallback searches) and the steps per status.  For the variants
@@ -91,6 +92,22 @@ def exactness(problems, enum, fast):
     return dict(counts)
 
 
+class Pieces:
+    """The same search with ``pieces`` pieces of the coupled bound (0: the reachable-set boxes alone)."""
+
+    compiled = True
+
+    def __init__(self, inner, pieces):
+        self.inner, self.pieces = inner, pieces
+
+    def solve(self, pr, p):
+        saved, self.inner.pieces = self.inner.pieces, self.pieces
+        try:
+            return self.inner.solve(pr, p)
+        finally:
+            self.inner.pieces = saved
+
+
 class Plain:
     """The plain sorted DFS: the same C search with prune = 2 and no incumbent."""
 
@@ -103,12 +120,12 @@ class Plain:
         return self.inner.solve(dataclasses.replace(pr, prune=2, hint=None), p)
 
 
-def closed_loop(mass, settings, plain=False):
+def closed_loop(mass, settings, plain=False, pieces=None):
     params = QI.replace(mass=mass)
     sc = get_scenario("multistep")
     ctrl = DVMPC2(QI, settings)
     nodes, problems, fallback_nodes = [], [], []
-    inner = Plain(ctrl._search) if plain else ctrl._search
+    inner = Plain(ctrl._search) if plain else ctrl._search if pieces is None else Pieces(ctrl._search, pieces)
 
     class Recorder:
         compiled = True
@@ -137,8 +154,9 @@ def closed_loop(mass, settings, plain=False):
             "metrics": {k: float(m[k]) for k in ("itae", "rmse", "os", "sps")}}, problems
 
 
-def ctrl_search(settings):
-    return DVMPC2(QI, settings)._search
+def ctrl_search(settings, pieces=None):
+    search = DVMPC2(QI, settings)._search
+    return search if pieces is None else Pieces(search, pieces)
 
 
 def replay(search, problems, repeats=3):
@@ -184,24 +202,25 @@ def main():
     out["exactness"]["random"] = exactness(rand, enum, fast)
     print(f"exactness, {args.states} random states: {out['exactness']['random']} ({time.perf_counter() - t0:.0f} s)")
 
-    variants = [("dvmpc2, 3 modes", DVMPC2Settings(), False),
-                ("dvmpc2, 7 modes (exact)", DVMPC2Settings(modes=7), False),
-                (f"dvmpc2, 7 modes, budget {args.budget}", DVMPC2Settings(modes=7, node_budget=args.budget), False),
-                ("plain sorted DFS, 7 modes", DVMPC2Settings(modes=7), True)]
-    print(f"{'variant':<30} {'mass':>5} {'median':>8} {'p99':>8} {'max':>8} {'>1ms':>5} {'nodes med/p99/max':>18} "
+    variants = [("dvmpc2, 3 modes", DVMPC2Settings(), False, None),
+                ("dvmpc2, 7 modes (exact)", DVMPC2Settings(modes=7), False, None),
+                ("dvmpc2, 7 modes, boxes alone (no coupled bound)", DVMPC2Settings(modes=7), False, 0),
+                (f"dvmpc2, 7 modes, budget {args.budget}", DVMPC2Settings(modes=7, node_budget=args.budget), False, None),
+                ("plain sorted DFS, 7 modes", DVMPC2Settings(modes=7), True, None)]
+    print(f"{'variant':<48} {'mass':>5} {'median':>8} {'p99':>8} {'max':>8} {'>1ms':>5} {'nodes med/p99/max':>18} "
           f"{'>300':>5} {'fallback med/max':>16}  statuses")
-    for name, settings, plain in variants:
+    for name, settings, plain, pieces in variants:
         for mass in MASSES:
-            row, problems = closed_loop(mass, settings, plain)
+            row, problems = closed_loop(mass, settings, plain, pieces)
             row["variant"] = name
             out["timing"].append(row)
             fb = row["fallback_nodes_median_max"] or [0, 0]
-            print(f"{name:<30} {mass:>5.2f} {row['step_us_median']:>8.1f} {row['step_us_p99']:>8.1f} "
+            print(f"{name:<48} {mass:>5.2f} {row['step_us_median']:>8.1f} {row['step_us_p99']:>8.1f} "
                   f"{row['step_us_max']:>8.1f} {row['steps_over_1ms']:>5d} {row['nodes_median']:>6.0f}/"
                   f"{row['nodes_p99']:>5.0f}/{row['nodes_max']:<5d} {row['searches_over_300_nodes']:>5d} "
                   f"{fb[0]:>7.0f}/{fb[1]:<7d}  {row['statuses']}")
             if not plain and settings.node_budget == 0:
-                row["replayed_search_us"] = replay(ctrl_search(settings), problems)
+                row["replayed_search_us"] = replay(ctrl_search(settings, pieces), problems)
                 r = row["replayed_search_us"]
                 print(f"    search alone, min of 3 replays per state [us]: median {r['median']:.1f}, p99 {r['p99']:.1f}, "
                       f"max {r['max']:.1f}, above 1 ms {r['over_1ms']}, above 600 us {r['over_600us']}; CPU time: "

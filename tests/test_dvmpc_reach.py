@@ -11,8 +11,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pneumaopt.controllers.predictor import (COUPLE_PIECES, CompiledSearch, ReferenceSearch, SearchProblem,
-                                             _horizon_fn, reach_bound, reach_constants, searcher)
+from pneumaopt.controllers.predictor import (COUPLE_MAX, COUPLE_PIECES, CompiledSearch, ReferenceSearch,
+                                             SearchProblem, _horizon_fn, reach_bound, reach_constants, searcher)
 from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
 from pneumaopt.models import get_model
 from pneumaopt.params import load_plant
@@ -111,7 +111,7 @@ def _bound_violations(name, patch=None):
     for k, x0 in enumerate(states):
         target = float(np.clip(x0[0] + rng.choice([-1, 1]) * rng.uniform(0.05, 0.4) * params.stroke, 0, params.stroke))
         pr = _problem(params, x0, target, n_moves, n_delta, jump_at=np_ // 3 if k % 2 else np_ - 3)
-        bound = reach_bound(name, pr, p)
+        bound = reach_bound(name, pr, p, window=COUPLE_MAX)  # the coupled bound from the horizon's start
         assert bound.friction is not None  # the friction law at the boxes' speeds, not the constant bound
         if patch is not None:
             patch(bound)
@@ -156,7 +156,7 @@ def test_predicted_trajectories_stay_in_the_reachable_boxes(name):
 def _no_rises(bound):
     """Lemma 3b without the later steps' rises: claims the terminal position is below every earlier one"""
     couple = bound.couple
-    bound.couple = lambda w0, win, *a: couple(w0, [(lo, hi, 0.0, dn, t) for lo, hi, _, dn, t in win], *a)
+    bound.couple = lambda w0, win, *a: couple(w0, [(lo, hi, 0.0, dn) for lo, hi, _, dn in win], *a)
 
 
 def _slow_braking(bound):

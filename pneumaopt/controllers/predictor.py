@@ -178,8 +178,12 @@ def position_lag(model: PlantModel) -> int:
 #: pieces of the terminal-position range in the reachable-set bound's coupled bound (``dv_couple``);
 #: 0: the boxes alone
 COUPLE_PIECES = 24
-#: the coupled bound's window: the last this many samples of the horizon (DV_COUPLE_MAX); its pieces
-#: at most (DV_COUPLE_PIECES_MAX) and the narrowest piece it halves [m] (DV_COUPLE_RES)
+#: the coupled bound is computed from states with at most this many samples left (the nodes whose
+#: children are the leaves at the paper's size): from earlier states its cost (instructions) exceeds
+#: what it saves (docs/dvmpc7.md)
+COUPLE_WINDOW = 32
+#: at most this many samples in the coupled bound (DV_COUPLE_MAX); its pieces at most
+#: (DV_COUPLE_PIECES_MAX) and the narrowest piece it halves [m] (DV_COUPLE_RES)
 COUPLE_MAX, COUPLE_PIECES_MAX, COUPLE_RES = 128, 64, 1e-6
 
 #: the order of the reachable-set bound's constants (``csrc/dvmpc_search.c``, enum DV_RC_*)
@@ -303,13 +307,13 @@ class ReachBound:
     samples ``i_from`` .. Np−1 and ``i_tail`` .. Np−1.
     ``boxes`` (a list, optional) receives (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) after each step.
     ``lb`` and ``tail`` are raised to the coupled bound (:meth:`couple`, ``dv_couple``) over ``pieces``
-    pieces of the terminal position (0: the boxes alone).
+    pieces of the terminal position (0: the boxes alone) when at most ``window`` samples are left.
     ``stop`` (optional, with ``base``): return (None, lb so far, 0.0) as soon as ``(base + lb) * (1 − 10⁻¹²)``
     reaches it (``dv_reach``'s early exit: the child's key reaches the pruning bound whatever follows)."""
 
     RMARGIN, PMARGIN, YMARGIN = 1e-9, 1e-3, 1e-12  # DV_RMARGIN, DV_PMARGIN, DV_YMARGIN
 
-    def __init__(self, consts, pr: SearchProblem, friction=None, pieces=None):
+    def __init__(self, consts, pr: SearchProblem, friction=None, pieces=None, window=None):
         c = [float(v) for v in np.asarray(consts, dtype=float).ravel()]
         (self.AA, self.AB, self.V0A, self.V0B, self.L, self.M, self.FEXT, K, G, MIN, self.PIN, MINHI, KAP,
          self.POUT, KAPLO, self.FPOS, self.FNEG, SPOS, SNEG, self.FSP, self.FSN) = c
@@ -319,6 +323,7 @@ class ReachBound:
         self.K_MIN, self.K_MINHI, self.K_KAP, self.K_KAPLO = K * MIN, K * MINHI, K * KAP, K * KAPLO
         self.GA, self.GB, self.INV_M = G * self.AA, G * self.AB, 1.0 / self.M
         self.pieces = COUPLE_PIECES if pieces is None else int(pieces)
+        self.window = COUPLE_WINDOW if window is None else int(window)
         self.pr = pr
         self.np_ = pr.n_moves * pr.n_delta
         self.yref = [float(v) for v in pr.yref[:self.np_]]
@@ -403,8 +408,8 @@ class ReachBound:
 
     def couple(self, w0, win, i_from, i_tail, acc_w0, tl_w0, acc, tl, base=0.0, stop=None):
         """dv_couple: the coupled bound over the window of samples w0..Np−1; ``win`` holds (ylo, yhi,
-        widened rise, widened fall, box term) per sample.  Returns (acc, tail) raised to it, or
-        (None, the least piece's bound, 0.0) when ``stop`` is reached (the early exit)."""
+        widened rise, widened fall) per sample.  Returns (acc, tail) raised to it, or (None, the least
+        piece's bound, 0.0) when ``stop`` is reached (the early exit)."""
         n, K, yref, weights = len(win), min(self.pieces, COUPLE_PIECES_MAX), self.yref, self.weights
         U, D = [0.0] * n, [0.0] * n
         su = sd = 0.0
@@ -413,37 +418,55 @@ class ReachBound:
             su += win[j][2]
             sd += win[j][3]
         ylo_end, yhi_end = win[n - 1][0], win[n - 1][1]
-        c0 = n - 1
-        while c0 > 0 and (yhi_end - U[c0 - 1] > win[c0 - 1][0] or ylo_end + D[c0 - 1] < win[c0 - 1][1]):
-            c0 -= 1
-        pre_lb, pre_tl = acc_w0, tl_w0
-        for j in range(c0):
-            if w0 + j >= i_from:
-                pre_lb += win[j][4]
-            if w0 + j >= i_tail:
-                pre_tl += win[j][4]
+        cst = [0.0, acc_w0, 0.0, tl_w0]
+        cf, cg = [], []
+        for j in range(n):
+            t = w0 + j
+            if t < i_from and t < i_tail:
+                continue
+            r, lo_top, hi_bot = yref[t], yhi_end - U[j], ylo_end + D[j]
+            if lo_top > win[j][0]:
+                if r < lo_top:
+                    cf.append(j)
+            elif r < win[j][0]:
+                e = (r - win[j][0]) * 1e3
+                term = e * e + weights[t] * abs(e)
+                if t >= i_from:
+                    cst[0] += term
+                if t >= i_tail:
+                    cst[2] += term
+            if hi_bot < win[j][1]:
+                if r > hi_bot:
+                    cg.append(j)
+            elif r > win[j][1]:
+                e = (r - win[j][1]) * 1e3
+                term = e * e + weights[t] * abs(e)
+                if t >= i_from:
+                    cst[1] += term
+                if t >= i_tail:
+                    cst[3] += term
 
         def fg(y):
             """dv_fg: F and G of samples i_from.., F and G of samples i_tail.."""
-            f0 = g0 = f1 = g1 = 0.0
-            for j in range(c0, n):
+            f0, g0, f1, g1 = cst
+            for j in cf:
                 t = w0 + j
-                if t < i_from and t < i_tail:
-                    continue
-                lo, hi, r = y - U[j], y + D[j], yref[t]
+                lo, r = y - U[j], yref[t]
                 lo = win[j][0] if lo < win[j][0] else lo
-                hi = win[j][1] if hi > win[j][1] else hi
-                w = weights[t]
                 if r < lo:
                     e = (r - lo) * 1e3
-                    term = e * e + w * abs(e)
+                    term = e * e + weights[t] * abs(e)
                     if t >= i_from:
                         f0 += term
                     if t >= i_tail:
                         f1 += term
+            for j in cg:
+                t = w0 + j
+                hi, r = y + D[j], yref[t]
+                hi = win[j][1] if hi > win[j][1] else hi
                 if r > hi:
                     e = (r - hi) * 1e3
-                    term = e * e + w * abs(e)
+                    term = e * e + weights[t] * abs(e)
                     if t >= i_from:
                         g0 += term
                     if t >= i_tail:
@@ -454,19 +477,19 @@ class ReachBound:
         while True:
             best, jb = 0.0, 0
             for k in range(len(pts) - 1):
-                b = pre_lb + vals[k][0] + vals[k + 1][1]
+                b = vals[k][0] + vals[k + 1][1]
                 if k == 0 or b < best:
                     best, jb = b, k
             if stop is not None and (base + best) * (1.0 - 1e-12) >= stop:
                 return None, best, 0.0
-            if len(pts) - 1 >= K or not (pts[jb + 1] - pts[jb] > COUPLE_RES):
+            if len(pts) - 1 >= K or (not cf and not cg) or not (pts[jb + 1] - pts[jb] > COUPLE_RES):
                 break
             m = pts[jb] + 0.5 * (pts[jb + 1] - pts[jb])
             pts.insert(jb + 1, m)
             vals.insert(jb + 1, fg(m))
         best_tl = 0.0
         for k in range(len(pts) - 1):
-            b = pre_tl + vals[k][2] + vals[k + 1][3]
+            b = vals[k][2] + vals[k + 1][3]
             if k == 0 or b < best_tl:
                 best_tl = b
         return (best if best > acc else acc), (best_tl if best_tl > tl else tl)
@@ -482,7 +505,7 @@ class ReachBound:
         acc = tl = 0.0
         i_tail = self.np_ if i_tail is None else i_tail
         np_ = self.np_
-        w0 = (np_ - COUPLE_MAX if np_ - s > COUPLE_MAX else s) if self.pieces > 0 else np_
+        w0 = s if (self.pieces > 0 and np_ - s <= min(self.window, COUPLE_MAX)) else np_
         acc_w0 = tl_w0 = 0.0
         ym = self.YMARGIN * (1.0 + L)
         win = []
@@ -528,15 +551,13 @@ class ReachBound:
                 boxes.append((ylo, yhi, vlo, vhi, pal, pah, pbl, pbh))
             if t == w0:
                 acc_w0, tl_w0 = acc, tl
-            term = 0.0
+            if t >= w0:
+                up, dn = ts * (vhi if vhi > 0.0 else 0.0), ts * (-vlo if vlo < 0.0 else 0.0)
+                win.append((ylo, yhi, up + RM * up + ym, dn + RM * dn + ym))
             if t >= i_from or t >= i_tail:
                 r = yref[t]
                 e = (r - yhi) * 1e3 if r > yhi else (r - ylo) * 1e3 if r < ylo else 0.0
                 term = e * e + weights[t] * abs(e)
-            if t >= w0:
-                up, dn = ts * (vhi if vhi > 0.0 else 0.0), ts * (-vlo if vlo < 0.0 else 0.0)
-                win.append((ylo, yhi, up + RM * up + ym, dn + RM * dn + ym, term))
-            if t >= i_from or t >= i_tail:
                 if t >= i_from:
                     acc += term
                     if stop is not None and (base + acc) * (1.0 - 1e-12) >= stop:
@@ -562,10 +583,11 @@ def _friction_py(model_name: str):
     return _python_function(reach_friction(model_name))
 
 
-def reach_bound(model_name: str, pr: SearchProblem, p, pieces=None) -> "ReachBound | None":
+def reach_bound(model_name: str, pr: SearchProblem, p, pieces=None, window=None) -> "ReachBound | None":
     """The search's reachable-set bound for a horizon problem at the plant parameters ``p``, with the
-    friction law evaluated as ``dv_friction`` does and ``pieces`` pieces of the coupled bound (default
-    :data:`COUPLE_PIECES`); ``None`` when the plant supplies no bounds."""
+    friction law evaluated as ``dv_friction`` does and ``pieces`` pieces of the coupled bound from states
+    with at most ``window`` samples left (defaults :data:`COUPLE_PIECES`, :data:`COUPLE_WINDOW`); ``None``
+    when the plant supplies no bounds."""
     consts = reach_constants(model_name)
     if consts is None:
         return None
@@ -576,7 +598,7 @@ def reach_bound(model_name: str, pr: SearchProblem, p, pieces=None) -> "ReachBou
     else:
         fr = reach_friction(model_name)
         fric = lambda v: tuple(float(a) for a in np.array(fr(v, pl)).ravel())  # noqa: E731
-    return ReachBound(consts(pl), pr, fric, pieces)
+    return ReachBound(consts(pl), pr, fric, pieces, window)
 
 
 class ReferenceSearch:
@@ -590,7 +612,7 @@ class ReferenceSearch:
         self.step = build_pred_step(self.model)
         self.lag = position_lag(self.model)
         self._name = model_name
-        self.pieces = COUPLE_PIECES
+        self.pieces, self.window = COUPLE_PIECES, COUPLE_WINDOW
         self._blocks = {}
 
     def _block_fn(self, n):
@@ -652,7 +674,7 @@ class ReferenceSearch:
                 acc += e * e + weights[start + j] * abs(e)
             return acc
 
-        rc = reach_bound(self._name, pr, p, self.pieces)
+        rc = reach_bound(self._name, pr, p, self.pieces, self.window)
 
         def leaf(x, cost):
             feasible = True
@@ -753,9 +775,9 @@ class CompiledSearch:
         self._fn.argtypes = [ctypes.c_void_p] * 8
         self.lag = position_lag(get_model(model_name))
         self.reach = int(reach_constants(model_name) is not None)
-        self.pieces = COUPLE_PIECES
+        self.pieces, self.window = COUPLE_PIECES, COUPLE_WINDOW
         self._look = {}
-        self._ints = np.zeros(14, dtype=np.int64)
+        self._ints = np.zeros(15, dtype=np.int64)
         self._reals = np.zeros(8)
         self._p = np.zeros(64)
         self._x0 = np.zeros(4)
@@ -780,7 +802,7 @@ class CompiledSearch:
             look = self._look[delays] = lookahead_samples(self.lag, *delays)
         self._ints[:] = (nm, pr.n_delta, pr.d_open, pr.d_close, nh, pr.lyapunov, pr.prune,
                          hist[-1] if nh else 3, pr.n_modes, look, pr.budget, hint is not None, self.reach,
-                         self.pieces)
+                         self.pieces, self.window)
         if hint is not None:
             self._seq[:nm] = hint
         self._reals[:] = (pr.ts, pr.lambda1, pr.lambda2, pr.d, pr.v_threshold, pr.v_now, pr.yref_end, pr.vref_end)

@@ -75,8 +75,8 @@ enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, D
 #define DV_TRACE_MAX 128
 #endif
 
-/* the coupled bound of dv_reach ties the cost of the last DV_COUPLE_MAX samples to the terminal position
- * (5 KiB of the context at 128) */
+/* the coupled bound of dv_reach ties the cost of at most DV_COUPLE_MAX samples to the terminal position
+ * (14 KiB of the context at 128) */
 #ifndef DV_COUPLE_MAX
 #define DV_COUPLE_MAX 128
 #endif
@@ -97,6 +97,7 @@ typedef struct {
     double k_min, k_minhi, k_kap, k_kaplo, ga, gb, inv_m; /* products of them, computed once */
     int fric;              /* the friction law at the boxes' speeds (Ts * slope < mass), else f_lo */
     long long pieces;      /* pieces of the terminal-position range of the coupled bound (0: boxes alone) */
+    long long couple_window; /* the coupled bound from states with at most this many samples left */
     /* problem data */
     const double *p;       /* plant parameters */
     const double *yref;    /* y_d(t_{k+1}) .. y_d(t_{k+Np}) [m] */
@@ -115,10 +116,13 @@ typedef struct {
     long long hint[DV_MAX_MOVES];
     double trace[DV_TRACE_MAX][4];
 #ifdef DV_REACH
-    /* the boxes' position bounds, the widened largest rise and fall of the position over the next step
-     * and the box's cost term after each of the last DV_COUPLE_MAX samples (dv_reach's coupled bound) */
+    /* the boxes' position bounds and the widened largest rise and fall of the position over the next step
+     * after each of the last DV_COUPLE_MAX samples (dv_reach's coupled bound) */
     double cb_ylo[DV_COUPLE_MAX], cb_yhi[DV_COUPLE_MAX], cb_up[DV_COUPLE_MAX], cb_dn[DV_COUPLE_MAX];
-    double cb_term[DV_COUPLE_MAX];
+    /* the samples whose f (g) depends on the terminal position, for dv_fg */
+    double cf_u[DV_COUPLE_MAX], cf_b[DV_COUPLE_MAX], cf_r[DV_COUPLE_MAX], cf_w[DV_COUPLE_MAX];
+    double cg_d[DV_COUPLE_MAX], cg_b[DV_COUPLE_MAX], cg_r[DV_COUPLE_MAX], cg_w[DV_COUPLE_MAX];
+    int cf_in[DV_COUPLE_MAX], cg_in[DV_COUPLE_MAX], nf, ng;
 #endif
     casadi_real w[PRED_SZ_W + 1];
     casadi_int iw[PRED_SZ_IW + 1];
@@ -363,37 +367,37 @@ static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, 
  * the distance by which the reference lies below (f, non-decreasing in a) or above (g, non-increasing
  * in b) that interval.  The least over pieces that cover the terminal box of pre + F(a) + G(b) bounds
  * every completion's cost; the pieces are refined best first, the cheapest piece halved, up to
- * c->pieces pieces or a piece of DV_COUPLE_RES.  Before the first sample at which the coupling can
- * narrow a box (c0) the terms are the box's (pre).  *acc and *tail (the boxes' sums of samples i_from..
- * and i_tail..) are raised to the coupled bounds; acc_w0, tl_w0 are the boxes' sums before the window.
+ * c->pieces pieces or a piece of DV_COUPLE_RES.  The terms that do not depend on the terminal position
+ * (the box's, where the narrowed bound is the box's for every y in the terminal box) are summed once;
+ * dv_fg loops over the others.  *acc and *tail (the boxes' sums of samples i_from.. and i_tail..) are
+ * raised to the coupled bounds; acc_w0, tl_w0 are the boxes' sums before the window.
  * has_stop: returns 2 (with *acc the least piece's bound, *tail 0) as soon as (base + that) *
  * (1 - DV_MARGIN) reaches stop, as dv_reach's early exit. */
 #define DV_COUPLE_PIECES_MAX 64
 #define DV_COUPLE_RES 1e-6
-static void dv_fg(const dv_ctx *c, double y, long long w0, long long c0, long long n, long long i_from,
-                  long long i_tail, double *fg) {
-    long long j;
-    fg[0] = fg[1] = fg[2] = fg[3] = 0.0; /* F and G of samples i_from.., F and G of samples i_tail.. */
-    for (j = c0; j < n; ++j) {
-        long long t = w0 + j;
-        double lo = y - c->cb_up[j], hi = y + c->cb_dn[j], r = c->yref[t], w, e;
-        if (t < i_from && t < i_tail) continue;
-        if (lo < c->cb_ylo[j]) lo = c->cb_ylo[j];
-        if (hi > c->cb_yhi[j]) hi = c->cb_yhi[j];
-        w = c->lambda1 * ((double)(t + 1) * c->ts);
+/* F and G at the terminal position y over the samples whose f or g depends on y (c->cf*, c->cg*: the
+ * shift, the box's bound, the reference, the weight and which sums the sample enters, bit 1: i_from..,
+ * bit 2: i_tail..): fg = {F of samples i_from.., G of samples i_from.., F of samples i_tail.., G of
+ * samples i_tail..} */
+static void dv_fg(const dv_ctx *c, double y, const double *cst, double *fg) {
+    int a;
+    fg[0] = cst[0]; fg[1] = cst[1]; fg[2] = cst[2]; fg[3] = cst[3];
+    for (a = 0; a < c->nf; ++a) {
+        double lo = y - c->cf_u[a], r = c->cf_r[a];
+        if (lo < c->cf_b[a]) lo = c->cf_b[a];
         if (r < lo) {
-            double term;
-            e = (r - lo) * 1e3;
-            term = e * e + w * fabs(e);
-            if (t >= i_from) fg[0] += term;
-            if (t >= i_tail) fg[2] += term;
+            double e = (r - lo) * 1e3, term = e * e + c->cf_w[a] * fabs(e);
+            if (c->cf_in[a] & 1) fg[0] += term;
+            if (c->cf_in[a] & 2) fg[2] += term;
         }
+    }
+    for (a = 0; a < c->ng; ++a) {
+        double hi = y + c->cg_d[a], r = c->cg_r[a];
+        if (hi > c->cg_b[a]) hi = c->cg_b[a];
         if (r > hi) {
-            double term;
-            e = (r - hi) * 1e3;
-            term = e * e + w * fabs(e);
-            if (t >= i_from) fg[1] += term;
-            if (t >= i_tail) fg[3] += term;
+            double e = (r - hi) * 1e3, term = e * e + c->cg_w[a] * fabs(e);
+            if (c->cg_in[a] & 1) fg[1] += term;
+            if (c->cg_in[a] & 2) fg[3] += term;
         }
     }
 }
@@ -401,9 +405,9 @@ static void dv_fg(const dv_ctx *c, double y, long long w0, long long c0, long lo
 static int dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, long long i_tail, double acc_w0,
                      double tl_w0, double *acc, double *tail, int has_stop, double base, double stop) {
     double *U = c->cb_up, *D = c->cb_dn;  /* overwritten by the suffix sums: U[j] = sum of rises after j */
-    double pts[DV_COUPLE_PIECES_MAX + 1], fg[DV_COUPLE_PIECES_MAX + 1][4];
-    double su = 0.0, sd = 0.0, ylo_end, yhi_end, pre_lb, pre_tl, best = 0.0, best_tl = 0.0;
-    long long n = np - w0, j, c0, k, K = c->pieces < DV_COUPLE_PIECES_MAX ? c->pieces : DV_COUPLE_PIECES_MAX;
+    double pts[DV_COUPLE_PIECES_MAX + 1], fg[DV_COUPLE_PIECES_MAX + 1][4], cst[4];
+    double su = 0.0, sd = 0.0, ylo_end, yhi_end, best = 0.0, best_tl = 0.0;
+    long long n = np - w0, j, k, K = c->pieces < DV_COUPLE_PIECES_MAX ? c->pieces : DV_COUPLE_PIECES_MAX;
     int npts = 2;
     for (j = n - 1; j >= 0; --j) {
         double u = U[j], d = D[j];
@@ -414,39 +418,63 @@ static int dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, lo
     }
     ylo_end = c->cb_ylo[n - 1];
     yhi_end = c->cb_yhi[n - 1];
-    /* c0: the coupling can narrow the box of step j >= c0 only (the rises' sums grow backwards) */
-    c0 = n - 1;
-    while (c0 > 0 && (yhi_end - U[c0 - 1] > c->cb_ylo[c0 - 1] || ylo_end + D[c0 - 1] < c->cb_yhi[c0 - 1])) --c0;
-    pre_lb = acc_w0;
-    pre_tl = tl_w0;
-    for (j = 0; j < c0; ++j) {
-        if (w0 + j >= i_from) pre_lb += c->cb_term[j];
-        if (w0 + j >= i_tail) pre_tl += c->cb_term[j];
+    /* the terms that do not depend on the terminal position: the boxes' before the window, and those
+     * of samples whose narrowed bound is the box's for every y in the terminal box (or zero) */
+    cst[0] = cst[2] = 0.0;
+    cst[1] = acc_w0;
+    cst[3] = tl_w0;
+    c->nf = c->ng = 0;
+    for (j = 0; j < n; ++j) {
+        long long t = w0 + j;
+        double r = c->yref[t], lo_top = yhi_end - U[j], hi_bot = ylo_end + D[j];
+        if (t < i_from && t < i_tail) continue;
+        double w = c->lambda1 * ((double)(t + 1) * c->ts);
+        int in = (t >= i_from) | ((t >= i_tail) << 1);
+        if (lo_top > c->cb_ylo[j]) {
+            if (r < lo_top) {
+                int a = c->nf++;
+                c->cf_u[a] = U[j]; c->cf_b[a] = c->cb_ylo[j]; c->cf_r[a] = r; c->cf_w[a] = w; c->cf_in[a] = in;
+            }
+        } else if (r < c->cb_ylo[j]) {
+            double e = (r - c->cb_ylo[j]) * 1e3, term = e * e + w * fabs(e);
+            if (t >= i_from) cst[0] += term;
+            if (t >= i_tail) cst[2] += term;
+        }
+        if (hi_bot < c->cb_yhi[j]) {
+            if (r > hi_bot) {
+                int a = c->ng++;
+                c->cg_d[a] = D[j]; c->cg_b[a] = c->cb_yhi[j]; c->cg_r[a] = r; c->cg_w[a] = w; c->cg_in[a] = in;
+            }
+        } else if (r > c->cb_yhi[j]) {
+            double e = (r - c->cb_yhi[j]) * 1e3, term = e * e + w * fabs(e);
+            if (t >= i_from) cst[1] += term;
+            if (t >= i_tail) cst[3] += term;
+        }
     }
     pts[0] = ylo_end;
     pts[1] = yhi_end;
-    dv_fg(c, ylo_end, w0, c0, n, i_from, i_tail, fg[0]);
-    dv_fg(c, yhi_end, w0, c0, n, i_from, i_tail, fg[1]);
+    dv_fg(c, ylo_end, cst, fg[0]);
+    dv_fg(c, yhi_end, cst, fg[1]);
     for (;;) {
         long long jb = 0;
         double m;
         for (k = 0; k + 1 < npts; ++k) {
-            double b = pre_lb + fg[k][0] + fg[k + 1][1];
+            double b = fg[k][0] + fg[k + 1][1];
             if (k == 0 || b < best) { best = b; jb = k; }
         }
         if (has_stop && (base + best) * (1.0 - DV_MARGIN) >= stop) { *acc = best; *tail = 0.0; return 2; }
-        if (npts - 1 >= K || !(pts[jb + 1] - pts[jb] > DV_COUPLE_RES)) break;
+        if (npts - 1 >= K || (c->nf == 0 && c->ng == 0) || !(pts[jb + 1] - pts[jb] > DV_COUPLE_RES)) break;
         m = pts[jb] + 0.5 * (pts[jb + 1] - pts[jb]);
         for (k = npts; k > jb + 1; --k) {
             pts[k] = pts[k - 1];
             memcpy(fg[k], fg[k - 1], sizeof fg[k]);
         }
         pts[jb + 1] = m;
-        dv_fg(c, m, w0, c0, n, i_from, i_tail, fg[jb + 1]);
+        dv_fg(c, m, cst, fg[jb + 1]);
         ++npts;
     }
     for (k = 0; k + 1 < npts; ++k) {
-        double b = pre_tl + fg[k][2] + fg[k + 1][3];
+        double b = fg[k][2] + fg[k + 1][3];
         if (k == 0 || b < best_tl) best_tl = b;
     }
     if (best > *acc) *acc = best;
@@ -466,8 +494,8 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
     double yhi = x[0], ylo = x[0], vhi = x[1], vlo = x[1], pah = x[2], pal = x[2], pbh = x[3], pbl = x[3];
     double acc = 0.0, tl = 0.0, ts = c->ts, L = q[DV_RC_L];
 #ifdef DV_REACH
-    /* the coupled bound's window: the last DV_COUPLE_MAX samples (w0 = np: no coupling) */
-    long long w0 = c->pieces > 0 ? (np - s > DV_COUPLE_MAX ? np - DV_COUPLE_MAX : s) : np;
+    /* the coupled bound's window: the samples after s when at most couple_window remain (w0 = np: none) */
+    long long w0 = (c->pieces > 0 && np - s <= c->couple_window) ? s : np;
     double acc_w0 = 0.0, tl_w0 = 0.0, ym = DV_YMARGIN * (1.0 + L);
 #endif
     *lb = 0.0;
@@ -519,7 +547,6 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
             c->cb_yhi[j] = yhi;
             c->cb_up[j] = up + DV_RMARGIN * up + ym;
             c->cb_dn[j] = dn + DV_RMARGIN * dn + ym;
-            c->cb_term[j] = 0.0;
         }
 #endif
         if (t >= i_from || t >= i_tail) {
@@ -528,9 +555,6 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
             else if (r < ylo) e = (r - ylo) * 1e3;
             else e = 0.0;
             term = e * e + w * fabs(e);
-#ifdef DV_REACH
-            if (t >= w0) c->cb_term[t - w0] = term;
-#endif
             if (t >= i_from) {
                 acc += term;
                 if (has_stop && (base + acc) * (1.0 - DV_MARGIN) >= stop) { *lb = acc; *tail = 0.0; return 2; }
@@ -661,9 +685,10 @@ static void dv_sequence(dv_ctx *c, const long long *seq, const double *x0) {
 }
 
 /* ints[12]: n_moves, n_delta, d_open, d_close, n_hist, lyapunov, prune, last_mode, n_modes,
- *           lookahead, budget (per phase), has_hint; with DV_REACH defined ints[14]: then ints[12] is
- *           1 to prune with the reachable-set bound (0: without it) and ints[13] the number of pieces of
- *           the coupled bound (0: the boxes alone).
+ *           lookahead, budget (per phase), has_hint; with DV_REACH defined ints[15]: then ints[12] is
+ *           1 to prune with the reachable-set bound (0: without it), ints[13] the number of pieces of
+ *           the coupled bound (0: the boxes alone) and ints[14] the samples left (at most DV_COUPLE_MAX)
+ *           below which a state's bound is coupled.
  * reals[8]: ts, lambda1, lambda2, d, v_threshold, v_now, yref_end, vref_end.
  * x0[4]: measured y, estimated v, measured pa, pb.  hist[n_hist]: modes applied at t_{k-n_hist}..t_{k-1}.
  * seq[n_moves]: in: the hint (when has_hint), out: the chosen modes.
@@ -698,9 +723,11 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
                  c.ts * c.rc[DV_RC_SNEG] <= c.rc[DV_RC_M] * (1.0 - 1e-9);
     }
     c.pieces = c.reach ? ints[13] : 0;
+    c.couple_window = ints[14] < DV_COUPLE_MAX ? ints[14] : DV_COUPLE_MAX;
     if (c.pieces < 0) return -1;
 #else
     c.pieces = 0;
+    c.couple_window = 0;
 #endif
     if (c.n_moves < 1 || c.n_moves > DV_MAX_MOVES || c.n_delta < 1 || (c.n_modes != 3 && c.n_modes != 7) ||
         c.d_open > c.n_hist || c.d_close > c.n_hist || c.d_open < 0 || c.d_close < 0 || c.lookahead < 0 ||
