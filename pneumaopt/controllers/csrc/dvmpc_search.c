@@ -42,8 +42,9 @@
  * controller defines it as `static` so that the search stays internal to its translation unit.
  *
  * C99, no heap, no stdio, no mutable globals; worst-case stack: one dv_ctx (< 1 KiB plus the hint's trace,
- * DV_TRACE_MAX * 32 bytes, with DV_REACH the coupled bound's window, DV_COUPLE_MAX * 40 bytes, and the
- * CasADi work arrays) and DV_MAX_MOVES frames of < 700 bytes.
+ * DV_TRACE_MAX * 32 bytes, with DV_REACH the coupled bound's buffers, DV_COUPLE_MAX * 104 bytes, and the
+ * CasADi work arrays), DV_MAX_MOVES frames of < 700 bytes and, with DV_REACH, one dv_couple frame of
+ * < 3 KiB.
  */
 #include <math.h>
 #include <stddef.h>
@@ -76,7 +77,7 @@ enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, D
 #endif
 
 /* the coupled bound of dv_reach ties the cost of at most DV_COUPLE_MAX samples to the terminal position
- * (14 KiB of the context at 128) */
+ * (13 KiB of the context at 128) */
 #ifndef DV_COUPLE_MAX
 #define DV_COUPLE_MAX 128
 #endif
