@@ -132,11 +132,13 @@ class _Compiled:
             raise FloatingPointError(f"compiled function {self.name} returned an error")
 
 
-def _build(source: str, tag: str) -> Path | None:
+def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS) -> Path | None:
+    """Compile ``source`` into the cache (named by the SHA-256 of the source, the compiler, ``cflags`` and
+    the CasADi version) and return the library's path, or ``None`` (no compiler, or it failed)."""
     cc = compiler()
     if cc is None:
         return None
-    key = hashlib.sha256("\n".join([source, cc, " ".join(CFLAGS), ca.__version__]).encode()).hexdigest()[:24]
+    key = hashlib.sha256("\n".join([source, cc, " ".join(cflags), ca.__version__]).encode()).hexdigest()[:24]
     folder = cache_dir()
     lib = folder / f"{tag}_{key}.so"
     if lib.exists():
@@ -146,7 +148,7 @@ def _build(source: str, tag: str) -> Path | None:
         c_file = Path(tmp) / f"{tag}.c"
         c_file.write_text(source)
         tmp_lib = Path(tmp) / f"{tag}.so"
-        proc = subprocess.run([cc, *CFLAGS, str(c_file), "-o", str(tmp_lib), "-lm"],
+        proc = subprocess.run([cc, *cflags, str(c_file), "-o", str(tmp_lib), "-lm"],
                               capture_output=True, text=True)
         if proc.returncode != 0:
             warnings.warn(f"C compilation of {tag} failed; using the interpreted path. "

@@ -70,3 +70,15 @@ def test_compiler_failure_warns_and_falls_back(tmp_path, monkeypatch):
     with pytest.warns(RuntimeWarning, match="out of memory"):
         (call,) = native.compile_functions([_fun()], "t5")
     assert not call.compiled
+
+
+def test_the_cache_key_covers_the_compiler_flags(tmp_path, monkeypatch):
+    """A library built with other flags (the search's -O3 ...) is another file, never the -O2 one reused."""
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    if native.compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    src = "double twice(double x) { return 2.0 * x; }\n"
+    a = native._build(src, "t9")
+    b = native._build(src, "t9", native.CFLAGS + ("-fno-math-errno",))
+    assert a is not None and b is not None and a != b
+    assert native._build(src, "t9") == a and len(list(tmp_path.glob("t9_*.so"))) == 2

@@ -59,7 +59,7 @@ import numpy as np
 
 from ..errors import SolverError
 from ..models import PlantModel, get_model
-from ..native import _build, generate_source, native_enabled
+from ..native import CFLAGS, _build, generate_source, native_enabled
 from ..valves import MODE_SETS, VALVE_TABLE, mode_and, mode_switches
 from .base import BackwardDifference, ControllerBase
 
@@ -221,6 +221,19 @@ def reach_friction(model_name: str) -> ca.Function:
     v = ca.SX.sym("v", 2)
     f = ca.vertcat(model.friction_moving(v[0], 1, model.P), -model.friction_moving(v[1], -1, model.P))
     return ca.Function("dv_friction", [v, model.p], [f], ["v", "p"], ["f"])
+
+
+@lru_cache(maxsize=None)
+def reach_friction_split(model_name: str) -> tuple:
+    """``dv_friction_up(v, p)`` and ``dv_friction_dn(v, p)``: the two outputs of :func:`reach_friction`, each
+    alone (the same expressions, so the same operations and the same numbers), for the C search: where a
+    velocity box moves one way, its step needs the friction at two speeds of one direction, and the
+    two-output function would evaluate the other direction's law (an ``exp``) for nothing."""
+    model = get_model(model_name)
+    v = ca.SX.sym("v")
+    up = ca.Function("dv_friction_up", [v, model.p], [model.friction_moving(v, 1, model.P)], ["v", "p"], ["f"])
+    dn = ca.Function("dv_friction_dn", [v, model.p], [-model.friction_moving(v, -1, model.P)], ["v", "p"], ["f"])
+    return up, dn
 
 
 def lookahead_samples(lag: int, d_open: int, d_close: int) -> int:
@@ -841,9 +854,18 @@ def _c_source(model_name: str) -> str:
     fns = search_functions(model_name)
     reach = reach_constants(model_name)
     if reach is not None:
-        fns = fns + [reach, reach_friction(model_name)]
+        fns = fns + [reach, *reach_friction_split(model_name)]
     return (generate_source(fns, f"{model_name}_pred") + "\n" + ("#define DV_REACH 1\n" if reach is not None else "")
             + search_source(fns))
+
+
+#: the search's compiler flags: the common ones (no fast-math, no FMA contraction: IEEE round-to-nearest,
+#: which the bounds' proofs in docs/dvmpc7.md assume) with -O3, -fno-math-errno (sqrt becomes the
+#: instruction, correctly rounded as the library's) and -fno-semantic-interposition (calls between the
+#: library's own functions are not routed through the PLT); none of them changes a single result (the
+#: recorded searches of bench/bench_dvmpc7.py give the same answers and costs to the bit), ~11 % fewer
+#: instructions per search than with -O2 alone
+SEARCH_CFLAGS = tuple("-O3" if f == "-O2" else f for f in CFLAGS) + ("-fno-math-errno", "-fno-semantic-interposition")
 
 
 @lru_cache(maxsize=None)
@@ -851,7 +873,7 @@ def searcher(model_name: str, native: bool | None = None):
     """The mode search for a plant model: compiled where possible, else the reference path."""
     use = native_enabled() if native is None else native
     if use:
-        path = _build(_c_source(model_name), f"{model_name}_dvmpc")
+        path = _build(_c_source(model_name), f"{model_name}_dvmpc", SEARCH_CFLAGS)
         if path is not None:
             return CompiledSearch(ctypes.CDLL(str(path)), model_name)
     return ReferenceSearch(model_name)

@@ -299,6 +299,19 @@ static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double t
 }
 
 #ifdef DV_REACH
+/* the friction opposing motion at the speed v (> 0: dv_friction_up, the law moving up; < 0: dv_friction_dn,
+ * minus the law moving down), each of the plant's two laws evaluated alone (predictor.reach_friction_split:
+ * the same operations as the two outputs of dv_friction, which the Python mirror evaluates) */
+static double dv_fric(dv_ctx *c, int down, double v) {
+    const casadi_real *arg[2];
+    casadi_real *res[1];
+    double f;
+    arg[0] = &v; arg[1] = c->p; res[0] = &f;
+    if (down) dv_friction_dn(arg, res, c->iw, c->w, 0);
+    else dv_friction_up(arg, res, c->iw, c->w, 0);
+    return f;
+}
+
 /* the next velocity box from [vlo, vhi] and the largest net forces fup (upwards) and fdn (downwards):
  * at rest the breakaway band, moving the friction law at the box's extreme speeds (the velocity step
  * v + Ts*(F - Ff(v))/M is non-decreasing in v when Ts * slope < M; docs/dvmpc7.md).  When every
@@ -309,52 +322,43 @@ static void dv_vstep(dv_ctx *c, double vhi, double vlo, double fup, double fdn, 
                      double *nvlo) {
     const double *q = c->rc;
     double ts = c->ts, ra = (fup - q[DV_RC_FSP]) * c->inv_m, rb = (fdn - q[DV_RC_FSN]) * c->inv_m;
-    double v[2], f[2], a, h;
-    const casadi_real *arg[2];
-    casadi_real *res[1];
+    double a, h;
     ra = ra > 0.0 ? ra * (1.0 + DV_RMARGIN) + DV_RMARGIN : 0.0;
     rb = rb > 0.0 ? rb * (1.0 + DV_RMARGIN) + DV_RMARGIN : 0.0;
     *nvhi = ts * ra;
     *nvlo = -(ts * rb);
-    arg[0] = v; arg[1] = c->p; res[0] = f;
-    if (vhi > 0.0 || vlo < 0.0) {
-        v[0] = vhi > 0.0 ? vhi : 0.0;
-        v[1] = vlo < 0.0 ? vlo : 0.0;
-        dv_friction(arg, res, c->iw, c->w, 0);
-        if (vhi > 0.0) {
-            a = (fup - f[0]) * c->inv_m;
-            a = a + DV_RMARGIN * (fabs(fup) + fabs(f[0])) * c->inv_m + DV_RMARGIN;
-            h = vhi + ts * a;
-            h = h + DV_RMARGIN * fabs(h) + DV_VMARGIN;
-            if (h > *nvhi) *nvhi = h;
-        }
-        if (vlo < 0.0) {
-            a = (fdn - f[1]) * c->inv_m;
-            a = a + DV_RMARGIN * (fabs(fdn) + fabs(f[1])) * c->inv_m + DV_RMARGIN;
-            h = vlo - ts * a;
-            h = h - DV_RMARGIN * fabs(h) - DV_VMARGIN;
-            if (h < *nvlo) *nvlo = h;
-        }
+    if (vhi > 0.0) {
+        double f = dv_fric(c, 0, vhi);
+        a = (fup - f) * c->inv_m;
+        a = a + DV_RMARGIN * (fabs(fup) + fabs(f)) * c->inv_m + DV_RMARGIN;
+        h = vhi + ts * a;
+        h = h + DV_RMARGIN * fabs(h) + DV_VMARGIN;
+        if (h > *nvhi) *nvhi = h;
     }
-    if (vlo > 0.0 || vhi < 0.0) {
-        /* one direction only: the slowest completion's step with the force against it at its largest */
-        v[0] = vlo > 0.0 ? vlo : 0.0;
-        v[1] = vhi < 0.0 ? vhi : 0.0;
-        dv_friction(arg, res, c->iw, c->w, 0);
-        if (vlo > 0.0) {
-            a = (fdn + f[0]) * c->inv_m;
-            a = a + DV_RMARGIN * (fabs(fdn) + fabs(f[0])) * c->inv_m + DV_RMARGIN;
-            h = vlo - ts * a;
-            h = h - DV_RMARGIN * fabs(h) - DV_VMARGIN;
-            *nvlo = (top || !(h > 0.0)) ? 0.0 : h;
-        }
-        if (vhi < 0.0) {
-            a = (fup + f[1]) * c->inv_m;
-            a = a + DV_RMARGIN * (fabs(fup) + fabs(f[1])) * c->inv_m + DV_RMARGIN;
-            h = vhi + ts * a;
-            h = h + DV_RMARGIN * fabs(h) + DV_VMARGIN;
-            *nvhi = (bottom || !(h < 0.0)) ? 0.0 : h;
-        }
+    if (vlo < 0.0) {
+        double f = dv_fric(c, 1, vlo);
+        a = (fdn - f) * c->inv_m;
+        a = a + DV_RMARGIN * (fabs(fdn) + fabs(f)) * c->inv_m + DV_RMARGIN;
+        h = vlo - ts * a;
+        h = h - DV_RMARGIN * fabs(h) - DV_VMARGIN;
+        if (h < *nvlo) *nvlo = h;
+    }
+    /* one direction only: the slowest completion's step with the force against it at its largest */
+    if (vlo > 0.0) {
+        double f = dv_fric(c, 0, vlo);
+        a = (fdn + f) * c->inv_m;
+        a = a + DV_RMARGIN * (fabs(fdn) + fabs(f)) * c->inv_m + DV_RMARGIN;
+        h = vlo - ts * a;
+        h = h - DV_RMARGIN * fabs(h) - DV_VMARGIN;
+        *nvlo = (top || !(h > 0.0)) ? 0.0 : h;
+    }
+    if (vhi < 0.0) {
+        double f = dv_fric(c, 1, vhi);
+        a = (fup + f) * c->inv_m;
+        a = a + DV_RMARGIN * (fabs(fup) + fabs(f)) * c->inv_m + DV_RMARGIN;
+        h = vhi + ts * a;
+        h = h + DV_RMARGIN * fabs(h) + DV_VMARGIN;
+        *nvhi = (bottom || !(h < 0.0)) ? 0.0 : h;
     }
 }
 #endif
