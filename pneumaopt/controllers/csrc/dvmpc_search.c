@@ -193,12 +193,16 @@ static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const d
     }
     memcpy(buf[0][0], x0, 4 * sizeof(double));
     for (j = 0; j < c->n_delta && j_alive > 0; ++j) {
-        long long i = i0 + j;
+        long long i = i0 + j, io = i - c->d_open, ic = i - c->d_close;
         double w = c->lambda1 * ((double)(i + 1) * c->ts);
         int nb = 1 - cur_buf;
+        /* the delayed commands: a candidate's own mode from the block's start on (dv_mode_at), else the same
+         * earlier mode for every candidate (looked up once per sample) */
+        int own_o = io >= i0, own_c = ic >= i0;
+        long long mo = own_o ? 0 : dv_mode_at(c, io, m, 0), mc = own_c ? 0 : dv_mode_at(c, ic, m, 0);
         for (a = 0; a < n; ++a) {
             if (!alive[a]) continue;
-            pat[a] = dv_and(dv_mode_at(c, i - c->d_open, m, ks[a]), dv_mode_at(c, i - c->d_close, m, ks[a]));
+            pat[a] = dv_and(own_o ? ks[a] : mo, own_c ? ks[a] : mc);
             nsid[a] = -1;
             for (b = 0; b < a; ++b)  /* an earlier live candidate from the same state with the same pattern */
                 if (alive[b] && sid[b] == sid[a] && pat[b] == pat[a]) { nsid[a] = nsid[b]; err[a] = err[b]; break; }
