@@ -16,10 +16,12 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
 import warnings
+from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
 
@@ -29,6 +31,29 @@ import numpy as np
 from .errors import ModelError
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+
+
+#: the CPU features of x86-64-v3 (AVX2, BMI1/2, F16C, FMA, LZCNT = abm, MOVBE, XSAVE, and v2's), as /proc/cpuinfo names them
+X86_64_V3 = frozenset("avx avx2 bmi1 bmi2 f16c fma abm movbe xsave cx16 lahf_lm popcnt sse4_1 sse4_2 ssse3".split())
+
+
+@lru_cache(maxsize=None)
+def isa_flags() -> tuple[str, ...]:
+    """``("-march=x86-64-v3",)`` when this machine's CPU has every x86-64-v3 feature (Linux, from
+    /proc/cpuinfo), else ``()``.  For the hot search only: the flags are part of the cache key, so a
+    machine without the features never loads a library built with them; with ``-ffp-contract=off`` the
+    FMA instructions are never used for ``a*b + c`` (no contraction), and the vector instructions compute
+    the same IEEE operations (no reassociation without fast-math)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return ()
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return ("-march=x86-64-v3",) if X86_64_V3 <= set(line.split(":", 1)[1].split()) else ()
+    return ()
 
 
 def cache_dir() -> Path:
@@ -132,9 +157,10 @@ class _Compiled:
             raise FloatingPointError(f"compiled function {self.name} returned an error")
 
 
-def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS) -> Path | None:
+def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS, warn: bool = True) -> Path | None:
     """Compile ``source`` into the cache (named by the SHA-256 of the source, the compiler, ``cflags`` and
-    the CasADi version) and return the library's path, or ``None`` (no compiler, or it failed)."""
+    the CasADi version) and return the library's path, or ``None`` (no compiler, or it failed: with a
+    warning unless ``warn`` is false)."""
     cc = compiler()
     if cc is None:
         return None
@@ -151,6 +177,8 @@ def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS) -> Path | None
         proc = subprocess.run([cc, *cflags, str(c_file), "-o", str(tmp_lib), "-lm"],
                               capture_output=True, text=True)
         if proc.returncode != 0:
+            if not warn:
+                return None
             warnings.warn(f"C compilation of {tag} failed; using the interpreted path. "
                           f"Compiler said: {proc.stderr.strip()[:500]}", RuntimeWarning, stacklevel=3)
             return None

@@ -82,3 +82,14 @@ def test_the_cache_key_covers_the_compiler_flags(tmp_path, monkeypatch):
     b = native._build(src, "t9", native.CFLAGS + ("-fno-math-errno",))
     assert a is not None and b is not None and a != b
     assert native._build(src, "t9") == a and len(list(tmp_path.glob("t9_*.so"))) == 2
+
+
+def test_the_search_isa_level_needs_every_x86_64_v3_feature(monkeypatch):
+    """-march=x86-64-v3 only where /proc/cpuinfo lists all its features: one missing (AVX2) gives portable flags."""
+    full = " ".join(sorted(native.X86_64_V3))
+    monkeypatch.setattr(native.platform, "machine", lambda: "x86_64")
+    for flags, expected in ((full + " sse2", ("-march=x86-64-v3",)), (full.replace("avx2", "sse2"), ())):
+        monkeypatch.setattr(native.Path, "read_text", lambda self, _f=flags: f"processor\t: 0\nflags\t\t: {_f}\n")
+        assert native.isa_flags.__wrapped__() == expected
+    monkeypatch.setattr(native.platform, "machine", lambda: "aarch64")
+    assert native.isa_flags.__wrapped__() == ()
