@@ -49,6 +49,7 @@ CasADi functions, used where no compiler exists and as the oracle the fast path 
 from __future__ import annotations
 
 import ctypes
+import struct
 import dataclasses
 import math
 from functools import lru_cache
@@ -783,9 +784,9 @@ class CompiledSearch:
     compiled = True
 
     def __init__(self, lib: ctypes.CDLL, model_name: str):
+        # no argtypes: the arguments are passed as the c_void_p objects below (ctypes skips a conversion per argument)
         self._fn = lib.dv_solve
         self._fn.restype = ctypes.c_int
-        self._fn.argtypes = [ctypes.c_void_p] * 8
         self.lag = position_lag(get_model(model_name))
         self.reach = int(reach_constants(model_name) is not None)
         self.pieces, self.window = COUPLE_PIECES, COUPLE_WINDOW
@@ -799,7 +800,12 @@ class CompiledSearch:
         self._seq = np.zeros(MAX_MOVES, dtype=np.int64)
         self._out = np.zeros(5)
         bufs = (self._ints, self._reals, self._p, self._x0, self._hist, self._yref, self._seq, self._out)
-        self._ptrs = [ctypes.c_void_p(b.ctypes.data) for b in bufs]
+        self._ptrs = tuple(ctypes.c_void_p(b.ctypes.data) for b in bufs)
+        # the settings, the reals and the hint are written by struct into the arrays' memory (a third of the
+        # time of numpy's conversion of a tuple; the same int64 / float64 values)
+        self._ints_mem, self._reals_mem, self._seq_mem = (memoryview(b).cast("B") for b in (self._ints, self._reals, self._seq))
+        self._pack_ints, self._pack_reals = struct.Struct(f"={self._ints.size}q"), struct.Struct(f"={self._reals.size}d")
+        self._pack_seq = [struct.Struct(f"={n}q") for n in range(MAX_MOVES + 1)]
         self._lib = lib
 
     def solve(self, pr: SearchProblem, p: np.ndarray) -> SearchResult:
@@ -813,12 +819,15 @@ class CompiledSearch:
         look = self._look.get(delays)
         if look is None:
             look = self._look[delays] = lookahead_samples(self.lag, *delays)
-        self._ints[:] = (nm, pr.n_delta, pr.d_open, pr.d_close, nh, pr.lyapunov, pr.prune,
-                         hist[-1] if nh else 3, pr.n_modes, look, pr.budget, hint is not None, self.reach,
-                         self.pieces, self.window)
+        self._pack_ints.pack_into(self._ints_mem, 0, nm, pr.n_delta, pr.d_open, pr.d_close, nh, pr.lyapunov, pr.prune,
+                                  hist[-1] if nh else 3, pr.n_modes, look, pr.budget, hint is not None, self.reach,
+                                  self.pieces, self.window)
         if hint is not None:
-            self._seq[:nm] = hint
-        self._reals[:] = (pr.ts, pr.lambda1, pr.lambda2, pr.d, pr.v_threshold, pr.v_now, pr.yref_end, pr.vref_end)
+            if len(hint) != nm:
+                raise SolverError(f"the hint has {len(hint)} modes where the problem has {nm} moves")
+            self._pack_seq[nm].pack_into(self._seq_mem, 0, *hint)
+        self._pack_reals.pack_into(self._reals_mem, 0, pr.ts, pr.lambda1, pr.lambda2, pr.d, pr.v_threshold, pr.v_now,
+                                   pr.yref_end, pr.vref_end)
         self._p[:len(p)] = p
         self._x0[:] = pr.x0
         self._hist[:nh] = hist
