@@ -55,6 +55,18 @@
 #define DV_API CASADI_SYMBOL_EXPORT
 #endif
 
+/* DV_INLINE_ALL: inline every call within a function (the generated prediction steps into dv_step);
+ * DV_ASSUME(e): e holds (the generated code's checks of its argument pointers against NULL are then
+ * dropped: the pointers are never NULL, dv_solve rejects NULL arguments).  Control flow only: the
+ * arithmetic is the same. */
+#if defined(__GNUC__)
+#define DV_INLINE_ALL __attribute__((flatten))
+#define DV_ASSUME(e) do { if (!(e)) __builtin_unreachable(); } while (0)
+#else
+#define DV_INLINE_ALL
+#define DV_ASSUME(e) ((void)0)
+#endif
+
 #define DV_MAX_MOVES 10
 #define DV_MAX_MODES 7
 /* a key with the lookahead bound is scaled by (1 - DV_MARGIN): the proof is in exact arithmetic, the
@@ -139,10 +151,11 @@ static long long dv_and(long long a, long long b) {
     return (long long)dv_mode_of[dv_bits[a] & dv_bits[b]];
 }
 
-static void dv_step(dv_ctx *c, long long pattern, const double *x, double *xn) {
+DV_INLINE_ALL static void dv_step(dv_ctx *c, long long pattern, const double *x, double *xn) {
     const casadi_real *arg[3];
     casadi_real *res[1];
     casadi_real ts = c->ts;
+    DV_ASSUME(c->p && x && xn);
     arg[0] = x; arg[1] = c->p; arg[2] = &ts;
     res[0] = xn;
     switch (pattern) {
@@ -204,8 +217,11 @@ static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const d
             if (!alive[a]) continue;
             pat[a] = dv_and(own_o ? ks[a] : mo, own_c ? ks[a] : mc);
             nsid[a] = -1;
-            for (b = 0; b < a; ++b)  /* an earlier live candidate from the same state with the same pattern */
-                if (alive[b] && sid[b] == sid[a] && pat[b] == pat[a]) { nsid[a] = nsid[b]; err[a] = err[b]; break; }
+            /* an earlier live candidate from the same state with the same pattern; none once this candidate has a
+             * state of its own (sid[a] == a), as every state id is at most its candidate's index */
+            if (sid[a] != a)
+                for (b = 0; b < a; ++b)
+                    if (alive[b] && sid[b] == sid[a] && pat[b] == pat[a]) { nsid[a] = nsid[b]; err[a] = err[b]; break; }
             if (nsid[a] < 0) {
                 double e;
                 if (a == traced) memcpy(buf[nb][a], c->trace[i], 4 * sizeof(double)); /* the hint's own step */
@@ -306,10 +322,11 @@ static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double t
 /* the friction opposing motion at the speed v (> 0: dv_friction_up, the law moving up; < 0: dv_friction_dn,
  * minus the law moving down), each of the plant's two laws evaluated alone (predictor.reach_friction_split:
  * the same operations as the two outputs of dv_friction, which the Python mirror evaluates) */
-static double dv_fric(dv_ctx *c, int down, double v) {
+DV_INLINE_ALL static double dv_fric(dv_ctx *c, int down, double v) {
     const casadi_real *arg[2];
     casadi_real *res[1];
     double f;
+    DV_ASSUME(c->p != NULL);
     arg[0] = &v; arg[1] = c->p; res[0] = &f;
     if (down) dv_friction_dn(arg, res, c->iw, c->w, 0);
     else dv_friction_up(arg, res, c->iw, c->w, 0);
@@ -712,6 +729,7 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
                     const long long *hist, const double *yref, long long *seq, double *out) {
     dv_ctx c;
     long long i;
+    if (!ints || !reals || !p || !x0 || !hist || !yref || !seq || !out) return -1;
     c.n_moves = ints[0]; c.n_delta = ints[1]; c.d_open = ints[2]; c.d_close = ints[3];
     c.n_hist = ints[4]; c.lyapunov = ints[5]; c.prune = ints[6]; c.last_mode = ints[7];
     c.n_modes = ints[8]; c.lookahead = ints[9]; c.budget = ints[10]; c.reach = 0;
