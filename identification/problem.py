@@ -120,7 +120,12 @@ class FitOptions:
                   for 150 iterations.  0.01 is ½·0.14²: a step whose objective change is that of
                   0.14 standard errors along a parabola.  Applied as the relative tolerance
                   ``obj_settled / max(1, f₀)`` (``f₀`` the starting objective): not looser than this
-                  absolute change wherever the objective has come below its start
+                  absolute change wherever the objective has come below its start.  It does not
+                  stop cycles that move more, and should not: the friction stage of the check
+                  plant's 22 s logs cycled by 0.03-0.08 in the objective (defects to 3.4e-6) and
+                  the joint fit by 50-300 (±1 %, defects 0.4-2.6e-3), both caused by RK4 stepping
+                  unstably across a flow-law blend narrower than a sub-step's pressure change
+                  (``flow_rate_blend``, :mod:`identification.shooting`)
     sensor_lag  : also fit the time constant ``τ_s`` [s] of the logs' first-order pressure filter
                   (one for all logs that declare a filter, started at ``1/(2π·cut-off)``; in the
                   joint fit of logs that include a free piston, whose motion tells a sensor lag
@@ -149,6 +154,12 @@ class FitOptions:
                   under other Stribeck exponents, the spread counted as a friction-law standard
                   error (:mod:`identification.frictionlaw`); only for qi2019 with a Stribeck velocity
                   free and a log with the piston free
+    flow_rate_blend : the flow-law blends span at least this many RK4 sub-steps of the chamber's
+                  pressure rate (0: the fixed ±0.4 % of the jump pressure alone; 0.3,
+                  :data:`identification.shooting.RATE_BLEND`, keeps RK4 stable across qi2019's
+                  choke jump near the stroke ends, where the 13-key fit of the check plant's 22 s
+                  logs otherwise cycles to its iteration cap; off by default for now, see
+                  :mod:`identification.shooting`)
     threads     : worker threads for the integration
     verbose     : print IPOPT's iteration log
     """
@@ -170,6 +181,7 @@ class FitOptions:
     nodes_first: bool = True
     model_form: bool = True
     friction_law: bool = True
+    flow_rate_blend: float = 0.0
     threads: int = 2
     verbose: bool = False
 
@@ -185,6 +197,7 @@ class _Kernels:
         with self._lock:
             law = "" if key.stribeck == (2.0, 2.0) else \
                 "_d{:g}_{:g}".format(*key.stribeck).replace(".", "p")
+            law += "" if not key.rate_blend else "_rb{:g}".format(key.rate_blend).replace(".", "p")
             self.sets = [compile_functions([value, sens], f"{key.model}_fit{key.substeps}_{n}_{key.n_slots}{law}")
                          for _ in range(max(1, threads))]
 
@@ -272,7 +285,7 @@ class MultipleShooting:
         self.n_slots = int(2 ** np.ceil(np.log2(need))) if need > 2 else need
         from .shooting import surface_order
         self.key = StepKey(self.model, float(self.Ts), options.substeps, self.n_slots, float(options.v_eps),
-                           surface_order(params), self.stribeck)
+                           surface_order(params), self.stribeck, float(options.flow_rate_blend))
         self.D = [pulse_data(e.valves, options.substeps, tuple(lo["tau_open"]), tuple(lo["tau_close"]), e.Ts,
                              self.n_slots)[0] for e in experiments]
         self.kern = _Kernels(self.key, N, options.threads)
@@ -744,7 +757,8 @@ def simulate_fit_model(params, valves, x0, *, Ts: float = 1e-3, cutoff_hz: float
     K = int(2 ** np.ceil(np.log2(K))) if K > 2 else K
     D, _ = pulse_data(valves, options.substeps, (params.tau_open,) * 2, (params.tau_close,) * 2, Ts, K)
     N = options.interval
-    key = StepKey(params.MODEL, float(Ts), options.substeps, K, float(options.v_eps), surface_order(params))
+    key = StepKey(params.MODEL, float(Ts), options.substeps, K, float(options.v_eps), surface_order(params),
+                  rate_blend=float(options.flow_rate_blend))
     fv = _Kernels(key, N, 1).sets[0][0]
     p = params.to_vector()
     Z = np.zeros((n_all, 6))

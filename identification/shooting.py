@@ -33,15 +33,44 @@ low-pass riding along), with three changes that make the output differentiable i
 * **Smooth flow-law branches** (plants whose flow laws jump, such as qi2019 at the choke ratio):
   each valve's flow on the two branches of a jump pressure ``s`` (the model's ``valve_flows`` with
   the branch fixed by its ``sel`` argument) is blended across ``s`` with the weight
-  ``σ = (1 + tanh((p − s) / (δ·s)))/2``, :data:`FLOW_BLEND` ``δ = 2e-3`` (±0.4 % of the jump
-  pressure, about the pressure change of one choked sub-step).  The blend is *harmonic*,
+  ``σ = (1 + tanh((p − s) / w))/2``.  The blend is *harmonic*,
   ``m = 1 / ((1 − σ)/m₁ + σ/m₂)`` (:func:`harmonic_blend`): a pressure driven across the band then
   takes the same time as across the exact jump, because ``∫ dp / m`` gains on one side of ``s``
   what it loses on the other (σ − ½ is odd).  The arithmetic blend ``(1 − σ)·m₁ + σ·m₂`` passes
   the band too fast when the flow drops ×17 (qi2019's choke jump) and left the chamber pressure
-  ~0.8 kPa ahead of the exact simulator after every crossing; the harmonic one leaves 0.01 kPa
-  (RMS over the shipped open-loop log).  Away from the jumps the flows equal the model's to
-  rounding.
+  ~0.8 kPa ahead of the exact simulator after every crossing.  The half-width is
+  ``w = √((δ·s)² + (κ·h)²·(ṗ₁² + ṗ₂²))``: at least :data:`FLOW_BLEND` ``δ = 2e-3`` of the jump
+  pressure (±0.6 kPa at qi2019's 318 kPa) and, with ``κ`` =
+  :attr:`~identification.problem.FitOptions.flow_rate_blend` > 0 (0, off, by default; the figures
+  below are for :data:`RATE_BLEND` ``κ = 0.3``), at least ``κ`` sub-steps of the chamber's pressure
+  rate on the faster of the two branches (``ṗ₁``, ``ṗ₂``: the model's chamber equations with each
+  branch's flows).  The band must be as wide as the sub-steps cross it: a chamber near its end of stroke fills through the choke ratio at up to ~25 kPa per
+  sub-step (15 cm³ at y = 20 mm), 20 times the fixed band, and across that band the flow drops
+  ×14: with the fixed band alone the largest ``h·|∂ṗ/∂p|`` in it is 1.5 at mid-stroke but 7.6,
+  15 and 30 at 50, 20 and 5 mm from the stop (qi2019, fill valve open, h = 0.2 ms), beyond RK4's
+  stability limit 2.8, and the sub-steps stepped across the band unstably.  The state after such
+  a crossing was then a non-monotone, wildly varying function of whatever moved the crossing in
+  time: the pressure 16 ms after a clamped chamber's fill swung by up to 1.6 kPa between opening
+  delays 5 µs apart, and on the check plant's 12 s free run (:mod:`identification.altplant`) the
+  continuity defect of an interval through a crossing at 50 kPa/ms swung by 1.6 kPa (and back)
+  within a fifth of a sub-step of ``τ_open``; IPOPT's linearisations were wrong there by the whole defect, and
+  the 13-key fit of the 22 s check logs cycled (period 6, objective ±1 %, defects 0.4-2.6e-3
+  scaled) to its 60-iteration cap, its friction stage too (period 4, objective ±0.08).  With the
+  rate term ``h·|∂ṗ/∂p|`` stays below 1.6 at every position, the end pressure moves with the delay
+  at the slow side's rate and smoothly (tested), and those fits converge in 8-11 iterations.  The
+  rate term moves the fit model little from the exact simulator: over 20 ms intervals started on
+  its states (test_fit_model_follows_the_exact_simulator), 13 and 72 Pa RMS
+  (max 147 and 401 Pa) on the open- and closed-loop logs, against 10 and 64 Pa (120 and 357 Pa)
+  with the fixed band alone; ``κ = 1`` gave 83 and 127 Pa RMS, max 1.1 kPa (a pressure that turns
+  inside so wide a band lingers there).  Away from the jumps the flows equal the model's to
+  rounding.  It is not the default yet, for what it changes elsewhere: on the shipped 30 s bench
+  logs (the exact simulator's) the 13-key fit then converges in 7 iterations but names tau_open
+  and tau_close unidentified, and on the check plant's 12 s free run with a Stribeck exponent of
+  1.8 (friction keys) the model-form step's refit (:mod:`identification.modelform`) stops at its
+  iteration cap with a bias estimate whose replay misses the log (NRMSE 10 %), so the correction is
+  not applied; there the uncorrected estimate had come within 2.1 statistical errors of the truth
+  on the +y keys (fs_pos +0.6 %, fc_pos -0.6 %, cv_pos +7 %, against +0.15 %, -2.7 %, +30 % with
+  the fixed band): much of the +y bias that step corrects was this integrator's.
 
 Everything else (volumes, flow laws, forces, the filter) is the plant model's own expressions.
 """
@@ -58,8 +87,11 @@ from pneumaopt.models import PlantModel, get_model
 
 #: default blend width of the smooth friction law [m/s] (FitOptions.v_eps)
 V_EPS = 5e-3
-#: relative half-width of the blend across a flow-law jump [1]
+#: relative half-width of the blend across a flow-law jump: at least this share of the jump pressure ... [1]
 FLOW_BLEND = 2e-3
+#: ... and, with FitOptions.flow_rate_blend, at least that many sub-steps of the chamber's pressure
+#: rate on the faster branch; this value is the one measured in the module doc [1]
+RATE_BLEND = 0.3
 #: padding value of an unused pulse slot (sub-steps): far outside every sample
 _FAR = 1e7
 
@@ -97,7 +129,7 @@ def harmonic_blend(m1, m2, sig):
     return ca.if_else(ok, m1 * m2 / ca.if_else(ok, den, 1.0), 0.0)
 
 
-def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
+def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=(), h=0.0, rate_blend=0.0):
     """Right-hand side of the 6-state fit model ``z = [y, v, pa, pb, pa_f, pb_f]`` (SX).
 
     motion : ``(lock, d)``: lock 1 holds the piston (y and v frozen: a locked-piston log); ``d`` the
@@ -105,6 +137,9 @@ def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
              the two branches (see the module doc)
     wc     : filter cut-off [rad/s] (0: no filter)
     order  : the indices of the model's jump pressures in increasing order (see :func:`surface_order`).
+    h, rate_blend : the RK4 sub-step [s] the right-hand side is integrated with and the share of it
+             the flow-law blends span at least at the chamber's pressure rate (0: the fixed band
+             alone; see the module doc)
     """
     P = {k: p[i] for i, k in enumerate(model.params_cls.keys())}
     x = z[:4]
@@ -127,12 +162,19 @@ def smooth_rhs(model, z, u, p, v_eps, motion, wc, order=()):
         reps = [0.5 * surfaces[0]] + [ca.sqrt(surfaces[i] * surfaces[i + 1]) for i in range(len(surfaces) - 1)] \
             + [2.0 * surfaces[-1]]
         branch = [model.valve_flows(x[2], x[3], P, sel=(m, m)) for m in reps]
+        if h > 0 and rate_blend > 0:
+            # each branch's chamber pressure rates: a band crossed at the faster one spans rate_blend sub-steps
+            rates = [PlantModel.pressure_rates(_FixedFlows(model, b), x, u, P) for b in branch]
         flows = []
         for v_idx in range(4):
-            pc = x[2] if v_idx < 2 else x[3]  # v1, v2 serve chamber A; v3, v4 chamber B
+            c = 0 if v_idx < 2 else 1  # v1, v2 serve chamber A; v3, v4 chamber B
+            pc = x[2 + c]
             out = branch[0][v_idx]
             for j, s in enumerate(surfaces):
-                sig = 0.5 * (1.0 + ca.tanh((pc - s) / (FLOW_BLEND * s)))
+                width = FLOW_BLEND * s
+                if h > 0 and rate_blend > 0:
+                    width = ca.sqrt(width ** 2 + (rate_blend * h) ** 2 * (rates[j][c] ** 2 + rates[j + 1][c] ** 2))
+                sig = 0.5 * (1.0 + ca.tanh((pc - s) / width))
                 out = harmonic_blend(out, branch[j + 1][v_idx], sig)
             flows.append(out)
         dpa, dpb = PlantModel.pressure_rates(_FixedFlows(model, flows), x, u, P)
@@ -169,6 +211,8 @@ class StepKey:
     #: the Stribeck exponents (+y, −y) of the fit model's friction law (qi2019's eq. 19: 2; others only
     #: for the friction-law step, :mod:`identification.frictionlaw`)
     stribeck: tuple = (2.0, 2.0)
+    #: the flow-law blends' width in sub-steps of the pressure rate (FitOptions.flow_rate_blend; 0: off)
+    rate_blend: float = 0.0
 
 
 def surface_order(params) -> tuple:
@@ -332,7 +376,7 @@ def kernel_functions(key: StepKey, n: int):
     z, u, p = ca.SX.sym("z", 6), ca.SX.sym("u", 4), ca.SX.sym("p", len(keys))
     mo, wc = ca.SX.sym("motion", 2), ca.SX.sym("wc")
     D, msub = ca.SX.sym("D", nD), ca.SX.sym("m")
-    f = smooth_rhs(model, z, u, p, key.v_eps, mo, wc, key.order)
+    f = smooth_rhs(model, z, u, p, key.v_eps, mo, wc, key.order, key.Ts / key.substeps, key.rate_blend)
     psel = ca.vertcat(*[p[i] for i in idx])
     rhs = ca.Function("fit_rhs", [z, u, p, mo, wc], [f]).expand()
     rhs_jac = ca.Function("fit_rhs_jac", [z, u, p, mo, wc],

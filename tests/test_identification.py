@@ -65,6 +65,30 @@ def test_smooth_rhs_equals_the_model_away_from_jumps_and_rest():
         checked += 1
 
 
+def test_a_fast_crossing_of_the_choke_jump_is_smooth_in_the_delay_with_the_rate_blend():
+    # A clamped chamber A near its end (y = 20 mm, 15 cm^3) filled from the atmosphere: choked, its
+    # pressure rises ~25 kPa per 0.2 ms sub-step through the choke jump (318 kPa), where the flow
+    # drops x14.  With the blend band at +-0.4 % of the jump pressure only (1.3 kPa; the default),
+    # RK4 sub-steps step across it unstably, and the pressure 16 ms later is not even monotone in
+    # the opening delay (measured -880 ... +3580 Pa per 10 us; on the check plant's free run, the
+    # continuity defect of an interval through such a crossing swung by 1.6 kPa within a fifth of a
+    # sub-step of tau_open, and the joint fit cycled to its iteration cap).  With
+    # FitOptions.flow_rate_blend the band also spans that many sub-steps of the faster side's rate:
+    # the end pressure falls with the delay at about the slow side's rate, within a factor 2 over a
+    # sub-step of delay (measured 61-86 Pa per 10 us)
+    from identification.shooting import RATE_BLEND
+    T = truth()
+    cmd = modes_to_valves(np.r_[np.full(2, 3), np.full(18, 1)])
+    taus = 4.0e-3 + np.linspace(0.0, 0.2e-3, 21)
+    for rate, smooth in ((0.0, False), (RATE_BLEND, True)):
+        opts = FitOptions(flow_rate_blend=rate)
+        pa = np.array([simulate_fit_model(T.replace(tau_open=t), cmd, [0.02, 0.0, 1e5, 1e5], locked=True,
+                                          options=opts)[-1, 2] for t in taus])
+        assert pa.min() > 0.53 * T.p_supply + 10e3  # through the jump
+        d1 = np.diff(pa)
+        assert (np.all(d1 < 0) and d1.min() > 2.0 * d1.max()) == smooth, (rate, d1)
+
+
 # ---- recovery of a known truth from noise-free logs of the fit's own model -----------------------------
 def _own_model_experiment(params, modes, *, y0, locked, cutoff=95.0):
     """A noise-free log made with the fit's forward model (smooth friction and flow blends), so the
@@ -134,7 +158,8 @@ def test_fit_model_follows_the_exact_simulator():
     # Noise-free open-loop and closed-loop logs of the exact simulator, with the true parameters and
     # every shooting node on the simulator's true state: over each 20 ms interval the fit model must
     # land within 30 um / 10 mm/s / 0.6 kPa of the simulator, and within 6 um / 0.7 mm/s / 0.1 kPa
-    # RMS (measured: 1.0 and 4.1 um, 0.17 and 0.57 mm/s, 12 and 82 Pa).  A blend of the friction
+    # RMS (measured: 0.24 and 2.4 um, 0.02 and 0.26 mm/s, 10 and 64 Pa; with
+    # FitOptions.flow_rate_blend 0.3: 13 and 72 Pa, at 1: 83 and 127 Pa).  A blend of the friction
     # branches centred at v = 0 misses by 22 and 42 um RMS, the arithmetic flow blend by 120 Pa, the
     # centred +-5-sample rest detection by up to 100 mm/s at short sticks.
     from identification.experiments import experiment_from_log
