@@ -12,6 +12,7 @@ Reports wall time and the relative error of every parameter against the truth
 
     python bench/bench_identification.py --check-data [--seeds 10] [--chains declared,butter2,...]
                                          [--departures stribeck1.5,lugre] [--no-model-form] [--sensor-chains]
+                                         [--flow-rate-blend 0.3]
 
 fits the same 13 parameters on logs this project's models did not make (:mod:`identification.altplant`:
 a 10 s clamped valve test and a 12 s free-piston run of random 5-120 ms mode blocks, 22 s in all),
@@ -102,6 +103,10 @@ DEPARTURES = {"stribeck1.8": {"stribeck_exponent": 1.8}, "stribeck1.5": {"stribe
               "polytropic1.25": {"polytropic": 1.25}}
 
 
+#: further FitOptions of every check-data fit (``--flow-rate-blend``)
+FIT_EXTRA: dict = {}
+
+
 def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form: bool = True,
                friction_law: bool = True) -> dict:
     from identification import altplant
@@ -110,7 +115,7 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
     logs = altplant.check_logs(chain, noise_seed=noise_seed, departures=dep)
     t0 = time.perf_counter()
     res = identify("qi2019", logs, "valve,friction", options=FitOptions(model_form=model_form,
-                                                                         friction_law=friction_law))
+                                                                         friction_law=friction_law, **FIT_EXTRA))
     wall = time.perf_counter() - t0
     named = set(res.unidentified) | {k for c in res.undetermined_combinations for k in c["keys"]}
     form = res.model_form
@@ -120,6 +125,7 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
     before = {k: float(np.sqrt(max(res.stderr[k] ** 2 - law.get("stderr_law", {}).get(k, 0.0) ** 2, 0.0)))
               for k in res.free}
     row = {"chain": chain, "departure": departure, "noise_seed": noise_seed, "status": res.status,
+           "fit_options": dict(FIT_EXTRA),
            "solver_status": res.solver_status, "success": bool(res.success),
            "iterations": res.nit, "stage_iterations": [st["iterations"] for st in res.provenance["stages"]],
            "model_form": {"applied": bool(form.get("applied")), "iterations": form.get("iterations"),
@@ -275,6 +281,9 @@ def main(argv=None) -> int:
     ap.add_argument("--departures", default="", help="comma-separated departures of the check plant to measure the "
                                                      f"coverage of too ({', '.join(DEPARTURES)}), --seeds each")
     ap.add_argument("--no-model-form", action="store_true", help="fit without the model-form step (as before it)")
+    ap.add_argument("--flow-rate-blend", type=float, default=None,
+                    help="FitOptions.flow_rate_blend of the check-data fits (0.3: the flow-law blends span 0.3 RK4 "
+                         "sub-steps of the pressure rate; default: FitOptions' own)")
     ap.add_argument("--sensor-chains", action="store_true",
                     help="with --check-data: only seed 0 of each of --chains, saved under check_data_sensor_chains "
                          "(the other figures are left as they are)")
@@ -291,6 +300,8 @@ def main(argv=None) -> int:
                     help="with --check-data: fit again only the rows of the results file whose fit did not converge "
                          "(after a change that concerns them) and recompute the figures")
     args = ap.parse_args(argv)
+    if args.flow_rate_blend is not None:
+        FIT_EXTRA["flow_rate_blend"] = float(args.flow_rate_blend)
     if args.check_data:
         out_path = Path(args.out)
 
