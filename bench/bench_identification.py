@@ -21,7 +21,8 @@ coverage of the truth by the reported standard errors (the share of seeds in whi
 within 3 of them of the truth, or is named undetermined), beside the coverage the uncorrected
 estimate would have with the statistical errors alone (``coverage_uncorrected_statistical``: what
 the fit reported before its model-form step, :mod:`identification.modelform`); ``--departures``
-adds ``--seeds`` fits of each named departure of the plant (``departures``).  The wall times
+adds ``--seeds`` fits of each named departure of the plant (``departures``; :data:`DEPARTURES`:
+other Stribeck exponents, LuGre friction, polytropic chambers, a chamber leak, a sagging supply).  The wall times
 include the model-form step (``model_form_s_median`` of it).  Its figures go under ``check_data``
 in the same results file, beside the others.  ``--sensor-chains`` fits only seed 0 of each of
 ``--chains`` and saves them under ``check_data_sensor_chains`` (converged, iterations, wall time,
@@ -99,8 +100,13 @@ def scipy_single_shooting(base, free, start: dict, bounds: dict, exps, budget_s:
 
 
 #: departures of the check plant whose coverage can be measured too (--departures)
+#: (leak: 3e-11 kg/(s Pa) from each chamber to atmosphere, 0.55 % of the truth's c_dis: a closed
+#: chamber at mid-stroke and 3 bar abs loses 4.6 kPa/s, at 5 bar 9 kPa/s, a worn seal or a fitting
+#: a user would not notice; droop: the supply sags by 0.4 bar while a filling valve is open, first
+#: order with 20 ms, a 6 bar supply through a long hose or an undersized regulator)
 DEPARTURES = {"stribeck1.8": {"stribeck_exponent": 1.8}, "stribeck1.5": {"stribeck_exponent": 1.5}, "lugre": {"lugre": True},
-              "polytropic1.25": {"polytropic": 1.25}}
+              "polytropic1.25": {"polytropic": 1.25}, "leak": {"leak": 3e-11},
+              "droop0.4bar": {"supply_droop": 0.4e5, "droop_tau": 0.02}}
 
 
 #: further FitOptions of every check-data fit (``--flow-rate-blend``)
@@ -146,6 +152,8 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
            "friction_bands": [{"direction": b["direction"], "speeds_m_s": b["speeds_m_s"],
                                "force_stderr_n": b["force_stderr_n"], "force_stderr_law_n": b.get("force_stderr_law_n")}
                               for b in res.friction_bands],
+           "misfit": {"logs": res.misfit.get("logs"),
+                      "scale_by_key": {k: round(x, 4) for k, x in res.misfit.get("scale_by_key", {}).items()}},
            "undetermined": sorted(named), "combinations": [c["keys"] for c in res.undetermined_combinations],
            "sensor": {k: v for k, v in res.sensor.items() if k not in ("lag_corr", "delay_corr")},
            "nrmse": {v["name"]: v["nrmse"] for v in res.validation}}
@@ -279,7 +287,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=10, help="noise seeds of the coverage figures")
     ap.add_argument("--chains", default="declared,delay2ms,butter2,cutoff-30%,discrete1,cutoff+30%,delay1ms")
     ap.add_argument("--departures", default="", help="comma-separated departures of the check plant to measure the "
-                                                     f"coverage of too ({', '.join(DEPARTURES)}), --seeds each")
+                                                     f"coverage of too ({', '.join(DEPARTURES)}; 'none' with "
+                                                     "--only-departures: the plain plant's seeds), --seeds each")
     ap.add_argument("--no-model-form", action="store_true", help="fit without the model-form step (as before it)")
     ap.add_argument("--flow-rate-blend", type=float, default=None,
                     help="FitOptions.flow_rate_blend of the check-data fits (0.3: the flow-law blends span 0.3 RK4 "
@@ -338,7 +347,7 @@ def main(argv=None) -> int:
             return 0
         deps = [d for d in args.departures.split(",") if d]
         for d in deps:
-            if d not in DEPARTURES:
+            if d not in DEPARTURES and d != "none":
                 ap.error(f"--departures: unknown departure {d!r}; expected {', '.join(DEPARTURES)}")
         if args.merge:
             rows = []

@@ -77,7 +77,7 @@ class IdentificationResult(Result):
     stderr       : key -> standard error [SI]: the statistical one (block sandwich: robust to correlated
                    residuals) and, where the model-form step ran, the fit model's bias, and where the
                    friction-law step ran, the friction law's form: ``√(stat² + bias² + law²)``
-    stderr_stat  : key -> the statistical part of ``stderr`` [SI]
+    stderr_stat  : key -> the statistical part of ``stderr`` [SI], scaled by the logs' misfit (``misfit``)
     model_form   : the model-form step (:mod:`identification.modelform`): ``applied``; ``bias``,
                    ``stderr_model`` per key [SI]; ``uncorrected`` the estimate before the correction;
                    the refit's ``status``, ``iterations``; or the ``reason`` it was not made
@@ -85,6 +85,9 @@ class IdentificationResult(Result):
                    ``exponents``; ``stderr_law`` per friction key [SI]; per direction the exponent's
                    sd, the refits and the objective at each exponent; the refits' ``status`` and
                    ``iterations``; or the ``reason`` it was not made
+    misfit       : per log with pressures the ratio of the fit's pressure residuals' RMS to the log's
+                   own sensor noise (``ratio``, ``rms_pa``, ``noise_pa``) and per key the scale of its
+                   statistical error that follows (``scale_by_key``; see :func:`_misfit`)
     stderr_white : key -> the purely statistical standard error (independent residuals assumed)
     corr         : (nf, nf) correlation matrix in ``free`` order
     unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
@@ -136,6 +139,7 @@ class IdentificationResult(Result):
     stderr_stat: dict = dataclasses.field(default_factory=dict)
     model_form: dict = dataclasses.field(default_factory=dict)
     friction_law: dict = dataclasses.field(default_factory=dict)
+    misfit: dict = dataclasses.field(default_factory=dict)
     solver_status: str = ""
 
     STATUS = FIT_STATUS
@@ -148,7 +152,7 @@ class IdentificationResult(Result):
         """The fit as plain data (what ``pneumaopt identify --json`` prints, with ``written``)."""
         return {**self.result_fields(), "solver_status": self.solver_status, "model": self.params.MODEL, "free": list(self.free), "x": self.x, "start": self.start,
                 "stderr": self.stderr, "stderr_white": self.stderr_white, "stderr_stat": self.stderr_stat,
-                "model_form": self.model_form, "friction_law": self.friction_law,
+                "model_form": self.model_form, "friction_law": self.friction_law, "misfit": self.misfit,
                 "rel_stderr": {k: (self.stderr[k] / abs(self.x[k]) if self.x[k] else None) for k in self.free},
                 "corr": [[round(float(c), 6) for c in row] for row in self.corr],
                 "unidentified": self.unidentified, "warnings": self.warnings, "notices": self.notices,
@@ -334,11 +338,16 @@ SHIFT_ROUND = 0.4
 
 
 #: beyond the whole samples undone, the rest of a pressure delay is fitted when the force balance
-#: through the clamped logs' lag puts it at this share of a sample or more.  A 95 Hz second-order
-#: filter's rest was 0.45 ms (held at the whole sample, the valve delays took it up: +9 % / +15 %
-#: on the check plant's 22 s logs).  A 1 ms delay's was -0.05 ms, and fitted, IPOPT cycled about
-#: the optimum to its iteration cap on a 4 s free run (objective ±0.6 %, steps of 1.5 scaled units
-#: accepted alternately by the filter's two criteria), which holding it at the sample avoids
+#: through the clamped logs' lag puts it at this share of a sample or more, or when that lag is not
+#: the declared filter's (off by more than LAG_MISMATCH: the chain is then another filter, whose
+#: delay need not be whole samples).  A 95 Hz second-order filter's rest was 0.45 ms (held at the
+#: whole sample, the valve delays took it up: +9 % / +15 % on the check plant's 22 s logs); on the
+#: logs of the +y-sweep shape the force balance put it at 0.12 ms through the clamped logs' lag of
+#: 1.10 ms (declared 1.68 ms), it was held and the valve delays came out +11 % / +14 %.  A 1 ms
+#: converter delay's rest was -0.05 ms (the declared lag fits), and fitted, IPOPT cycled about the
+#: optimum to its iteration cap on a 4 s free run (objective ±0.6 %, steps of 1.5 scaled units
+#: accepted alternately by the filter's two criteria; still so with FitOptions.obj_settled), which
+#: holding it at the sample avoids
 REST_MIN = 0.2
 
 
@@ -533,8 +542,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     chain_fitted = options.sensor_lag and any(e.has_pressures and not e.locked for e in exps) \
         and len({float(e.cutoff_hz) for e in exps if e.has_pressures and e.cutoff_hz > 0}) == 1
     # (a delay of a sample or more is undone in the data by whole samples, and the rest beyond
-    # them, −1 … +1 sample, is fitted with the lag from the estimate (beyond a shift, when it is
-    # REST_MIN of a sample or more).  A lead — the pressures ahead
+    # them, −1 … +1 sample, is fitted with the lag from the estimate (beyond a shift, see
+    # REST_MIN).  A lead — the pressures ahead
     # of the declared filter, as a discrete filter at the sampling rate puts them by about half a
     # sample — cannot be undone by a shift: the valve delays took it up (11-24 % short) and IPOPT
     # cycled at its iteration cap.  The whole samples come from the best delay whatever its gain:
@@ -550,8 +559,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     shift = int(np.floor(max(best, 0.0) / Ts + SHIFT_ROUND))
     if chain_fitted and delay_info and shift == 0:
         frac0 = float(np.clip(delay_info.get("best_s", 0.0), -0.9 * Ts, 0.9 * Ts))
-    # (beyond a shift, the rest is fitted only when the force balance through the clamped logs'
-    # lag puts it at REST_MIN samples or more, see the stages below)
+    # (beyond a shift, the rest is fitted when the force balance through the clamped logs' lag puts
+    # it at REST_MIN samples or more, or when that lag is not the declared filter's, see the stages)
     rest_pending = bool(chain_fitted and delay_info and shift > 0)
     if shift > 0:
         exps = [_shift_pressures(e, shift) for e in exps]
@@ -618,8 +627,10 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                         # declared one, a cut-off 30 % off looked like a delay, and the fitted delay
                         # stayed near that start with the valve delays 13-28 % off)
                         again = pressure_delay_estimate(base, exps, lag_s=lag[0]).get("best_s")
-                        if frac0 is None and again is not None and abs(again) < REST_MIN * Ts:
-                            again = None  # the whole samples undone hold the delay
+                        tau_d = 1.0 / (2.0 * np.pi * declared[0])
+                        declared_lag = abs(lag[0] - tau_d) <= LAG_MISMATCH * tau_d
+                        if frac0 is None and again is not None and abs(again) < REST_MIN * Ts and declared_lag:
+                            again = None  # the declared filter and whole samples of delay hold the chain
                         if again is not None:
                             frac0 = 0.0 if frac0 is None else frac0
                             new = float(np.clip(again, -0.9 * Ts, 0.9 * Ts))
@@ -678,6 +689,13 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         widen = np.maximum(widen, np.divide(sd, base_sd, out=np.ones_like(sd), where=base_sd > 0))
     se_all = se_all * widen
     cov_s = cov_s * np.outer(widen, widen)
+    # the residuals against the sensors' own noise: a log the fit model does not explain to its noise
+    # scales the errors of the keys it informs (see _misfit)
+    misfit = _misfit(prob, w, cov_info["curv_by_exp"])
+    scale = np.ones(prob.nf)
+    scale[: len(misfit["scale"])] = misfit["scale"]
+    se_all = se_all * scale
+    cov_s = cov_s * np.outer(scale, scale)
     timings["covariance_s"] = time.perf_counter() - t0
     # -- the fit model's own bias on these logs (identification.modelform): corrected, and counted
     # as a model-form standard error beside the statistical one
@@ -775,6 +793,18 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                 else f"correlation > {MAX_CORR} with {', '.join(partners)}"
             warns.append(f"parameter '{k}' is not identified by these logs ({why}); keep it fixed or add "
                          f"experiments that excite it.")
+    bad = {row["log"]: row["ratio"] for row in misfit["logs"] if row["ratio"] > MISFIT_WARN}
+    if bad:
+        scaled = sorted(((x, k) for k, x in misfit["scale_by_key"].items() if x > 1.2 and k in free_keys), reverse=True)
+        warns.append(
+            "the fit model does not explain " + ", ".join(f"'{n}'" for n in bad) + " to its sensors' noise (pressure "
+            "residuals " + ", ".join(f"{x:.1f}" for x in bad.values()) + " times the noise the log itself shows): the "
+            "plant departs from the model (a friction with dynamics, another chamber law, a leak, a sagging supply, a "
+            "sensor chain unlike the declared one), and its keys can be biased beyond their statistical errors; the "
+            "errors are scaled by that ratio"
+            + (" (" + ", ".join(f"{k} x{x:.1f}" for x, k in scaled[:6]) + ")" if scaled else "")
+            + ". Check the plant file's fixed values and the bench's sensor chain; treat the values as those of the "
+              "model that best reproduces these logs, not as the plant's.")
     if form.get("reason") and form["applied"]:
         warns.append(f"model-form: {form['reason']}; the standard errors include the bias's size. The logs excite "
                      f"the fit model where it departs from the plant's law: add a log whose strokes end in rests "
@@ -882,6 +912,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
     prov["model_form"] = {k: v for k, v in form.items() if k not in ("names",)}
     prov["friction_law"] = {k: v for k, v in law.items() if k not in ("directions", "stderr_before")}
+    prov["misfit"] = {k: v for k, v in misfit.items() if k != "scale"}
     if law.get("applied"):
         prov["method"] += ("; the friction keys refitted with Stribeck exponents of "
                            + " and ".join(f"{d:g}" for d in law["exponents"] if d != 2.0)
@@ -907,7 +938,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 sensor=sensor, stderr_blocks=se_blocks, cov_scaled=cov_s,
                                 undetermined_combinations=undetermined, friction_bands=bands,
                                 stderr_stat={k: float(se_stat_all[i]) for i, k in enumerate(free_keys)},
-                                model_form=form, friction_law=law)
+                                model_form=form, friction_law=law,
+                                misfit={k: v for k, v in misfit.items() if k != "scale"})
 
 
 def _worst_nrmse(rows) -> float:
@@ -966,6 +998,66 @@ def _friction_law(prob: MultipleShooting, w, priors, cov_s, se_all, se_stat_all,
     return cov, np.sqrt(se_all ** 2 + sd_law ** 2), info
 
 
+#: the pressures' residual RMS over the log's own sensor noise above which the fit model is said
+#: not to explain a log (a warning; the scale of the errors is applied from a ratio of 1 on).  On
+#: the check plant's 22 s logs (identification.altplant, seed 0): 1.08 (clamped valve test) and
+#: 1.04 (free piston) with the paper's equations; with LuGre friction 1.80 and 3.68
+MISFIT_WARN = 1.5
+
+
+def noise_sd(x: np.ndarray) -> float:
+    """The white-noise standard deviation of a sampled signal from its own second differences (the
+    median absolute deviation of ``x[k+1] − 2x[k] + x[k−1]``, whose sd is ``σ·√6`` for white noise;
+    a signal smooth at the sampling rate, such as a pressure behind a low-pass, adds little to most
+    of them).  On the check plant's logs: 808-825 Pa for a noise of 800 Pa."""
+    x = np.asarray(x, dtype=float)
+    if x.size < 5:
+        return float("nan")
+    d = x[2:] - 2.0 * x[1:-1] + x[:-2]
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(6.0))
+
+
+def _misfit(prob: MultipleShooting, w: np.ndarray, curv_by_exp: dict) -> dict:
+    """How well the fit model explains each log's pressures: the ratio ``R`` of the fit's pressure
+    residuals' RMS (the weighted samples of the multiple-shooting fit) to the log's own sensor
+    noise (:func:`noise_sd`, independent of any model), and the scale of each key's errors.
+
+    The block sandwich counts the residuals' size but takes them for noise that averages out from
+    block to block.  Residuals well above the sensors' own noise are not noise: the model cannot
+    follow the plant (a friction with dynamics, another chamber law, a leak, a sagging supply), and
+    what they do to the estimate does not average out.  The errors of each key are scaled by the
+    ratio of the logs that inform it, ``√(Σ_l s_l·max(1, R_l)²)`` with ``s_l`` log ``l``'s share
+    of the key's curvature (the scale factor of Birge 1932, as the Particle Data Group applies it
+    to measurements that disagree; 1 for a log its model explains).  A heuristic, and the
+    benchmark (``bench/results_identification.json``, ``check_data``) measures what it covers."""
+    r, _, _ = prob.residuals(w)
+    ratio, rms, noise = {}, {}, {}
+    for j, e in enumerate(prob.exps):
+        if not e.has_pressures:
+            continue
+        m = prob.ie == j
+        wt = prob.wt[m][:, :, 1:]
+        rr = r[m][:, :, 1:][wt > 0] / wt[wt > 0]  # [Pa]
+        sig = float(np.nanmean([noise_sd(e.pa), noise_sd(e.pb)]))
+        if rr.size < 100 or not np.isfinite(sig) or sig <= 0:
+            continue
+        rms[j] = float(np.sqrt(np.mean(rr ** 2)))
+        noise[j] = sig
+        ratio[j] = rms[j] / sig
+    npk = prob.nf
+    tot = np.zeros(npk)
+    acc = np.zeros(npk)
+    for j, dg in curv_by_exp.items():
+        dg = np.maximum(np.asarray(dg, dtype=float)[:npk], 0.0)
+        tot += dg
+        acc += dg * max(1.0, ratio.get(j, 1.0)) ** 2
+    scale = np.sqrt(np.divide(acc, tot, out=np.ones(npk), where=tot > 0))
+    names = list(prob.free) + ([LAG_KEY] if prob.fit_lag else []) + ([DELAY_KEY] if prob.fit_delay else [])
+    return {"logs": [{"log": prob.exps[j].name, "ratio": round(ratio[j], 4), "rms_pa": round(rms[j], 2),
+                      "noise_pa": round(noise[j], 2)} for j in ratio],
+            "scale": scale, "scale_by_key": {k: float(x) for k, x in zip(names, scale)}}
+
+
 def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:
     """The shooting intervals of each window (consecutive intervals share a node)."""
     out, cur = [], [0]
@@ -1019,6 +1111,7 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
     S_white = np.zeros((nf, nf))
     S_rob = np.zeros((nf, nf))
     scores = []
+    curv_by_exp: dict = {}  # per log the diagonal of its windows' share of S_rob
     r2 = 0.0
     n_win = 0
     for qs in _windows_of(prob):
@@ -1058,7 +1151,10 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
         S_white += A_w[6:, 6:] - A_w[6:, :6] @ P @ A_w[:6, 6:]
         Pc = _pinv_sym(C_w[:6, :6])
         K = C_w[6:, :6] @ Pc
-        S_rob += C_w[6:, 6:] - K @ C_w[:6, 6:]
+        S_win = C_w[6:, 6:] - K @ C_w[:6, 6:]
+        S_rob += S_win
+        j_exp = int(prob.ie[qs[0]])
+        curv_by_exp[j_exp] = curv_by_exp.get(j_exp, 0.0) + np.diag(S_win).copy()
         scores.append(np.array([g[6:] - K @ g[:6] for g in g_ints]))  # per interval, z0 eliminated
     dof = max(prob.n_res - nf - 6 * n_win, 1)
     s2 = r2 / dof
@@ -1102,5 +1198,6 @@ def _covariance(prob: MultipleShooting, w: np.ndarray, block_s: float = COV_BLOC
     # (the profile likelihood's scale, see identification.profile)
     share = np.clip(np.diag(C) * prob.prior_prec, 0.0, 1.0)
     info = {"prior_share": share, "var_curv": np.diag(Si) * prob.scale ** 2,
-            "var_robust": np.diag(C) * prob.scale ** 2, "cov": 0.5 * (C + C.T)}
+            "var_robust": np.diag(C) * prob.scale ** 2, "cov": 0.5 * (C + C.T),
+            "curv_by_exp": curv_by_exp}
     return se, corr, se_white, info

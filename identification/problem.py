@@ -138,9 +138,10 @@ class FitOptions:
                   fit the pressures that many whole samples later; with ``sensor_lag``, the
                   rest of the delay (−1 … +1 sample, :data:`DELAY_KEY`) is fitted with the lag
                   (beyond whole samples undone, when it is ``identification.fit.REST_MIN`` of a
-                  sample or more): a discrete first-order filter at the sampling rate leads its
-                  analog version by about half a sample, and a second-order one reads as a lag and
-                  a delay that is not a whole number of samples
+                  sample or more or the clamped logs' lag is not the declared filter's): a discrete
+                  first-order filter at the sampling rate leads its analog version by about half a
+                  sample, and a second-order one reads as a lag and a delay that is not a whole
+                  number of samples
     nodes_first : before the parameters move, fit the node states alone (4 IPOPT iterations) with the
                   parameters held at their starts: the first parameter step then starts from continuous trajectories
                   that follow the data, not from node velocities differentiated from the position
