@@ -350,6 +350,14 @@ SHIFT_ROUND = 0.4
 #: holding it at the sample avoids
 REST_MIN = 0.2
 
+#: beyond the whole samples undone, the rest is fitted within this share of a sample of its force
+#: balance estimate through the clamped logs' lag.  The clamped logs fix each valve delay plus the
+#: sensor delay, and only the free-piston logs split them: on the check plant's 22 s logs through a
+#: 95 Hz second-order filter the joint fit moved the rest from its estimate of 0.48 ms to -0.06 ms
+#: at its 60-iteration cap, the valve delays taking up the difference (+11 % / +14 %); fitted from
+#: the same start, another code's fit kept it at 0.40 ms with the valve delays within 3.4 %
+REST_RANGE = 0.3
+
 
 #: a declared filter "does not fit" when the fitted lag differs from it by more than this share
 #: of the declared time constant AND by more than 3 standard errors
@@ -418,8 +426,8 @@ def _sensor_report(prob: MultipleShooting, theta, se, corr, declared, free_keys,
     if out.get("delay_at_bound"):
         out["warnings"].append(
             f"the fitted pressure delay ({delay * 1e3:.2f} ms) is at the end of its range ({(shift_s + lo) * 1e3:.2f}"
-            f"…{(shift_s + hi) * 1e3:.2f} ms): the sensor chain is not what the fit can model; check the bench's "
-            f"pressure filter and converter, and declare the cut-off that fits.")
+            f"…{(shift_s + hi) * 1e3:.2f} ms, about the force balance's estimate): the sensor chain is not what the "
+            f"fit can model; check the bench's pressure filter and converter, and declare the cut-off that fits.")
     return out
 
 
@@ -562,6 +570,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     # (beyond a shift, the rest is fitted when the force balance through the clamped logs' lag puts
     # it at REST_MIN samples or more, or when that lag is not the declared filter's, see the stages)
     rest_pending = bool(chain_fitted and delay_info and shift > 0)
+    rest_range = None  # beyond a shift, the rest's range about its estimate (REST_RANGE)
     if shift > 0:
         exps = [_shift_pressures(e, shift) for e in exps]
     # -- starting values: equation error, then the plant file's [fit.start], then the caller's
@@ -639,6 +648,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                     row["x"][k] = float(np.clip(row["x"][k] - (new - frac0), *bounds[k]))
                             row["sensor_delay_s"] = new
                             frac0 = new
+                            if shift > 0:
+                                rest_range = (new - REST_RANGE * Ts, new + REST_RANGE * Ts)
                 est.update(row["x"])
                 nodes.update(row.pop("nodes"))
                 stages.append(row)
@@ -650,7 +661,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     try:
         prob = MultipleShooting(start_params, free_keys, bounds, exps, options, prior=priors,
                                 lag=None if lag is None else tuple(lag),
-                                sensor_delay=None if lag is None or frac0 is None else (frac0, True))
+                                sensor_delay=None if lag is None or frac0 is None else (frac0, True, rest_range))
     except DataError as exc:
         raise DataError(f"the logs cannot be cut into shooting intervals: {exc}. Record longer runs away "
                         f"from the end stops.") from None
@@ -796,6 +807,10 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     bad = {row["log"]: row["ratio"] for row in misfit["logs"] if row["ratio"] > MISFIT_WARN}
     if bad:
         scaled = sorted(((x, k) for k, x in misfit["scale_by_key"].items() if x > 1.2 and k in free_keys), reverse=True)
+        # a key whose error the misfit scales by more than MISFIT_WARN is named undetermined: its
+        # value is the model's compromise between what the logs show, not the plant's
+        named = [k for k in free_keys if misfit["scale_by_key"].get(k, 1.0) > MISFIT_WARN and k not in unident]
+        unident.extend(named)
         warns.append(
             "the fit model does not explain " + ", ".join(f"'{n}'" for n in bad) + " to its sensors' noise (pressure "
             "residuals " + ", ".join(f"{x:.1f}" for x in bad.values()) + " times the noise the log itself shows): the "
@@ -803,6 +818,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
             "sensor chain unlike the declared one), and its keys can be biased beyond their statistical errors; the "
             "errors are scaled by that ratio"
             + (" (" + ", ".join(f"{k} x{x:.1f}" for x, k in scaled[:6]) + ")" if scaled else "")
+            + (f"; named undetermined: {', '.join(named)}" if named else "")
             + ". Check the plant file's fixed values and the bench's sensor chain; treat the values as those of the "
               "model that best reproduces these logs, not as the plant's.")
     if form.get("reason") and form["applied"]:
@@ -999,7 +1015,8 @@ def _friction_law(prob: MultipleShooting, w, priors, cov_s, se_all, se_stat_all,
 
 
 #: the pressures' residual RMS over the log's own sensor noise above which the fit model is said
-#: not to explain a log (a warning; the scale of the errors is applied from a ratio of 1 on).  On
+#: not to explain a log (a warning; the scale of the errors is applied from a ratio of 1 on), and
+#: the scale of a key's errors above which the key is named undetermined.  On
 #: the check plant's 22 s logs (identification.altplant, seed 0): 1.08 (clamped valve test) and
 #: 1.04 (free piston) with the paper's equations; with LuGre friction 1.80 and 3.68
 MISFIT_WARN = 1.5

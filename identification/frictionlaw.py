@@ -33,6 +33,10 @@ What this module does (the exponent ``δ`` of the Stribeck term as a nuisance pa
    stays narrow where the keys do not (the combination named undetermined says "only F(v) on
    … m/s is determined, ± … N").
 
+A friction with dynamics of its own (LuGre: the same steady state, bristles that lag it after every
+reversal) is outside this family of static laws; what it does shows in residuals above the sensors'
+noise, and the fit scales its errors by that (``identification.fit._misfit``).
+
 The estimate is NOT moved: the fitted file's plant has the paper's law, and under that law the
 fit's values are the ones that reproduce the logs' friction best.
 

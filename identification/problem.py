@@ -223,8 +223,9 @@ class MultipleShooting:
                  stribeck: tuple = (2.0, 2.0)):
         """``lag``: ``(τ_s, free)``, the first-order pressure filter of every log that declares one
         (:data:`LAG_KEY`, fitted after the plant keys when ``free``), or None for the logs' own
-        declared cut-offs.  ``sensor_delay``: ``(d, free)``, a fractional delay [s] of the same
-        logs' modelled pressures (:data:`DELAY_KEY`, after the lag; :func:`sensor_weights`), or
+        declared cut-offs.  ``sensor_delay``: ``(d, free)`` or ``(d, free, (low, high))``, a
+        fractional delay [s] of the same logs' modelled pressures (fitted within ``(low, high)`` [s]
+        when given, within :data:`DELAY_BOUNDS_SAMPLES` of a sampling period at most) (:data:`DELAY_KEY`, after the lag; :func:`sensor_weights`), or
         None for none.  ``stribeck``: the Stribeck exponents (+y, −y) of the fit model's friction law
         (2, the plant's; others for the friction-law step, :mod:`identification.frictionlaw`)."""
         self.params = params
@@ -261,7 +262,10 @@ class MultipleShooting:
         self.i_delay = self.nk if self.fit_delay else None
         if self.fit_delay:
             Ts0 = experiments[0].Ts
-            self.bounds = np.vstack([self.bounds, np.array(DELAY_BOUNDS_SAMPLES) * Ts0])
+            rng = np.array(DELAY_BOUNDS_SAMPLES) * Ts0
+            if len(sensor_delay) > 2 and sensor_delay[2] is not None:  # a narrower range [s], within those
+                rng = np.clip(np.asarray(sensor_delay[2], dtype=float), rng[0], rng[1])
+            self.bounds = np.vstack([self.bounds, rng])
             self.scale = np.append(self.scale, 1e-3)
             self.prior_mean = np.append(self.prior_mean, 0.0)
             self.prior_prec = np.append(self.prior_prec, 0.0)
