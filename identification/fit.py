@@ -705,6 +705,11 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     misfit = _misfit(prob, w, cov_info["curv_by_exp"])
     scale = np.ones(prob.nf)
     scale[: len(misfit["scale"])] = misfit["scale"]
+    # (only the logs' share of a key's information is scaled, not a prior's: a key a prior holds
+    # keeps the prior's sd)
+    share = np.clip(np.asarray(cov_info["prior_share"], dtype=float)[: prob.nf], 0.0, 1.0)
+    scale = np.sqrt(1.0 + (scale ** 2 - 1.0) * (1.0 - share))
+    misfit["scale_by_key"] = {k: float(x) for k, x in zip(misfit["scale_by_key"], scale)}
     se_all = se_all * scale
     cov_s = cov_s * np.outer(scale, scale)
     timings["covariance_s"] = time.perf_counter() - t0
@@ -1020,6 +1025,10 @@ def _friction_law(prob: MultipleShooting, w, priors, cov_s, se_all, se_stat_all,
 #: the check plant's 22 s logs (identification.altplant, seed 0): 1.08 (clamped valve test) and
 #: 1.04 (free piston) with the paper's equations; with LuGre friction 1.80 and 3.68
 MISFIT_WARN = 1.5
+#: the residuals are compared with the log's noise, but never with less than this [Pa]: the fit model
+#: itself stays within 12-80 Pa RMS of the exact simulator over its 20 ms intervals (README), which
+#: the model-form step accounts for; a noise-free log would otherwise read as a misfit of that
+MISFIT_NOISE_FLOOR = 100.0
 
 
 def noise_sd(x: np.ndarray) -> float:
@@ -1048,7 +1057,7 @@ def _misfit(prob: MultipleShooting, w: np.ndarray, curv_by_exp: dict) -> dict:
     to measurements that disagree; 1 for a log its model explains).  A heuristic, and the
     benchmark (``bench/results_identification.json``, ``check_data``) measures what it covers."""
     r, _, _ = prob.residuals(w)
-    ratio, rms, noise = {}, {}, {}
+    ratio, rms, noise = {}, {}, {}  # (the noise compared with no less than MISFIT_NOISE_FLOOR)
     for j, e in enumerate(prob.exps):
         if not e.has_pressures:
             continue
@@ -1056,11 +1065,11 @@ def _misfit(prob: MultipleShooting, w: np.ndarray, curv_by_exp: dict) -> dict:
         wt = prob.wt[m][:, :, 1:]
         rr = r[m][:, :, 1:][wt > 0] / wt[wt > 0]  # [Pa]
         sig = float(np.nanmean([noise_sd(e.pa), noise_sd(e.pb)]))
-        if rr.size < 100 or not np.isfinite(sig) or sig <= 0:
+        if rr.size < 100 or not np.isfinite(sig):
             continue
         rms[j] = float(np.sqrt(np.mean(rr ** 2)))
         noise[j] = sig
-        ratio[j] = rms[j] / sig
+        ratio[j] = rms[j] / max(sig, MISFIT_NOISE_FLOOR)
     npk = prob.nf
     tot = np.zeros(npk)
     acc = np.zeros(npk)
