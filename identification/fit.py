@@ -707,8 +707,9 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     scale[: len(misfit["scale"])] = misfit["scale"]
     # (only the logs' share of a key's information is scaled, not a prior's: a key a prior holds
     # keeps the prior's sd)
-    share = np.clip(np.asarray(cov_info["prior_share"], dtype=float)[: prob.nf], 0.0, 1.0)
+    share = np.clip(np.nan_to_num(np.asarray(cov_info["prior_share"], dtype=float)[: prob.nf], nan=0.0), 0.0, 1.0)
     scale = np.sqrt(1.0 + (scale ** 2 - 1.0) * (1.0 - share))
+    scale = np.where(np.isfinite(scale), scale, 1.0)
     misfit["scale_by_key"] = {k: float(x) for k, x in zip(misfit["scale_by_key"], scale)}
     se_all = se_all * scale
     cov_s = cov_s * np.outer(scale, scale)
@@ -1077,7 +1078,8 @@ def _misfit(prob: MultipleShooting, w: np.ndarray, curv_by_exp: dict) -> dict:
         dg = np.maximum(np.asarray(dg, dtype=float)[:npk], 0.0)
         tot += dg
         acc += dg * max(1.0, ratio.get(j, 1.0)) ** 2
-    scale = np.sqrt(np.divide(acc, tot, out=np.ones(npk), where=tot > 0))
+    ok = (tot > 0) & np.isfinite(tot) & np.isfinite(acc)
+    scale = np.sqrt(np.divide(acc, tot, out=np.ones(npk), where=ok))
     names = list(prob.free) + ([LAG_KEY] if prob.fit_lag else []) + ([DELAY_KEY] if prob.fit_delay else [])
     return {"logs": [{"log": prob.exps[j].name, "ratio": round(ratio[j], 4), "rms_pa": round(rms[j], 2),
                       "noise_pa": round(noise[j], 2)} for j in ratio],
