@@ -434,6 +434,16 @@ class ReachBound:
         ylo_end, yhi_end = win[n - 1][0], win[n - 1][1]
         cst = [0.0, acc_w0, 0.0, tl_w0]
         cf, cg = [], []
+
+        def add(sums, k, t, err):
+            """Sample t's cost term of a position error ``err`` [m] added to the sums of samples
+            i_from.. (sums[k]) and i_tail.. (sums[k + 2]); k 0 the lower side (F), 1 the upper (G)."""
+            e = err * 1e3
+            term = e * e + weights[t] * abs(e)
+            if t >= i_from:
+                sums[k] += term
+            if t >= i_tail:
+                sums[k + 2] += term
         for j in range(n):
             t = w0 + j
             if t < i_from and t < i_tail:
@@ -443,49 +453,29 @@ class ReachBound:
                 if r < lo_top:
                     cf.append(j)
             elif r < win[j][0]:
-                e = (r - win[j][0]) * 1e3
-                term = e * e + weights[t] * abs(e)
-                if t >= i_from:
-                    cst[0] += term
-                if t >= i_tail:
-                    cst[2] += term
+                add(cst, 0, t, r - win[j][0])
             if hi_bot < win[j][1]:
                 if r > hi_bot:
                     cg.append(j)
             elif r > win[j][1]:
-                e = (r - win[j][1]) * 1e3
-                term = e * e + weights[t] * abs(e)
-                if t >= i_from:
-                    cst[1] += term
-                if t >= i_tail:
-                    cst[3] += term
+                add(cst, 1, t, r - win[j][1])
 
         def fg(y):
             """dv_fg: F and G of samples i_from.., F and G of samples i_tail.."""
-            f0, g0, f1, g1 = cst
+            out = list(cst)
             for j in cf:
                 t = w0 + j
                 lo, r = y - U[j], yref[t]
                 lo = win[j][0] if lo < win[j][0] else lo
                 if r < lo:
-                    e = (r - lo) * 1e3
-                    term = e * e + weights[t] * abs(e)
-                    if t >= i_from:
-                        f0 += term
-                    if t >= i_tail:
-                        f1 += term
+                    add(out, 0, t, r - lo)
             for j in cg:
                 t = w0 + j
                 hi, r = y + D[j], yref[t]
                 hi = win[j][1] if hi > win[j][1] else hi
                 if r > hi:
-                    e = (r - hi) * 1e3
-                    term = e * e + weights[t] * abs(e)
-                    if t >= i_from:
-                        g0 += term
-                    if t >= i_tail:
-                        g1 += term
-            return f0, g0, f1, g1
+                    add(out, 1, t, r - hi)
+            return tuple(out)
 
         pts, vals = [ylo_end, yhi_end], [fg(ylo_end), fg(yhi_end)]
         while True:
