@@ -8,6 +8,8 @@ with ``--json``, one JSON object and nothing else on stdout.  Exit status 0 when
 """
 from __future__ import annotations
 
+import argparse
+
 import json
 import sys
 from pathlib import Path
@@ -21,6 +23,18 @@ from pneumaopt.results import jsonable
 from .fit import identify
 from .problem import FitOptions
 from .report import write_report
+
+
+def _blend(text: str) -> float:
+    """``--flow-rate-blend``'s value: a finite number >= 0 (argparse turns the error into exit 2)."""
+    try:
+        k = float(text)
+    except ValueError:
+        k = float("nan")
+    if not (k >= 0.0 and k < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a number of sub-steps >= 0 (0: off, 0.3: the measured value), "
+                                         f"got {text!r}")
+    return k
 
 
 def add_arguments(i) -> None:
@@ -55,6 +69,12 @@ def add_arguments(i) -> None:
                         "instead of the paper's 2, and their spread over an exponent of 2 +- 0.5 joins the standard "
                         "errors as a friction-law term). Without it the errors assume the paper's friction law; the step took 5-6 s of the 13-key fit of "
                         "22 s of logs at a load average of 2")
+    i.add_argument("--flow-rate-blend", type=_blend, default=0.0, metavar="K",
+                   help="widen the fit model's blend across a flow-law jump to at least K RK4 sub-steps of the "
+                        "chamber's pressure rate (0, the default: the fixed band; 0.3: the value measured in "
+                        "identification.shooting). On logs whose chambers fill through the choke ratio near an end "
+                        "of stroke the fit with the fixed band can cycle to its iteration cap; with 0.3 the check "
+                        "plant's 22 s logs converge in 8-18 iterations (see the README)")
     i.add_argument("--out", required=True, help="fitted plant TOML")
     i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
     i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
@@ -65,7 +85,8 @@ def run(args) -> int:
     if args.report is not None and Path(args.report).exists() and not Path(args.report).is_dir():
         raise DataError(f"--report {args.report!r} exists and is not a folder.")
     result = identify(args.plant, args.log, args.free, options=FitOptions(model_form=not args.no_model_form,
-                                                                    friction_law=not args.no_friction_law),
+                                                                    friction_law=not args.no_friction_law,
+                                                                    flow_rate_blend=args.flow_rate_blend),
                       locked=args.locked, pressure_cutoff=args.pressure_cutoff,
                       profile=args.profile or (),
                       progress=lambda phrase: print(f"identify: {phrase}", file=sys.stderr, flush=True))

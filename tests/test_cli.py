@@ -443,3 +443,25 @@ def test_subprocess_bad_input_exit_status_and_stderr(tmp_path):
     line = one_line(proc.stderr)
     _check_located(line, bad, _line(2), "mode", "mode must be 1, 2 or 3")
     assert not out.exists()
+
+
+def test_identify_flow_rate_blend_reaches_the_fit_options(monkeypatch, tmp_path, capsys):
+    # the option is passed to the fit (FitOptions.flow_rate_blend), default 0; a negative value is exit 2
+    import identification.cli as icli
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_identify(plant, logs, free, options=None, **kw):
+        seen.append(options.flow_rate_blend)
+        raise Stop
+
+    monkeypatch.setattr(icli, "identify", fake_identify)
+    base = ["identify", "--plant", "qi2019", "--log", str(tmp_path / "a.csv"), "--out", str(tmp_path / "f.toml")]
+    for extra, want in (([], 0.0), (["--flow-rate-blend", "0.3"], 0.3)):
+        with pytest.raises(Stop):
+            main(base + extra)
+        assert seen[-1] == want
+    assert main(base + ["--flow-rate-blend", "-0.1"]) == 2
+    assert "expected a number of sub-steps >= 0" in capsys.readouterr().err
