@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from pneumaopt.controllers.predictor import (COUPLE_MAX, COUPLE_PIECES, CompiledSearch, ReferenceSearch,
-                                             SearchProblem, _horizon_fn, reach_bound, reach_constants, searcher)
+                                             SearchProblem, _horizon_fn, reach_bound, reach_constants, searcher,
+                                             shut_chambers)
 from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
 from pneumaopt.models import get_model
 from pneumaopt.params import load_plant
@@ -92,7 +93,7 @@ def _problem(params, x0, target, n_moves, n_delta, v_threshold=S.v_threshold, ju
                          float(target), 0.0, 7)
 
 
-def _bound_violations(name, patch=None):
+def _bound_violations(name, patch=None, delays=False, shut_patch=None):
     """Any valve openings, changed at every sample (more than any mode sequence can do), from random
     states, with a reference step early in the horizon and one entering its last samples: the
     predicted states that leave the box of their step, the lower bounds of the cost (from sample 0,
@@ -100,7 +101,10 @@ def _bound_violations(name, patch=None):
     that satisfies (38).  ``patch(bound)`` may alter the bound first (a deliberately broken one).
     Also counts where each refinement of docs/dvmpc7.md (Lemma 3's one-way velocity step and the
     pressures' least expansion and compression, Lemma 3b's coupled bound) is in force, so that the
-    check exercises them."""
+    check exercises them.  ``delays``: a random history of seven-mode commands, the openings those of
+    modes changed at every sample through the valve delays (docs/design.md's rule), and the bound told
+    which chambers the history keeps shut within the opening delay (Lemma 3, ``shut_chambers``;
+    ``shut_patch(shut)`` may alter that first)."""
     params, states = _states(name, 12, seed=11)
     # lin2021's 100 mm stroke is spanned by the boxes in ~35 samples: a shorter horizon there
     (n_moves, n_delta), p = ((2, 32) if name == "qi2019" else (1, 24)), params.to_vector()
@@ -108,22 +112,36 @@ def _bound_violations(name, patch=None):
     horizon = _horizon_fn(name, np_).map(40)
     rng = np.random.default_rng(3)
     bad, active = [], {"certified": 0, "coupled": 0, "one_way": 0}
+    if delays:
+        active["shut"] = 0
     for k, x0 in enumerate(states):
         target = float(np.clip(x0[0] + rng.choice([-1, 1]) * rng.uniform(0.05, 0.4) * params.stroke, 0, params.stroke))
-        pr = _problem(params, x0, target, n_moves, n_delta, jump_at=np_ // 3 if k % 2 else np_ - 3)
+        hist = tuple(int(h) for h in rng.integers(1, 8, size=4)) if delays else (3, 3, 3, 3)
+        pr = _problem(params, x0, target, n_moves, n_delta, jump_at=np_ // 3 if k % 2 else np_ - 3, hist=hist)
         bound = reach_bound(name, pr, p, window=COUPLE_MAX)  # the coupled bound from the horizon's start
         assert bound.friction is not None  # the friction law at the boxes' speeds, not the constant bound
         if patch is not None:
             patch(bound)
+        shut = shut_chambers(0, lambda i: hist[len(hist) + i], pr.d_open, pr.d_close) if delays else None
+        if shut is not None and shut_patch is not None:
+            shut = shut_patch(shut)
+        if shut is not None:
+            active["shut"] += any(any(shut(t)) for t in range(pr.d_open))
         boxes = []
-        cert, lb, _ = bound(x0, 0, 0, boxes=boxes)
-        _, lb_mid, tail = bound(x0, 0, np_ // 2, i_tail=2 * np_ // 3)
-        active["coupled"] += lb > reach_bound(name, pr, p, pieces=0)(x0, 0, 0)[1] * (1 + 1e-9)
+        cert, lb, _ = bound(x0, 0, 0, boxes=boxes, shut=shut)
+        _, lb_mid, tail = bound(x0, 0, np_ // 2, i_tail=2 * np_ // 3, shut=shut)
+        active["coupled"] += lb > reach_bound(name, pr, p, pieces=0)(x0, 0, 0, shut=shut)[1] * (1 + 1e-9)
         # a box moving one way: its speed keeps a sign, and its chambers expand or compress for sure
         active["one_way"] += any(b[2] > 0 or b[3] < 0 for b in boxes[1:])
         # openings: 38 random ones and the two extreme modes held (the box's corners are reached first)
         modes = np.concatenate([rng.integers(1, 8, size=(38, np_)), np.full((1, np_), 1), np.full((1, np_), 2)])
-        U = np.concatenate([VALVE_TABLE[m].T for m in modes], axis=1)
+        if delays:  # through the valve delays from the history: what a completion's openings can be
+            full = np.concatenate([np.tile(np.array(hist), (40, 1)), modes], axis=1)
+            idx = len(hist) + np.arange(np_)
+            U = np.concatenate([(VALVE_TABLE[f[idx - pr.d_open]] * VALVE_TABLE[f[idx - pr.d_close]]).T for f in full],
+                               axis=1)
+        else:
+            U = np.concatenate([VALVE_TABLE[m].T for m in modes], axis=1)
         X = np.array(horizon(np.tile(x0[:, None], (1, 40)), U, np.tile(p[:, None], (1, 40)), np.full((1, 40), pr.ts)))
         X = X.reshape(4, 40, np_)
         for t, (ylo, yhi, vlo, vhi, pal, pah, pbl, pbh) in enumerate(boxes):
@@ -169,13 +187,32 @@ def _fastest_expansion(bound):
     """the pressures' upper bounds crediting a chamber that every completion expands with three times
     its least expansion (as if the slowest completion moved three times as fast)"""
     p_up = bound.p_up
-    bound.p_up = lambda ph, pl, gc, tv, tvx: p_up(ph, pl, 3.0 * gc if gc < 0 else gc, tv, tvx)
+    bound.p_up = lambda ph, pl, gc, tv, tvx, shut=False: p_up(ph, pl, 3.0 * gc if gc < 0 else gc, tv, tvx, shut)
 
 
 @pytest.mark.parametrize("broken", (_no_rises, _slow_braking, _fastest_expansion))
 def test_a_broken_bound_is_caught_by_the_trajectories(broken):
     bad, _ = _bound_violations("qi2019", broken)
     assert bad, broken.__doc__
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_the_boxes_hold_trajectories_through_the_valve_delays_with_shut_chambers(name):
+    """Lemma 3 with the chambers the history keeps shut within the opening delay: trajectories whose
+    openings follow the delay rule from a random seven-mode history stay in the boxes and above the
+    bounds, with some chamber shut on some of the states."""
+    bad, active = _bound_violations(name, delays=True)
+    assert bad == []
+    assert all(n > 0 for n in active.values()), active
+
+
+def test_a_chamber_kept_shut_a_sample_too_long_is_caught():
+    """the shut chambers of the history one sample beyond the opening delay (as if the valves opened
+    d_open + 1 samples after their command): the trajectories leave the boxes"""
+    def longer(shut):
+        return lambda t: shut(t - 1) if t >= 1 else shut(t)
+    bad, _ = _bound_violations("qi2019", delays=True, shut_patch=longer)
+    assert bad
 
 
 def _enumerate(name, pr, p):

@@ -348,24 +348,27 @@ class ReachBound:
         """dv_p_next"""
         return p + (tv if n >= 0.0 else tvx) * n
 
-    def p_up(self, ph, pl, gc, tv, tvx):
-        """dv_p_up: upper bound of the next pressure over [pl, ph] (gc signed)"""
+    def p_up(self, ph, pl, gc, tv, tvx, shut=False):
+        """dv_p_up: upper bound of the next pressure over [pl, ph] (gc signed); ``shut``: the chamber's
+        valves are closed for every completion (no flow)"""
         RM, PM, nxt = self.RMARGIN, self.PMARGIN, self.p_next
+        k_minhi, k_min = (0.0, 0.0) if shut else (self.K_MINHI, self.K_MIN)
         if gc < 0.0 and not (1.0 + tv * gc >= 0.0):
             gc = 0.0
         if ph >= self.PIN:
-            u = nxt(ph, self.K_MINHI + ph * gc, tv, tvx)
+            u = nxt(ph, k_minhi + ph * gc, tv, tvx)
             if pl < self.PIN:
-                u2 = nxt(self.PIN, self.K_MIN + self.PIN * gc, tv, tvx)
+                u2 = nxt(self.PIN, k_min + self.PIN * gc, tv, tvx)
                 u = u2 if u2 > u else u
         else:
-            u = nxt(ph, self.K_MIN + ph * gc, tv, tvx)
+            u = nxt(ph, k_min + ph * gc, tv, tvx)
         return u * (1.0 + RM) + PM
 
-    def p_lo(self, pl, ph, ge, tv, tvx):
-        """dv_p_lo: lower bound of the next pressure over [pl, ph] (ge signed), or -1 (no bound)"""
+    def p_lo(self, pl, ph, ge, tv, tvx, shut=False):
+        """dv_p_lo: lower bound of the next pressure over [pl, ph] (ge signed), or -1 (no bound); ``shut``
+        as :meth:`p_up`"""
         RM, PM = self.RMARGIN, self.PMARGIN
-        sh, sl = self.K_KAP + ge, self.K_KAPLO + ge
+        sh, sl = (0.0 if shut else self.K_KAP) + ge, (0.0 if shut else self.K_KAPLO) + ge
         kh = 1.0 - (tv if sh >= 0.0 else tvx) * sh
         kl = 1.0 - (tv if sl >= 0.0 else tvx) * sl
         if not (kh >= 0.0 and kl >= 0.0):
@@ -498,7 +501,7 @@ class ReachBound:
                 best_tl = b
         return (best if best > acc else acc), (best_tl if best_tl > tl else tl)
 
-    def __call__(self, x, s, i_from, i_tail=None, boxes=None, base=0.0, stop=None):
+    def __call__(self, x, s, i_from, i_tail=None, boxes=None, base=0.0, stop=None, shut=None):
         pr, L, AA, AB, RM = self.pr, self.L, self.AA, self.AB, self.RMARGIN
         ts, yref, weights = pr.ts, self.yref, self.weights
         y0, v0, pa0, pb0 = (float(v) for v in x[:4])
@@ -530,8 +533,9 @@ class ReachBound:
                 up = (fup - self.FPOS) * self.INV_M
                 dn = (fdn - self.FNEG) * self.INV_M
             tax, tbx = ts / (AA * yb + self.V0A), ts / (AB * (L - ya) + self.V0B)
-            pah1, pal1 = self.p_up(pah, pal, -(self.GA * vlo), ta, tax), self.p_lo(pal, pah, self.GA * vhi, ta, tax)
-            pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vhi, tb, tbx), self.p_lo(pbl, pbh, -(self.GB * vlo), tb, tbx)
+            sa, sb = shut(t) if shut is not None else (False, False)
+            pah1, pal1 = self.p_up(pah, pal, -(self.GA * vlo), ta, tax, sa), self.p_lo(pal, pah, self.GA * vhi, ta, tax, sa)
+            pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vhi, tb, tbx, sb), self.p_lo(pbl, pbh, -(self.GB * vlo), tb, tbx, sb)
             if not (pal1 >= 0.0 and pbl1 >= 0.0):
                 return False, acc, tl
             pah, pal, pbh, pbl = pah1, pal1, pbh1, pbl1
@@ -580,6 +584,22 @@ class ReachBound:
         ed = (rv - vhi) * 1e3 if rv > vhi else (rv - vlo) * 1e3 if rv < vlo else 0.0
         v_end = e * e + pr.d * (ed * ed)
         return (not (v_end < pr.v_now)) and (not (v_end < pr.v_threshold)), acc, tl
+
+
+def shut_chambers(kn: int, mode_at, d_open: int, d_close: int):
+    """``shut(t) -> (a, b)``: whether chamber A's (B's) valves are closed at prediction step t for every
+    completion of a path whose modes are fixed before plan index ``kn`` (``mode_at(i)``, i < kn): within
+    the opening delay (t − d_open < kn) the valves open at t are at most those of the mode commanded at
+    t − d_open, and within the closing delay also of the one at t − d_close (``dv_reach``'s shut_a, shut_b;
+    docs/dvmpc7.md, Lemma 3)."""
+    def shut(t):
+        if t - d_open >= kn:
+            return False, False
+        v = VALVE_TABLE[mode_at(t - d_open)]
+        if t - d_close < kn:
+            v = v * VALVE_TABLE[mode_at(t - d_close)]
+        return not (v[0] or v[1]), not (v[2] or v[3])
+    return shut
 
 
 @lru_cache(maxsize=None)
@@ -667,16 +687,17 @@ class ReferenceSearch:
             return c, X[:, -1], True
 
         def lookahead(m, mode, x1):
+            """the lookahead's cost and its first state (the state after the block's next step)"""
             start = (m + 1) * nd
             count = min(look, np_ - start)
             if count <= 0:
-                return 0.0
+                return 0.0, x1
             X = predict(m, mode, x1, start, count)
             acc = 0.0
             for j in range(count):
                 e = (yref[start + j] - float(X[0, j])) * 1e3
                 acc += e * e + weights[start + j] * abs(e)
-            return acc
+            return acc, X[:, 0]
 
         rc = reach_bound(self._name, pr, p, self.pieces, self.window)
 
@@ -719,10 +740,14 @@ class ReferenceSearch:
                     if is_leaf or pr.prune != 1:
                         kids[k] = (c, c, xk, cert, 0.0)
                     else:
-                        la, lb, ck, rk = lookahead(m, k, xk), 0.0, cert, 0.0
+                        (la, x1), lb, ck, rk = lookahead(m, k, xk), 0.0, cert, 0.0
                         if use_reach:
                             s1 = (m + 1) * nd
-                            ok, lb, rk = rc(xk, s1, s1 + look, s1 + nd, base=c + la, stop=bound)
+                            # the boxes start after the block's next step, whose pattern is fixed (dv_dfs)
+                            one = int(pr.d_open >= 1 and pr.d_close >= 1 and look >= 1 and s1 < np_)
+                            shut = shut_chambers(s1, lambda i, m=m, k=k: mode_at(i, m, k), pr.d_open, pr.d_close)
+                            ok, lb, rk = rc(x1 if one else xk, s1 + one, s1 + look, s1 + nd, base=c + la, stop=bound,
+                                            shut=shut)
                             ck = bool(ok) or cert
                         kids[k] = (c, (c + la + lb) * (1.0 - 1e-12), xk, ck, rk)
             # cheapest key first; ties: keep the previous mode (no switch), then the lower mode
@@ -756,7 +781,8 @@ class ReferenceSearch:
         # before any feasible leaf: the cheapest of all (see csrc/dvmpc_search.c)
         st.update(phase=1, phase_nodes=0)
         use_reach = rc is not None and pr.prune == 1
-        cert0, _, rest0 = rc(x0, 0, np_, nd) if use_reach else (False, 0.0, 0.0)
+        shut0 = shut_chambers(0, lambda i: hist[nh + i], pr.d_open, pr.d_close)
+        cert0, _, rest0 = rc(x0, 0, np_, nd, shut=shut0) if use_reach else (False, 0.0, 0.0)
         dfs(0, pr.last_mode, x0, 0.0, cert0, rest0)
         stopped = st["stopped"]
         if st["stopped"] and st["best"] is None:

@@ -29,7 +29,10 @@
  *     as soon as the child's key reaches the pruning bound (the child is pruned either way).  The
  *     boxes follow the motion (a box moving one way keeps its slowest edge moving, braked by the
  *     largest force against it, and its chambers' pressures follow the least expansion and
- *     compression); the coupled bound (dv_couple) ties every sample's position to the terminal one;
+ *     compression); the coupled bound (dv_couple) ties every sample's position to the terminal one; the
+ *     boxes start after the step that follows the child's block (its valve pattern is fixed: every
+ *     completion has the lookahead's first state), and a chamber that the path's modes keep shut within
+ *     the opening delay has no flow in them;
  *   - two incumbents: the best feasible cost B_f and the best cost of all leaves B_a.  A child is
  *     pruned (or stops being predicted) when its key reaches B_f, or reaches B_a below a certified
  *     node: if a feasible sequence exists none is below it, and if none exists, the answer is the
@@ -43,7 +46,7 @@
  *
  * C99, no heap, no stdio, no mutable globals; worst-case stack: one dv_ctx (< 1 KiB plus the hint's trace,
  * DV_TRACE_MAX * 32 bytes, with DV_REACH the coupled bound's buffers, DV_COUPLE_MAX * 104 bytes, and the
- * CasADi work arrays), DV_MAX_MOVES frames of < 700 bytes and, with DV_REACH, one dv_couple frame of
+ * CasADi work arrays), DV_MAX_MOVES frames of < 1 KiB and, with DV_REACH, one dv_couple frame of
  * < 3 KiB.
  */
 #include <math.h>
@@ -248,15 +251,17 @@ static void dv_block(dv_ctx *c, long long m, const long long *ks, int n, const d
 
 /* the cost of the `lookahead` samples after block m for a child holding `mode` over block m, from
  * the state x1 at the end of the block: the same for every continuation (docs/dvmpc7.md) */
-static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double *x1) {
+static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double *x1, double *first) {
     long long i = (m + 1) * c->n_delta, np = c->n_moves * c->n_delta, j;
     double x[4], xn[4], acc = 0.0;
     memcpy(x, x1, sizeof x);
+    memcpy(first, x1, sizeof x);
     for (j = 0; j < c->lookahead && i < np; ++j, ++i) {
         double e, w = c->lambda1 * ((double)(i + 1) * c->ts);
         long long pt = dv_and(dv_mode_at(c, i - c->d_open, m, mode), dv_mode_at(c, i - c->d_close, m, mode));
         dv_step(c, pt, x, xn);
         memcpy(x, xn, sizeof x);
+        if (j == 0) memcpy(first, x, sizeof x);
         e = (c->yref[i] - x[0]) * 1e3;
         acc += e * e + w * fabs(e);
     }
@@ -271,7 +276,9 @@ static double dv_lookahead(dv_ctx *c, long long m, long long mode, const double 
  * by the velocity.  Returns 1 when no completion can satisfy (38) (the least V_end over the final box
  * fails the test of dv_leaf), and sets *lb and *tail to lower bounds of the cost of the samples
  * i_from..Np-1 and i_tail..Np-1 (each term at the point of its box nearest the reference).  When a bound cannot be kept (a chamber
- * could be emptied within a step) it returns 0 with the terms summed so far. */
+ * could be emptied within a step) it returns 0 with the terms summed so far.  The modes before plan index kn
+ * are fixed (dv_mode_at(c, i, mb, mode), i < kn): within the opening delay a chamber that their patterns keep
+ * shut has no flow at that step (docs/dvmpc7.md, Lemma 3, "Shut chambers"). */
 /* the bound of a chamber's next pressure p + Ts * n / V from a bound n of the rate's numerator: tv = Ts / (least
  * volume) where n >= 0, tvx = Ts / (largest volume) where n < 0 (upper bounds; swapped for lower bounds) */
 static double dv_p_next(double p, double n, double tv, double tvx) {
@@ -281,18 +288,18 @@ static double dv_p_next(double p, double n, double tv, double tvx) {
 /* an upper bound of a chamber's next predicted pressure over pressures in [pl, ph]: inflow at most
  * m_in (m_in_hi at or above p_in), gc = -gamma * area * (the chamber's least expanding speed, signed: a
  * chamber that every completion expands gets gc < 0); tv, tvx = Ts / (least, largest volume) */
-static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv, double tvx) {
-    const double pin = c->rc[DV_RC_PIN];
+static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv, double tvx, int shut) {
+    const double pin = c->rc[DV_RC_PIN], k_minhi = shut ? 0.0 : c->k_minhi, k_min = shut ? 0.0 : c->k_min;
     double u;
     if (gc < 0.0 && !(1.0 + tv * gc >= 0.0)) gc = 0.0; /* the bound is then no longer increasing in p */
     if (ph >= pin) {
-        u = dv_p_next(ph, c->k_minhi + ph * gc, tv, tvx);
+        u = dv_p_next(ph, k_minhi + ph * gc, tv, tvx);
         if (pl < pin) {
-            double u2 = dv_p_next(pin, c->k_min + pin * gc, tv, tvx);
+            double u2 = dv_p_next(pin, k_min + pin * gc, tv, tvx);
             if (u2 > u) u = u2;
         }
     } else
-        u = dv_p_next(ph, c->k_min + ph * gc, tv, tvx);
+        u = dv_p_next(ph, k_min + ph * gc, tv, tvx);
     return u * (1.0 + DV_RMARGIN) + DV_PMARGIN;
 }
 
@@ -300,9 +307,9 @@ static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double t
  * kappa * p (kappa_lo * p at or below p_out), ge = gamma * area * (the chamber's largest expanding speed,
  * signed: < 0 when every completion compresses it); -1 when a chamber could be emptied within the step
  * (no bound) */
-static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv, double tvx) {
+static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv, double tvx, int shut) {
     const double pout = c->rc[DV_RC_POUT];
-    double sh = c->k_kap + ge, sl = c->k_kaplo + ge, l;
+    double sh = (shut ? 0.0 : c->k_kap) + ge, sl = (shut ? 0.0 : c->k_kaplo) + ge, l;
     double kh = 1.0 - (sh >= 0.0 ? tv : tvx) * sh, kl = 1.0 - (sl >= 0.0 ? tv : tvx) * sl;
     if (!(kh >= 0.0 && kl >= 0.0)) return -1.0;
     if (pl > pout)
@@ -513,8 +520,8 @@ static int dv_couple(dv_ctx *c, long long w0, long long np, long long i_from, lo
  * with the lookahead, base = its key after the block plus the lookahead cost, would reach the pruning
  * bound whatever the rest adds, as every term is >= 0): returns 2 with *lb the bound so far, *tail 0
  * and no certificate (the caller prunes such a child; docs/dvmpc7.md, "Early exit") */
-static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, long long i_tail, double *lb,
-                    double *tail, int has_stop, double base, double stop) {
+static int dv_reach(dv_ctx *c, const double *x, long long s, long long kn, long long mb, long long mode, long long i_from,
+                    long long i_tail, double *lb, double *tail, int has_stop, double base, double stop) {
     const double *q = c->rc;
     long long np = c->n_moves * c->n_delta, t;
     double yhi = x[0], ylo = x[0], vhi = x[1], vlo = x[1], pah = x[2], pal = x[2], pbh = x[3], pbl = x[3];
@@ -537,8 +544,17 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long i_from, l
         double up = 0.0, dn = 0.0, nvhi = 0.0, nvlo = 0.0;
         /* ts / (largest chamber volumes), for the steps in which a chamber's pressure falls */
         double tax = ts / (q[DV_RC_AA] * yb + q[DV_RC_V0A]), tbx = ts / (q[DV_RC_AB] * (L - ya) + q[DV_RC_V0B]);
-        double pah1 = dv_p_up(c, pah, pal, -(c->ga * vlo), ta, tax), pal1 = dv_p_lo(c, pal, pah, c->ga * vhi, ta, tax);
-        double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vhi, tb, tbx), pbl1 = dv_p_lo(c, pbl, pbh, -(c->gb * vlo), tb, tbx);
+        /* the valves that may be open at step t: within the opening delay, at most those of the mode commanded
+         * d_open samples earlier (and, within the closing delay, of the one d_close earlier), fixed by the path */
+        int shut_a = 0, shut_b = 0;
+        if (t - c->d_open < kn) {
+            unsigned bits = dv_bits[dv_mode_at(c, t - c->d_open, mb, mode)];
+            if (t - c->d_close < kn) bits &= dv_bits[dv_mode_at(c, t - c->d_close, mb, mode)];
+            shut_a = !(bits & 12u);
+            shut_b = !(bits & 3u);
+        }
+        double pah1 = dv_p_up(c, pah, pal, -(c->ga * vlo), ta, tax, shut_a), pal1 = dv_p_lo(c, pal, pah, c->ga * vhi, ta, tax, shut_a);
+        double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vhi, tb, tbx, shut_b), pbl1 = dv_p_lo(c, pbl, pbh, -(c->gb * vlo), tb, tbx, shut_b);
         double yh = yhi + ts * vhi, yl = ylo + ts * vlo;
         if (!(pal1 >= 0.0 && pbl1 >= 0.0)) { *lb = acc; *tail = tl; return 0; }
         pah = pah1; pal = pal1; pbh = pbh1; pbl = pbl1;
@@ -648,7 +664,7 @@ static int dv_before(const double *key, const long long *ks, long long prev, int
 
 static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, double partial, int cert, double rest,
                    int on_hint) {
-    double xs[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], rests[DV_MAX_MODES], bound = 0.0;
+    double xs[DV_MAX_MODES][4], x1s[DV_MAX_MODES][4], cs[DV_MAX_MODES], key[DV_MAX_MODES], rests[DV_MAX_MODES], bound = 0.0;
     const long long ks[DV_MAX_MODES] = {1, 2, 3, 4, 5, 6, 7};
     int alive[DV_MAX_MODES], order[DV_MAX_MODES], certs[DV_MAX_MODES], n = (int)c->n_modes, a, b, live = 0, has;
     int leaf = (m == c->n_moves - 1);
@@ -666,11 +682,14 @@ static void dv_dfs(dv_ctx *c, long long m, long long prev, const double *x, doub
         rests[a] = 0.0;
         if (leaf || c->prune != 1) key[a] = cs[a];
         else {
-            double la = dv_lookahead(c, m, ks[a], xs[a]), lb = 0.0;
+            double la = dv_lookahead(c, m, ks[a], xs[a], x1s[a]), lb = 0.0;
             if (c->reach) {
                 long long s1 = (m + 1) * c->n_delta;
-                int r = dv_reach(c, xs[a], s1, s1 + c->lookahead, s1 + c->n_delta, &lb, &rests[a], has, cs[a] + la,
-                                 bound);
+                /* the step after the block has the pattern of modes up to the block's (both delays at least a sample):
+                 * every completion's state after it is the lookahead's first, and the boxes start there */
+                int one = c->d_open >= 1 && c->d_close >= 1 && c->lookahead >= 1 && s1 < c->n_moves * c->n_delta;
+                int r = dv_reach(c, one ? x1s[a] : xs[a], s1 + one, s1, m, ks[a], s1 + c->lookahead, s1 + c->n_delta,
+                                 &lb, &rests[a], has, cs[a] + la, bound);
                 certs[a] = (r == 1) || cert;
             }
             key[a] = (cs[a] + la + lb) * (1.0 - DV_MARGIN);
@@ -780,7 +799,7 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
     {
         double lb = 0.0, rest0 = 0.0;
         int cert0 = c.reach && c.prune == 1 &&
-                    dv_reach(&c, x0, 0, c.n_moves * c.n_delta, c.n_delta, &lb, &rest0, 0, 0.0, 0.0) == 1;
+                    dv_reach(&c, x0, 0, 0, 0, 3, c.n_moves * c.n_delta, c.n_delta, &lb, &rest0, 0, 0.0, 0.0) == 1;
         dv_dfs(&c, 0, c.last_mode, x0, 0.0, cert0, rest0, c.has_trace);
     }
     c.stopped_ever = c.stopped;
