@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pneumaopt.controllers.predictor import (COUPLE_MAX, COUPLE_PIECES, CompiledSearch, ReferenceSearch,
+from pneumaopt.controllers.predictor import (COUPLE_MAX, COUPLE_PIECES, REACH_CONSTANTS, CompiledSearch, ReferenceSearch,
                                              SearchProblem, _horizon_fn, reach_bound, reach_constants, searcher,
                                              shut_chambers)
 from pneumaopt.controllers.dvmpc2 import DVMPC2Settings
@@ -28,27 +28,52 @@ S = DVMPC2Settings()
 def _bounds(name):
     params = load_plant(name)
     c = np.array(reach_constants(name)(params.to_vector())).ravel()
-    keys = ("m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg", "slope_pos", "slope_neg")
-    return params, dict(zip(keys, c[9:]))
+    return params, dict(zip(REACH_CONSTANTS[9:], c[9:]))
+
+
+def _flow_bound_violations(name, b, n=4001):
+    """The flow bounds ``b`` (reach_constants' names) against every mode's net flows into either chamber
+    on a dense grid of pressures (0 .. 1.6 Ps, dense around the laws' jumps): the general bounds for every
+    pattern, m_in_dis for the discharging valve alone, no outflow up to p_fill_rev for the filling valve
+    alone.  Returns the violations found (``n`` points of the even grid)."""
+    params = load_plant(name)
+    model, p = get_model(name), params.to_vector()
+    ps, p0 = params.p_supply, params.p_atm
+    grid = np.unique(np.concatenate([np.linspace(0.0, 1.6 * ps, n), [0.53 * ps, p0 / 0.53, p0, ps],
+                                     0.53 * ps * (1 + np.linspace(-1e-3, 1e-3, 41)),
+                                     p0 / 0.53 * (1 + np.linspace(-1e-3, 1e-3, 41))]))
+    bad = []
+    for pc in grid:
+        m1, m2, m3, m4 = (float(v) for v in model.flows([0.3 * params.stroke, 0.0, pc, pc], p))
+        for mode in MODE_SETS[7]:
+            u = VALVE_TABLE[mode]
+            # into chamber A, into chamber B, with which of the chamber's valves the mode opens (fill, discharge)
+            for net, (fill, dis) in ((u[0] * m1 - u[1] * m2, (u[0], u[1])), (u[2] * m3 - u[3] * m4, (u[2], u[3]))):
+                ok = [net <= b["m_in"], pc < b["p_in"] or net <= b["m_in_hi"], -net <= b["kappa"] * pc * (1 + 1e-12),
+                      pc > b["p_out"] or -net <= b["kappa_lo"] * pc * (1 + 1e-12),
+                      fill or net <= b["m_in_dis"], dis or pc > b["p_fill_rev"] or -net <= 0.0]
+                if not all(ok):
+                    bad.append((pc, mode, ok))
+    return bad
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_one_valve_flow_bounds_hold_and_wrong_ones_are_caught(name):
+    """m_in_dis and p_fill_rev (checked on the dense grid with the others above) are not vacuous (below the
+    general inflow bound, up to the supply), and a discharging valve claimed to let nothing in, or a
+    filling valve claimed to let nothing out up to 1.2 Ps, is caught by the grid check"""
+    _, b = _bounds(name)
+    params = load_plant(name)
+    assert 0.0 < b["m_in_dis"] < b["m_in"] and b["p_fill_rev"] >= params.p_supply
+    assert _flow_bound_violations(name, dict(b, m_in_dis=0.0), n=401)
+    assert _flow_bound_violations(name, dict(b, p_fill_rev=1.2 * params.p_supply), n=401)
 
 
 @pytest.mark.parametrize("name", PLANTS)
 def test_flow_and_friction_bounds_hold_on_dense_grids(name):
     params, b = _bounds(name)
     model, p = get_model(name), params.to_vector()
-    ps, p0 = params.p_supply, params.p_atm
-    grid = np.unique(np.concatenate([np.linspace(0.0, 1.6 * ps, 4001), [0.53 * ps, p0 / 0.53, p0, ps],
-                                     0.53 * ps * (1 + np.linspace(-1e-3, 1e-3, 41)),
-                                     p0 / 0.53 * (1 + np.linspace(-1e-3, 1e-3, 41))]))
-    for pc in grid:
-        m1, m2, m3, m4 = (float(v) for v in model.flows([0.3 * params.stroke, 0.0, pc, pc], p))
-        for mode in MODE_SETS[7]:
-            u = VALVE_TABLE[mode]
-            for net in (u[0] * m1 - u[1] * m2, u[2] * m3 - u[3] * m4):  # into chamber A, into chamber B
-                assert net <= b["m_in"]
-                assert pc < b["p_in"] or net <= b["m_in_hi"]
-                assert -net <= b["kappa"] * pc * (1 + 1e-12)
-                assert pc > b["p_out"] or -net <= b["kappa_lo"] * pc * (1 + 1e-12)
+    assert _flow_bound_violations(name, b) == []
     fsp, fsn = model.static_band(model.P)
     f = ca.Function("f", [model.p, model.x], [model.friction_moving(model.x[1], 1, model.P),
                                                                  -model.friction_moving(model.x[1], -1, model.P),

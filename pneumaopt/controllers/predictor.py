@@ -190,7 +190,7 @@ COUPLE_MAX, COUPLE_PIECES_MAX, COUPLE_RES = 128, 64, 1e-6
 #: the order of the reachable-set bound's constants (``csrc/dvmpc_search.c``, enum DV_RC_*)
 REACH_CONSTANTS = ("area_a", "area_b", "v_dead_a", "v_dead_b", "stroke", "mass", "f_ext", "k", "gamma",
                    "m_in", "p_in", "m_in_hi", "kappa", "p_out", "kappa_lo", "f_lo_pos", "f_lo_neg", "slope_pos",
-                   "slope_neg", "fs_pos", "fs_neg")
+                   "slope_neg", "fs_pos", "fs_neg", "m_in_dis", "p_fill_rev")
 
 
 @lru_cache(maxsize=None)
@@ -209,8 +209,11 @@ def reach_constants(model_name: str) -> ca.Function | None:
     if bounds is None or any(getattr(type(model), f) is not getattr(PlantModel, f) for f in shared):
         return None
     fsp, fsn = model.static_band(P)
+    # the one-valve bounds are optional: without them the general ones (m_in; no pressure without outflow)
+    one_valve = [bounds.get("m_in_dis", bounds["m_in"]), bounds.get("p_fill_rev", -ca.inf)]
     out = [P["area_a"], P["area_b"], P["v_dead_a"], P["v_dead_b"], P["stroke"], P["mass"], P["f_ext"],
-           GAMMA * R_AIR * P["temperature"], ca.SX(GAMMA)] + [bounds[k] for k in REACH_CONSTANTS[9:-2]] + [fsp, fsn]
+           GAMMA * R_AIR * P["temperature"], ca.SX(GAMMA)] + [bounds[k] for k in REACH_CONSTANTS[9:-4]] + [fsp, fsn] \
+        + one_valve
     return ca.Function("dv_reach_consts", [model.p], [ca.vertcat(*out)], ["p"], ["c"])
 
 
@@ -330,11 +333,12 @@ class ReachBound:
     def __init__(self, consts, pr: SearchProblem, friction=None, pieces=None, window=None):
         c = [float(v) for v in np.asarray(consts, dtype=float).ravel()]
         (self.AA, self.AB, self.V0A, self.V0B, self.L, self.M, self.FEXT, K, G, MIN, self.PIN, MINHI, KAP,
-         self.POUT, KAPLO, self.FPOS, self.FNEG, SPOS, SNEG, self.FSP, self.FSN) = c
+         self.POUT, KAPLO, self.FPOS, self.FNEG, SPOS, SNEG, self.FSP, self.FSN, MINDIS, self.PFILL) = c
         # the friction law at the boxes' extreme speeds when the velocity step is monotone (dv_solve)
         self.friction = friction if (friction is not None and pr.ts * SPOS <= self.M * (1.0 - 1e-9)
                                      and pr.ts * SNEG <= self.M * (1.0 - 1e-9)) else None
         self.K_MIN, self.K_MINHI, self.K_KAP, self.K_KAPLO = K * MIN, K * MINHI, K * KAP, K * KAPLO
+        self.K_MINDIS = K * MINDIS
         self.GA, self.GB, self.INV_M = G * self.AA, G * self.AB, 1.0 / self.M
         self.pieces = COUPLE_PIECES if pieces is None else int(pieces)
         self.window = COUPLE_WINDOW if window is None else int(window)
@@ -348,11 +352,13 @@ class ReachBound:
         """dv_p_next"""
         return p + (tv if n >= 0.0 else tvx) * n
 
-    def p_up(self, ph, pl, gc, tv, tvx, shut=False):
-        """dv_p_up: upper bound of the next pressure over [pl, ph] (gc signed); ``shut``: the chamber's
-        valves are closed for every completion (no flow)"""
+    def p_up(self, ph, pl, gc, tv, tvx, shut=0):
+        """dv_p_up: upper bound of the next pressure over [pl, ph] (gc signed); ``shut`` (:data:`SHUT`): the
+        chamber's valves that may be open for every completion (1 none: no flow; 3 the discharging one
+        alone: inflow at most m_in_dis)"""
         RM, PM, nxt = self.RMARGIN, self.PMARGIN, self.p_next
-        k_minhi, k_min = (0.0, 0.0) if shut else (self.K_MINHI, self.K_MIN)
+        k_minhi, k_min = ((0.0, 0.0) if shut == 1 else (self.K_MINDIS, self.K_MINDIS) if shut == 3
+                          else (self.K_MINHI, self.K_MIN))
         if gc < 0.0 and not (1.0 + tv * gc >= 0.0):
             gc = 0.0
         if ph >= self.PIN:
@@ -364,11 +370,12 @@ class ReachBound:
             u = nxt(ph, k_min + ph * gc, tv, tvx)
         return u * (1.0 + RM) + PM
 
-    def p_lo(self, pl, ph, ge, tv, tvx, shut=False):
+    def p_lo(self, pl, ph, ge, tv, tvx, shut=0):
         """dv_p_lo: lower bound of the next pressure over [pl, ph] (ge signed), or -1 (no bound); ``shut``
-        as :meth:`p_up`"""
+        as :meth:`p_up` (1: no flow; 2 the filling valve alone: no outflow while ph <= p_fill_rev)"""
         RM, PM = self.RMARGIN, self.PMARGIN
-        sh, sl = (0.0 if shut else self.K_KAP) + ge, (0.0 if shut else self.K_KAPLO) + ge
+        none = shut == 1 or (shut == 2 and ph <= self.PFILL)
+        sh, sl = (0.0 if none else self.K_KAP) + ge, (0.0 if none else self.K_KAPLO) + ge
         kh = 1.0 - (tv if sh >= 0.0 else tvx) * sh
         kl = 1.0 - (tv if sl >= 0.0 else tvx) * sl
         if not (kh >= 0.0 and kl >= 0.0):
@@ -533,7 +540,7 @@ class ReachBound:
                 up = (fup - self.FPOS) * self.INV_M
                 dn = (fdn - self.FNEG) * self.INV_M
             tax, tbx = ts / (AA * yb + self.V0A), ts / (AB * (L - ya) + self.V0B)
-            sa, sb = shut(t) if shut is not None else (False, False)
+            sa, sb = shut(t) if shut is not None else (0, 0)
             pah1, pal1 = self.p_up(pah, pal, -(self.GA * vlo), ta, tax, sa), self.p_lo(pal, pah, self.GA * vhi, ta, tax, sa)
             pbh1, pbl1 = self.p_up(pbh, pbl, self.GB * vhi, tb, tbx, sb), self.p_lo(pbl, pbh, -(self.GB * vlo), tb, tbx, sb)
             if not (pal1 >= 0.0 and pbl1 >= 0.0):
@@ -586,19 +593,24 @@ class ReachBound:
         return (not (v_end < pr.v_now)) and (not (v_end < pr.v_threshold)), acc, tl
 
 
+#: the valves of a chamber that may be open at a step for every completion (``dv_reach``'s shut_a, shut_b):
+#: 0 any, 1 none, 2 the filling one alone, 3 the discharging one alone
+SHUT = {(0, 0): 1, (1, 0): 2, (0, 1): 3, (1, 1): 0}
+
+
 def shut_chambers(kn: int, mode_at, d_open: int, d_close: int):
-    """``shut(t) -> (a, b)``: whether chamber A's (B's) valves are closed at prediction step t for every
-    completion of a path whose modes are fixed before plan index ``kn`` (``mode_at(i)``, i < kn): within
-    the opening delay (t − d_open < kn) the valves open at t are at most those of the mode commanded at
-    t − d_open, and within the closing delay also of the one at t − d_close (``dv_reach``'s shut_a, shut_b;
-    docs/dvmpc7.md, Lemma 3)."""
+    """``shut(t) -> (a, b)``: which of chamber A's (B's) valves may be open at prediction step t for every
+    completion of a path whose modes are fixed before plan index ``kn`` (``mode_at(i)``, i < kn), as
+    :data:`SHUT`: within the opening delay (t − d_open < kn) the valves open at t are at most those of the
+    mode commanded at t − d_open, and within the closing delay also of the one at t − d_close
+    (docs/dvmpc7.md, Lemma 3, "Shut chambers")."""
     def shut(t):
         if t - d_open >= kn:
-            return False, False
+            return 0, 0
         v = VALVE_TABLE[mode_at(t - d_open)]
         if t - d_close < kn:
             v = v * VALVE_TABLE[mode_at(t - d_close)]
-        return not (v[0] or v[1]), not (v[2] or v[3])
+        return SHUT[(int(v[0]), int(v[1]))], SHUT[(int(v[2]), int(v[3]))]
     return shut
 
 

@@ -121,7 +121,13 @@ class PlantModel:
         ``f_lo_neg`` [N]           likewise in −y (``−friction_moving(v, −1)`` for v < 0, ``fs_neg``);
         ``slope_pos`` [N·s/m]      the opposing friction ``friction_moving(v, +1)`` grows by at most
                                    slope_pos·(v2 − v1) from v1 to v2 > v1 > 0 (its slope is ≤ slope_pos),
-        ``slope_neg`` [N·s/m]      likewise ``−friction_moving(v, −1)`` as |v| grows, v < 0.
+        ``slope_neg`` [N·s/m]      likewise ``−friction_moving(v, −1)`` as |v| grows, v < 0;
+        and where only one of the chamber's two valves may be open (``m_in_dis``, ``p_fill_rev``
+        optional: without them the general bounds serve):
+        ``m_in_dis`` [kg/s]        with only its discharging valve (v2, v4): the net inflow is at most
+                                   m_in_dis (the discharging flow reversed, from the atmosphere),
+        ``p_fill_rev`` [Pa]        with only its filling valve (v1, v3): no outflow at p ≤ p_fill_rev
+                                   (the filling flow reverses only above it).
 
         The search uses the friction law itself at the extreme speeds of its boxes when
         ``Ts·slope < mass`` (the step's velocity update is then non-decreasing in the velocity),

@@ -43,11 +43,14 @@ class Lin2021Model(PlantModel):
         higher-pressure port.  Inflow into a chamber at p ≥ 0 comes from the supply or the
         atmosphere: ≤ cs_rho·max(Ps, P0) (no tighter piece: p_in = inf).  Outflow leaves from the
         chamber: ≤ cs_rho·p (p_out = 0).  Friction: damping·v, ≥ 0 for motion in either direction
-        when damping ≥ 0 (else no bound: −inf); no static band; its slope is the damping."""
+        when damping ≥ 0 (else no bound: −inf); no static band; its slope is the damping.  One valve:
+        the discharging valve alone lets in only the atmosphere's flow (p < P0): ≤ cs_rho·P0 =
+        m_in_dis; the filling valve alone lets out only at p > Ps: p_fill_rev = Ps."""
         m_in = P["cs_rho"] * ca.fmax(P["p_supply"], P["p_atm"])
         f = ca.if_else(P["damping"] >= 0, 0.0, -ca.inf)
         return dict(m_in=m_in, p_in=ca.inf, m_in_hi=m_in, kappa=P["cs_rho"], p_out=0.0, kappa_lo=P["cs_rho"],
-                    f_lo_pos=f, f_lo_neg=f, slope_pos=ca.fmax(P["damping"], 0), slope_neg=ca.fmax(P["damping"], 0))
+                    f_lo_pos=f, f_lo_neg=f, slope_pos=ca.fmax(P["damping"], 0), slope_neg=ca.fmax(P["damping"], 0),
+                    m_in_dis=P["cs_rho"] * P["p_atm"], p_fill_rev=P["p_supply"])
 
     def friction_moving(self, v, direction, P):
         return P["damping"] * v

@@ -100,7 +100,10 @@ class Qi2019Model(PlantModel):
         Friction in +y for v > 0: Fc + (Fs − Fc)·exp(−(v/vs)²) + Cv·v ≥ min(Fs, Fc) when Cv ≥ 0
         (else no bound: −inf), and the breakaway band is Fs: f_lo_pos = min(Fs, Fc); the same in −y.
         Slope: Cv + (Fc − Fs)·2·(v/vs²)·exp(−(v/vs)²); the Stribeck part rises only when Fc > Fs, and
-        2·x·exp(−x²) ≤ sqrt(2)·exp(−1/2): slope ≤ max(Cv, 0) + max(Fc − Fs, 0)·sqrt(2)·exp(−1/2)/vs."""
+        2·x·exp(−x²) ≤ sqrt(2)·exp(−1/2): slope ≤ max(Cv, 0) + max(Fc − Fs, 0)·sqrt(2)·exp(−1/2)/vs.
+        One valve: the discharging valve alone lets in only its reversed flow, c_choked·P0 or
+        c_dis·(P0 − p) ≤ c_dis·P0 (p < P0; none at p ≥ P0): m_in_dis = max(c_choked, c_dis)·P0; the
+        filling valve alone lets out only its reversed flow, at p > Ps: p_fill_rev = Ps."""
         ps, p0 = P["p_supply"], P["p_atm"]
         m_in = ca.fmax(ca.fmax(P["c_choked"] * ps, P["c_fill"] * ca.sqrt(ps)), P["c_dis"] * p0)
         kappa = ca.fmax(ca.fmax(P["c_choked"], P["c_dis"]), P["c_fill"] / ca.sqrt(ps))
@@ -115,7 +118,8 @@ class Qi2019Model(PlantModel):
         s_pos = ca.fmax(P["cv_pos"], 0) + ca.fmax(P["fc_pos"] - P["fs_pos"], 0) * k / P["vs_pos"]
         s_neg = ca.fmax(P["cv_neg"], 0) + ca.fmax(P["fc_neg"] - P["fs_neg"], 0) * k / P["vs_neg"]
         return dict(m_in=m_in, p_in=p_in, m_in_hi=m_in_hi, kappa=kappa, p_out=p_out, kappa_lo=kappa_lo,
-                    f_lo_pos=f_pos, f_lo_neg=f_neg, slope_pos=s_pos, slope_neg=s_neg)
+                    f_lo_pos=f_pos, f_lo_neg=f_neg, slope_pos=s_pos, slope_neg=s_neg,
+                    m_in_dis=ca.fmax(P["c_choked"], P["c_dis"]) * p0, p_fill_rev=ps)
 
     def flow_discontinuities(self, P):
         # choke ratio of the filling law (forward, reverse) and of the discharging law (forward, reverse)

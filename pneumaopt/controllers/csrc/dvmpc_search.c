@@ -82,7 +82,7 @@
 /* the constants of the reachable-set bound, in the order of predictor.reach_constants */
 enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, DV_RC_K, DV_RC_G, DV_RC_MIN,
        DV_RC_PIN, DV_RC_MINHI, DV_RC_KAP, DV_RC_POUT, DV_RC_KAPLO, DV_RC_FPOS, DV_RC_FNEG, DV_RC_SPOS, DV_RC_SNEG,
-       DV_RC_FSP, DV_RC_FSN, DV_RC_N };
+       DV_RC_FSP, DV_RC_FSN, DV_RC_MINDIS, DV_RC_PFILL, DV_RC_N };
 /* the velocity bound is widened by this much per step [m/s] besides DV_RMARGIN */
 #define DV_VMARGIN 1e-9
 /* the predicted states of the hint (the incumbent evaluated first) are kept for horizons of up to this
@@ -102,6 +102,10 @@ enum { DV_RC_AA, DV_RC_AB, DV_RC_V0A, DV_RC_V0B, DV_RC_L, DV_RC_M, DV_RC_FEXT, D
 
 /* valve bits of the modes: v1 = 8, v2 = 4, v3 = 2, v4 = 1 (index 0 unused) */
 static const unsigned char dv_bits[8] = {0, 9, 6, 0, 8, 1, 4, 2};
+/* the valves of a chamber that may be open (dv_reach): any, none, its filling valve alone, its discharging
+ * valve alone; dv_shut[fill + 2 * dis] */
+enum { DV_SHUT_ANY, DV_SHUT_NONE, DV_SHUT_FILL, DV_SHUT_DIS };
+static const int dv_shut[4] = {DV_SHUT_NONE, DV_SHUT_FILL, DV_SHUT_DIS, DV_SHUT_ANY};
 /* valve bits -> mode (0: not a mode; never produced by intersections of modes) */
 static const unsigned char dv_mode_of[16] = {3, 5, 7, 0, 6, 0, 2, 0, 4, 1, 0, 0, 0, 0, 0, 0};
 
@@ -110,7 +114,7 @@ typedef struct {
     long long n_moves, n_delta, d_open, d_close, n_hist, lyapunov, prune, last_mode, n_modes, lookahead, budget, reach;
     double ts, lambda1, lambda2, d, v_threshold, psps;
     double rc[DV_RC_N];    /* the plant's constants of the reachable-set bound (dv_reach_consts) */
-    double k_min, k_minhi, k_kap, k_kaplo, ga, gb, inv_m; /* products of them, computed once */
+    double k_min, k_minhi, k_kap, k_kaplo, k_mindis, ga, gb, inv_m; /* products of them, computed once */
     int fric;              /* the friction law at the boxes' speeds (Ts * slope < mass), else f_lo */
     long long pieces;      /* pieces of the terminal-position range of the coupled bound (0: boxes alone) */
     long long couple_window; /* the coupled bound from states with at most this many samples left */
@@ -289,7 +293,10 @@ static double dv_p_next(double p, double n, double tv, double tvx) {
  * m_in (m_in_hi at or above p_in), gc = -gamma * area * (the chamber's least expanding speed, signed: a
  * chamber that every completion expands gets gc < 0); tv, tvx = Ts / (least, largest volume) */
 static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv, double tvx, int shut) {
-    const double pin = c->rc[DV_RC_PIN], k_minhi = shut ? 0.0 : c->k_minhi, k_min = shut ? 0.0 : c->k_min;
+    /* shut (DV_SHUT_*): no valve of the chamber open (no inflow), or only its discharging one (m_in_dis) */
+    const double pin = c->rc[DV_RC_PIN];
+    const double k_minhi = shut == DV_SHUT_NONE ? 0.0 : shut == DV_SHUT_DIS ? c->k_mindis : c->k_minhi;
+    const double k_min = shut == DV_SHUT_NONE ? 0.0 : shut == DV_SHUT_DIS ? c->k_mindis : c->k_min;
     double u;
     if (gc < 0.0 && !(1.0 + tv * gc >= 0.0)) gc = 0.0; /* the bound is then no longer increasing in p */
     if (ph >= pin) {
@@ -309,7 +316,9 @@ static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double t
  * (no bound) */
 static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv, double tvx, int shut) {
     const double pout = c->rc[DV_RC_POUT];
-    double sh = (shut ? 0.0 : c->k_kap) + ge, sl = (shut ? 0.0 : c->k_kaplo) + ge, l;
+    /* no outflow with no valve of the chamber open, or with only its filling one up to p_fill_rev */
+    int none = shut == DV_SHUT_NONE || (shut == DV_SHUT_FILL && ph <= c->rc[DV_RC_PFILL]);
+    double sh = (none ? 0.0 : c->k_kap) + ge, sl = (none ? 0.0 : c->k_kaplo) + ge, l;
     double kh = 1.0 - (sh >= 0.0 ? tv : tvx) * sh, kl = 1.0 - (sl >= 0.0 ? tv : tvx) * sl;
     if (!(kh >= 0.0 && kl >= 0.0)) return -1.0;
     if (pl > pout)
@@ -546,12 +555,12 @@ static int dv_reach(dv_ctx *c, const double *x, long long s, long long kn, long 
         double tax = ts / (q[DV_RC_AA] * yb + q[DV_RC_V0A]), tbx = ts / (q[DV_RC_AB] * (L - ya) + q[DV_RC_V0B]);
         /* the valves that may be open at step t: within the opening delay, at most those of the mode commanded
          * d_open samples earlier (and, within the closing delay, of the one d_close earlier), fixed by the path */
-        int shut_a = 0, shut_b = 0;
+        int shut_a = DV_SHUT_ANY, shut_b = DV_SHUT_ANY;
         if (t - c->d_open < kn) {
             unsigned bits = dv_bits[dv_mode_at(c, t - c->d_open, mb, mode)];
             if (t - c->d_close < kn) bits &= dv_bits[dv_mode_at(c, t - c->d_close, mb, mode)];
-            shut_a = !(bits & 12u);
-            shut_b = !(bits & 3u);
+            shut_a = dv_shut[((bits >> 3) & 1u) | (((bits >> 2) & 1u) << 1)]; /* v1 fills A, v2 discharges it */
+            shut_b = dv_shut[((bits >> 1) & 1u) | ((bits & 1u) << 1)];        /* v3 fills B, v4 discharges it */
         }
         double pah1 = dv_p_up(c, pah, pal, -(c->ga * vlo), ta, tax, shut_a), pal1 = dv_p_lo(c, pal, pah, c->ga * vhi, ta, tax, shut_a);
         double pbh1 = dv_p_up(c, pbh, pbl, c->gb * vhi, tb, tbx, shut_b), pbl1 = dv_p_lo(c, pbl, pbh, -(c->gb * vlo), tb, tbx, shut_b);
@@ -764,6 +773,7 @@ DV_API int dv_solve(const long long *ints, const double *reals, const double *p,
         dv_reach_consts(arg, res, c.iw, c.w, 0);
         c.k_min = c.rc[DV_RC_K] * c.rc[DV_RC_MIN]; c.k_minhi = c.rc[DV_RC_K] * c.rc[DV_RC_MINHI];
         c.k_kap = c.rc[DV_RC_K] * c.rc[DV_RC_KAP]; c.k_kaplo = c.rc[DV_RC_K] * c.rc[DV_RC_KAPLO];
+        c.k_mindis = c.rc[DV_RC_K] * c.rc[DV_RC_MINDIS];
         c.ga = c.rc[DV_RC_G] * c.rc[DV_RC_AA]; c.gb = c.rc[DV_RC_G] * c.rc[DV_RC_AB]; c.inv_m = 1.0 / c.rc[DV_RC_M];
         c.fric = c.ts * c.rc[DV_RC_SPOS] <= c.rc[DV_RC_M] * (1.0 - 1e-9) &&
                  c.ts * c.rc[DV_RC_SNEG] <= c.rc[DV_RC_M] * (1.0 - 1e-9);
