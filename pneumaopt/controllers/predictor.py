@@ -178,11 +178,11 @@ def position_lag(model: PlantModel) -> int:
 
 #: pieces of the terminal-position range in the reachable-set bound's coupled bound (``dv_couple``);
 #: 0: the boxes alone
-COUPLE_PIECES = 24
+COUPLE_PIECES = 12
 #: the coupled bound is computed from states with at most this many samples left (the nodes whose
 #: children are the leaves at the paper's size): from earlier states its cost (instructions) exceeds
 #: what it saves (docs/dvmpc7.md)
-COUPLE_WINDOW = 32
+COUPLE_WINDOW = 96
 #: at most this many samples in the coupled bound (DV_COUPLE_MAX); its pieces at most
 #: (DV_COUPLE_PIECES_MAX) and the narrowest piece it halves [m] (DV_COUPLE_RES)
 COUPLE_MAX, COUPLE_PIECES_MAX, COUPLE_RES = 128, 64, 1e-6

@@ -58,15 +58,18 @@
 #define DV_API CASADI_SYMBOL_EXPORT
 #endif
 
-/* DV_INLINE_ALL: inline every call within a function (the generated prediction steps into dv_step);
+/* DV_INLINE_ALL: inline every call within a function (the generated prediction steps into dv_step); DV_INLINE:
+ * inline this function into its callers (the pressure bounds into dv_reach);
  * DV_ASSUME(e): e holds (the generated code's checks of its argument pointers against NULL are then
  * dropped: the pointers are never NULL, dv_solve rejects NULL arguments).  Control flow only: the
  * arithmetic is the same. */
 #if defined(__GNUC__)
 #define DV_INLINE_ALL __attribute__((flatten))
+#define DV_INLINE inline __attribute__((always_inline))
 #define DV_ASSUME(e) do { if (!(e)) __builtin_unreachable(); } while (0)
 #else
 #define DV_INLINE_ALL
+#define DV_INLINE
 #define DV_ASSUME(e) ((void)0)
 #endif
 
@@ -292,7 +295,7 @@ static double dv_p_next(double p, double n, double tv, double tvx) {
 /* an upper bound of a chamber's next predicted pressure over pressures in [pl, ph]: inflow at most
  * m_in (m_in_hi at or above p_in), gc = -gamma * area * (the chamber's least expanding speed, signed: a
  * chamber that every completion expands gets gc < 0); tv, tvx = Ts / (least, largest volume) */
-static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv, double tvx, int shut) {
+DV_INLINE static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double tv, double tvx, int shut) {
     /* shut (DV_SHUT_*): no valve of the chamber open (no inflow), or only its discharging one (m_in_dis) */
     const double pin = c->rc[DV_RC_PIN];
     const double k_minhi = shut == DV_SHUT_NONE ? 0.0 : shut == DV_SHUT_DIS ? c->k_mindis : c->k_minhi;
@@ -314,7 +317,7 @@ static double dv_p_up(const dv_ctx *c, double ph, double pl, double gc, double t
  * kappa * p (kappa_lo * p at or below p_out), ge = gamma * area * (the chamber's largest expanding speed,
  * signed: < 0 when every completion compresses it); -1 when a chamber could be emptied within the step
  * (no bound) */
-static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv, double tvx, int shut) {
+DV_INLINE static double dv_p_lo(const dv_ctx *c, double pl, double ph, double ge, double tv, double tvx, int shut) {
     const double pout = c->rc[DV_RC_POUT];
     /* no outflow with no valve of the chamber open, or with only its filling one up to p_fill_rev */
     int none = shut == DV_SHUT_NONE || (shut == DV_SHUT_FILL && ph <= c->rc[DV_RC_PFILL]);
