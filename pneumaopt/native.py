@@ -4,7 +4,10 @@
 system C compiler into a shared library stored under the cache folder (``$PNEUMAOPT_CACHE``, else
 ``~/.cache/pneumaopt``) with the SHA-256 of the source, the compiler command and the CasADi version
 in its name, and returns callables that invoke the compiled code directly through ctypes (a
-microsecond per call instead of the ~100 µs of a CasADi call from Python).  Where no compiler
+microsecond per call instead of the ~100 µs of a CasADi call from Python).  Processes that need the
+same library at once (test workers, process pools, command-line runs side by side) take a lock per
+library in the cache folder, so one compiles and the others wait and load its result; within a
+process, the same CasADi function objects are generated and loaded once.  Where no compiler
 exists, or compilation fails, or ``PNEUMAOPT_NATIVE=0`` is set, the same callables evaluate the
 CasADi functions in CasADi's virtual machine: slower, same algebra (results agree to rounding).
 
@@ -15,6 +18,9 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import threading
+from collections import OrderedDict
+from contextlib import contextmanager
 import os
 import platform
 import shutil
@@ -157,10 +163,29 @@ class _Compiled:
             raise FloatingPointError(f"compiled function {self.name} returned an error")
 
 
+@contextmanager
+def build_lock(path: Path):
+    """An exclusive lock on ``path`` (created if missing) between processes and threads, held for the
+    ``with`` block: ``fcntl.flock`` where it exists (POSIX), else no lock (concurrent builders then
+    each compile, and the atomic rename still leaves one complete file)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS, warn: bool = True) -> Path | None:
     """Compile ``source`` into the cache (named by the SHA-256 of the source, the compiler, ``cflags`` and
     the CasADi version) and return the library's path, or ``None`` (no compiler, or it failed: with a
-    warning unless ``warn`` is false)."""
+    warning unless ``warn`` is false).  A builder holds the library's lock (``<name>.lock`` beside it)
+    while it compiles; another process asking for the same library meanwhile waits and takes the file."""
     cc = compiler()
     if cc is None:
         return None
@@ -170,7 +195,14 @@ def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS, warn: bool = T
     if lib.exists():
         return lib
     folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+    with build_lock(lib.with_suffix(".lock")):
+        if lib.exists():  # built by the process we waited for
+            return lib
+        return _compile_into(source, tag, cc, cflags, lib, warn)
+
+
+def _compile_into(source: str, tag: str, cc: str, cflags: Sequence[str], lib: Path, warn: bool) -> Path | None:
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         c_file = Path(tmp) / f"{tag}.c"
         c_file.write_text(source)
         tmp_lib = Path(tmp) / f"{tag}.so"
@@ -180,7 +212,7 @@ def _build(source: str, tag: str, cflags: Sequence[str] = CFLAGS, warn: bool = T
             if not warn:
                 return None
             warnings.warn(f"C compilation of {tag} failed; using the interpreted path. "
-                          f"Compiler said: {proc.stderr.strip()[:500]}", RuntimeWarning, stacklevel=3)
+                          f"Compiler said: {proc.stderr.strip()[:500]}", RuntimeWarning, stacklevel=4)
             return None
         os.replace(tmp_lib, lib)  # atomic: concurrent builders leave one complete file
     return lib
@@ -201,17 +233,42 @@ def generate_source(functions: Sequence[ca.Function], tag: str) -> str:
             os.chdir(cwd)
 
 
+#: libraries loaded in this process, by the identity of the CasADi functions (kept alive in the entry, so
+#: an id is never reused while its entry exists), the tag, the compiler and the cache folder: the same
+#: function objects (the builders cache them) are generated, hashed and loaded once; most recent last
+_LOADED: OrderedDict = OrderedDict()
+_LOADED_MAX = 64
+_LOADED_LOCK = threading.Lock()
+
+
+def _load(functions: Sequence[ca.Function], tag: str) -> ctypes.CDLL | None:
+    memo = (tuple(id(f) for f in functions), tag, compiler(), str(cache_dir()))
+    with _LOADED_LOCK:
+        hit = _LOADED.get(memo)
+        if hit is not None:
+            _LOADED.move_to_end(memo)
+            return hit[1]
+    path = _build(generate_source(functions, tag), tag)
+    if path is None:
+        return None
+    lib = ctypes.CDLL(str(path))
+    with _LOADED_LOCK:
+        _LOADED[memo] = (tuple(functions), lib)
+        while len(_LOADED) > _LOADED_MAX:
+            _LOADED.popitem(last=False)
+    return lib
+
+
 def compile_functions(functions: Sequence[ca.Function], tag: str, *, native: bool | None = None):
     """Callables for ``functions`` (compiled where possible), in the same order.
 
     Each callable takes the inputs positionally as numpy-convertible arrays and returns the list of
-    outputs as numpy arrays.  Its ``compiled`` attribute says which path it takes.
+    outputs as numpy arrays.  Its ``compiled`` attribute says which path it takes.  Every call returns
+    new callables (their work buffers are their own), sharing the library loaded for the same functions.
     """
     use_native = native_enabled() if native is None else native
     if use_native:
-        source = generate_source(functions, tag)
-        path = _build(source, tag)
-        if path is not None:
-            lib = ctypes.CDLL(str(path))
+        lib = _load(functions, tag)
+        if lib is not None:
             return [_Compiled(lib, f, f.name()) for f in functions]
     return [_Interpreted(f) for f in functions]

@@ -93,3 +93,47 @@ def test_the_search_isa_level_needs_every_x86_64_v3_feature(monkeypatch):
         assert native.isa_flags.__wrapped__() == expected
     monkeypatch.setattr(native.platform, "machine", lambda: "aarch64")
     assert native.isa_flags.__wrapped__() == ()
+
+
+def test_builders_of_one_library_at_once_compile_it_once(tmp_path, monkeypatch):
+    """Two builders of the same library at the same time (as test workers or process pools are): the
+    second waits on the library's lock and takes the first one's file; the compiler runs once."""
+    import threading
+
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path / "cache"))
+    real = native.compiler()
+    if real is None:
+        pytest.skip("no C compiler on this machine")
+    log = tmp_path / "runs"
+    slow = tmp_path / "slow-cc"   # records each run and takes long enough for the builds to overlap
+    slow.write_text(f"#!/bin/sh\necho run >> {log}\nsleep 0.5\nexec {real} \"$@\"\n")
+    slow.chmod(0o755)
+    monkeypatch.setattr(native, "compiler", lambda: str(slow))
+    src = "double thrice(double x) { return 3.0 * x; }\n"
+    paths = []
+    threads = [threading.Thread(target=lambda: paths.append(native._build(src, "t10"))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(paths) == 2 and paths[0] == paths[1] and paths[0].is_file()
+    assert log.read_text().split() == ["run"]
+
+
+def test_the_same_functions_are_generated_once_per_process(tmp_path, monkeypatch):
+    """Asking again for the same function objects loads nothing anew (no source generated); each call
+    still gets callables with their own buffers.  Other objects of the same content reuse the file."""
+    monkeypatch.setenv("PNEUMAOPT_CACHE", str(tmp_path))
+    if native.compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    f = _fun(5.0)
+    (a,) = native.compile_functions([f], "t11")
+    generated = []
+    real_generate = native.generate_source
+    monkeypatch.setattr(native, "generate_source", lambda fs, tag: generated.append(tag) or real_generate(fs, tag))
+    (b,) = native.compile_functions([f], "t11")
+    assert generated == [] and b.compiled and b is not a and b.inputs[0] is not a.inputs[0]
+    x, M = np.array([0.3, 0.2, 0.1]), np.ones((2, 3))
+    assert np.array_equal(a(x, M)[0], b(x, M)[0])
+    (c,) = native.compile_functions([_fun(5.0)], "t11")   # equal content, other objects: generated, not rebuilt
+    assert generated == ["t11"] and c.compiled and len(list(tmp_path.glob("t11_*.so"))) == 1
