@@ -887,13 +887,23 @@ def search_source(functions) -> str:
     return defines + search
 
 
+#: CasADi's C99 helpers casadi_fmax / casadi_fmin call libm's fmax / fmin, which GCC does not inline (NaN rules);
+#: for the search they are written as what x86-64 libm computes (maxsd / minsd on ordered operands: x > y ? x : y,
+#: the second operand on equal ones, so signed zeros too; the non-NaN operand when one is NaN): the same
+#: value for every operand pair but two NaNs (a NaN either way), without the call
+_MINMAX = (("  return fmax(x, y);", "  return (x > y || y != y) ? x : y;"),
+           ("  return fmin(x, y);", "  return (x < y || y != y) ? x : y;"))
+
+
 def _c_source(model_name: str) -> str:
     fns = search_functions(model_name)
     reach = reach_constants(model_name)
     if reach is not None:
         fns = fns + [reach, *reach_friction_split(model_name)]
-    return (generate_source(fns, f"{model_name}_pred") + "\n" + ("#define DV_REACH 1\n" if reach is not None else "")
-            + search_source(fns))
+    generated = generate_source(fns, f"{model_name}_pred")
+    for call, inline in _MINMAX:
+        generated = generated.replace(call, inline)
+    return generated + "\n" + ("#define DV_REACH 1\n" if reach is not None else "") + search_source(fns)
 
 
 #: the search's compiler flags: the common ones (no fast-math, no FMA contraction: IEEE round-to-nearest,
