@@ -179,9 +179,9 @@ def position_lag(model: PlantModel) -> int:
 #: pieces of the terminal-position range in the reachable-set bound's coupled bound (``dv_couple``);
 #: 0: the boxes alone
 COUPLE_PIECES = 12
-#: the coupled bound is computed from states with at most this many samples left (the nodes whose
-#: children are the leaves at the paper's size): from earlier states its cost (instructions) exceeds
-#: what it saves (docs/dvmpc7.md)
+#: the coupled bound is computed from states with at most this many samples left (at the paper's size
+#: every child's but the root's): with these and COUPLE_PIECES the largest recorded searches cost the
+#: fewest instructions (docs/dvmpc7.md, "The coupled bound's window")
 COUPLE_WINDOW = 96
 #: at most this many samples in the coupled bound (DV_COUPLE_MAX); its pieces at most
 #: (DV_COUPLE_PIECES_MAX) and the narrowest piece it halves [m] (DV_COUPLE_RES)
