@@ -22,6 +22,7 @@ from pneumaopt.results import jsonable
 
 from .fit import identify
 from .problem import FitOptions
+from .shooting import RATE_BLEND
 from .report import write_report
 
 
@@ -69,12 +70,12 @@ def add_arguments(i) -> None:
                         "instead of the paper's 2, and their spread over an exponent of 2 +- 0.5 joins the standard "
                         "errors as a friction-law term). Without it the errors assume the paper's friction law; the step took 5-6 s of the 13-key fit of "
                         "22 s of logs at a load average of 2")
-    i.add_argument("--flow-rate-blend", type=_blend, default=0.0, metavar="K",
-                   help="widen the fit model's blend across a flow-law jump to at least K RK4 sub-steps of the "
-                        "chamber's pressure rate (0, the default: the fixed band; 0.3: the value measured in "
-                        "identification.shooting). On logs whose chambers fill through the choke ratio near an end "
-                        "of stroke the fit with the fixed band can cycle to its iteration cap; with 0.3 the check "
-                        "plant's 22 s logs converge in 8-18 iterations (see the README)")
+    i.add_argument("--flow-rate-blend", type=_blend, default=RATE_BLEND, metavar="K",
+                   help=f"the fit model's blend across a flow-law jump spans at least K RK4 sub-steps of the "
+                        f"chamber's pressure rate (default {RATE_BLEND:g}, the value measured in "
+                        f"identification.shooting; 0: the fixed band alone). On logs whose chambers fill through the "
+                        f"choke ratio near an end of stroke the fit with the fixed band can cycle to its iteration "
+                        f"cap; with {RATE_BLEND:g} the check plant's 22 s logs converge in 8-18 iterations (see the README)")
     i.add_argument("--out", required=True, help="fitted plant TOML")
     i.add_argument("--report", default=None, metavar="DIR", help="folder for validation figures and tables")
     i.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")

@@ -24,7 +24,7 @@ from pneumaopt.provenance import provenance
 from pneumaopt.results import Result, StatusTable, solver_succeeded
 
 from .experiments import Experiment, clamp_evidence, declared_locked, declares_cutoff, experiment_from_log, replay
-from .identifiability import describe, friction_bands, poor_combinations
+from .identifiability import MAX_REL_SD_COMBINATION, describe, friction_bands, poor_combinations
 from .groups import MOTION_KEYS, PRESSURE_KEYS, FitPlant, default_bounds, parse_free, read_fit_plant
 from . import frictionlaw, modelform
 from .problem import DELAY_KEY, LAG_KEY, Z_SCALE, FitOptions, MultipleShooting
@@ -46,8 +46,19 @@ MIN_REPORTED_LAG = 5e-4
 #: parameters misses the logs by more than this NRMSE and three times the uncorrected one (the
 #: corrected and uncorrected replays of the check plant's 22 s logs: 0.29 % and 0.16 %)
 MODEL_FORM_NRMSE = 0.05
-#: correlation magnitude above which a pair counts as not separately identified
+#: correlation magnitude above which a pair counts as not separately identified, unless each key's
+#: own error is small (CORRELATED_REL_SE)
 MAX_CORR = 0.99
+#: a key correlated beyond MAX_CORR with another is still determined when its own standard error is
+#: at most this share of its value.  Its error is the marginal one, which already contains the
+#: trade-off along the pair's valley: the truth lies within it as for any other key.  What the
+#: correlation says is that the logs separate the pair worse than each of its keys from the rest,
+#: so the pair is named (a warning with the correlation) without declaring either undetermined.  The
+#: bound is the one at which a combination is named (identifiability.MAX_REL_SD_COMBINATION, 10 %):
+#: a valley that long is where the linearised errors are least to be trusted.  (The shipped 30 s bench
+#: logs: tau_open and tau_close correlate 0.997 with errors of a few per cent, and the estimates lie
+#: 0.4 / 0.5 of them from the truth.)
+CORRELATED_REL_SE = MAX_REL_SD_COMBINATION
 #: share of a key's information from its prior above which the prior holds the key (provenance)
 PRIOR_HOLDS = 0.5
 #: fewest samples with a valve open (valve group) / with the piston moving (friction group)
@@ -80,6 +91,8 @@ class IdentificationResult(Result):
     stderr_stat  : key -> the statistical part of ``stderr`` [SI], scaled by the logs' misfit (``misfit``)
     model_form   : the model-form step (:mod:`identification.modelform`): ``applied``; ``bias``,
                    ``stderr_model`` per key [SI]; ``uncorrected`` the estimate before the correction;
+                   ``correction`` the shift applied per key [SI] (``-bias`` where every key is corrected;
+                   with a key refused, the others' shift given that it stays; see _apply_model_form);
                    the refit's ``status``, ``iterations``; or the ``reason`` it was not made
     friction_law : the friction-law step (:mod:`identification.frictionlaw`): ``applied``; the family's
                    ``exponents``; ``stderr_law`` per friction key [SI]; per direction the exponent's
@@ -87,10 +100,13 @@ class IdentificationResult(Result):
                    ``iterations``; or the ``reason`` it was not made
     misfit       : per log with pressures the ratio of the fit's pressure residuals' RMS to the log's
                    own sensor noise (``ratio``, ``rms_pa``, ``noise_pa``) and per key the scale of its
-                   statistical error that follows (``scale_by_key``; see :func:`_misfit`)
+                   statistical error that follows (``scale_by_key``; see :func:`_misfit`), and the
+                   largest ratio among the logs that inform the key (``worst_ratio_by_key``)
     stderr_white : key -> the purely statistical standard error (independent residuals assumed)
     corr         : (nf, nf) correlation matrix in ``free`` order
-    unidentified : keys the data cannot pin down (relative SE > 50 % or |corr| > 0.99 with another)
+    unidentified : keys the data cannot pin down (relative SE > 50 %, or |corr| > 0.99 with another
+                   and a relative SE above 10 %: a pair correlated so with both errors small is named
+                   in a warning, both keys determined; see ``CORRELATED_REL_SE``)
     undetermined_combinations : principal directions of the relative covariance that the logs do
                    not determine: ``{"keys", "loadings", "rel_sd", "message"}``
                    (:mod:`identification.identifiability`)
@@ -774,9 +790,15 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
     stderr_white = {k: float(s) for k, s in zip(free_keys, se_white)}
     unident, warns = [], list(log_notes)
     bias = form.get("bias", {})
+    rel_all = np.array([se[i] / abs(theta[i]) if theta[i] != 0 else np.inf for i in range(len(free_keys))])
+    pairs = []  # correlated beyond MAX_CORR, each key's own error small: named as a pair, both determined
     for i, k in enumerate(free_keys):
-        rel = se[i] / abs(theta[i]) if theta[i] != 0 else np.inf
+        rel = rel_all[i]
         partners = [free_keys[j] for j in range(len(free_keys)) if j != i and abs(corr[i, j]) > MAX_CORR]
+        if partners and np.isfinite(rel) and rel <= CORRELATED_REL_SE:
+            pairs += [(k, free_keys[j], float(corr[i, j])) for j in range(i + 1, len(free_keys))
+                      if abs(corr[i, j]) > MAX_CORR and rel_all[j] <= CORRELATED_REL_SE]
+            partners = [p for p in partners if rel_all[free_keys.index(p)] > CORRELATED_REL_SE]
         if not np.isfinite(rel) or rel > MAX_REL_SE or partners:
             unident.append(k)
             s_law = law.get("stderr_law", {}).get(k, 0.0)
@@ -810,12 +832,25 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                 else f"correlation > {MAX_CORR} with {', '.join(partners)}"
             warns.append(f"parameter '{k}' is not identified by these logs ({why}); keep it fixed or add "
                          f"experiments that excite it.")
+    for a, b_, c in pairs:
+        ia, ib = free_keys.index(a), free_keys.index(b_)
+        warns.append(f"parameters '{a}' and '{b_}' are correlated {c:+.3f} in these logs: each is determined "
+                     f"(±{rel_all[ia]:.1%} and ±{rel_all[ib]:.1%}, errors that include their trade-off), but the "
+                     f"logs separate them less well than either from the rest: an error in one comes with "
+                     f"{'the same' if c > 0 else 'the opposite'} error in the other, and fixing one at a wrong value "
+                     f"moves the other. An experiment that excites them apart would separate them.")
     bad = {row["log"]: row["ratio"] for row in misfit["logs"] if row["ratio"] > MISFIT_WARN}
     if bad:
         scaled = sorted(((x, k) for k, x in misfit["scale_by_key"].items() if x > 1.2 and k in free_keys), reverse=True)
         # a key whose error the misfit scales by more than MISFIT_WARN is named undetermined: its
-        # value is the model's compromise between what the logs show, not the plant's
-        named = [k for k in free_keys if misfit["scale_by_key"].get(k, 1.0) > MISFIT_WARN and k not in unident]
+        # value is the model's compromise between what the logs show, not the plant's.  So is a key
+        # that a log the model does not explain informs at all, even when its share there is small:
+        # the plant departs from the model in every log, and only some show it.  (The check plant
+        # with a 3e-11 kg/(s Pa) chamber leak, 22 s logs: the clamped valve test 1.9 times its
+        # noise, the free run 1.07; c_fill's curvature 99.85 % from the free run, its error scaled
+        # by 1.07 only, and c_fill 1.1 % off at 4.6 of its errors)
+        named = [k for k in free_keys if k not in unident and (misfit["scale_by_key"].get(k, 1.0) > MISFIT_WARN
+                                                              or misfit["worst_ratio_by_key"].get(k, 1.0) > MISFIT_WARN)]
         unident.extend(named)
         warns.append(
             "the fit model does not explain " + ", ".join(f"'{n}'" for n in bad) + " to its sensors' noise (pressure "
@@ -985,12 +1020,28 @@ def _apply_model_form(prob: MultipleShooting, theta, b, cov_s, se_all, binfo):
     # not determine (statistical error above half its value) has no bias to speak of: such a key
     # keeps its estimate (and is named undetermined, its error then exceeding half its value)
     ok = (np.abs(b[:npk]) <= MAX_REL_SE * np.abs(raw[:npk])) & (se_all[:npk] <= MAX_REL_SE * np.abs(raw[:npk]))
-    new[:npk] = np.where(ok, np.clip(raw[:npk] - b[:npk], prob.bounds[:npk, 0], prob.bounds[:npk, 1]), raw[:npk])
     b_s = b / prob.scale
+    # the others' correction given that the refused keys stay: the shift the data prefer with those
+    # held, -b_f + Σ_fr Σ_rr⁻¹ b_r (the conditional mean of a Gaussian centred on -b).  Correcting a
+    # key alone while its partner along a valley stays moves the estimate off the valley: on the
+    # check plant's 12 s free run (Stribeck exponent 1.8, friction keys, fc_neg and cv_neg correlated
+    # beyond 0.99) the bias had cv_neg -87 % (refused) and fc_neg +12.7 %, and fc_neg corrected alone
+    # made the exact-simulator replay miss the log by 10 % (0.3 % uncorrected); given cv_neg, fc_neg's
+    # correction is about nothing
+    shift = -b_s[:npk].copy()
+    r = np.flatnonzero(~ok)
+    f = np.flatnonzero(ok)
+    if r.size and f.size:
+        C = 0.5 * (cov_s + cov_s.T)[:npk, :npk]
+        shift[f] += C[np.ix_(f, r)] @ np.linalg.lstsq(C[np.ix_(r, r)], b_s[r], rcond=1e-12)[0]
+    shift[r] = 0.0
+    new[:npk] = np.where(ok, np.clip(raw[:npk] + shift * prob.scale[:npk], prob.bounds[:npk, 0], prob.bounds[:npk, 1]),
+                         raw[:npk])
     cov = cov_s + np.outer(b_s, b_s)
     se_tot = np.sqrt(se_all ** 2 + b ** 2)
     form = {"applied": True, "corrected": [k for k, c in zip(names[:npk], ok) if c],
             "bias": {k: float(x) for k, x in zip(names, b)},
+            "correction": {k: float(x) for k, x in zip(names[:npk], new[:npk] - raw[:npk])},
             "stderr_model": {k: float(abs(x)) for k, x in zip(names, b)},
             "stderr_statistical": {k: float(x) for k, x in zip(names, se_all)},
             "uncorrected": {k: float(x) for k, x in zip(names[:npk], raw[:npk])},
@@ -1026,6 +1077,9 @@ def _friction_law(prob: MultipleShooting, w, priors, cov_s, se_all, se_stat_all,
 #: the check plant's 22 s logs (identification.altplant, seed 0): 1.08 (clamped valve test) and
 #: 1.04 (free piston) with the paper's equations; with LuGre friction 1.80 and 3.68
 MISFIT_WARN = 1.5
+#: a log informs a key when it holds more than this share of the key's curvature (the key is then
+#: named undetermined when that log is not explained, whatever its share: see _misfit)
+MISFIT_INFORMS = 1e-6
 #: the residuals are compared with the log's noise, but never with less than this [Pa]: the fit model
 #: itself stays within 12-80 Pa RMS of the exact simulator over its 20 ms intervals (README), which
 #: the model-form step accounts for; a noise-free log would otherwise read as a misfit of that
@@ -1080,10 +1134,17 @@ def _misfit(prob: MultipleShooting, w: np.ndarray, curv_by_exp: dict) -> dict:
         acc += dg * max(1.0, ratio.get(j, 1.0)) ** 2
     ok = (tot > 0) & np.isfinite(tot) & np.isfinite(acc)
     scale = np.sqrt(np.divide(acc, tot, out=np.ones(npk), where=ok))
+    # the worst ratio among the logs that inform each key at all
+    worst = np.ones(npk)
+    for j, dg in curv_by_exp.items():
+        dg = np.maximum(np.asarray(dg, dtype=float)[:npk], 0.0)
+        share = np.divide(dg, tot, out=np.zeros(npk), where=ok)
+        worst = np.where(share > MISFIT_INFORMS, np.maximum(worst, ratio.get(j, 1.0)), worst)
     names = list(prob.free) + ([LAG_KEY] if prob.fit_lag else []) + ([DELAY_KEY] if prob.fit_delay else [])
     return {"logs": [{"log": prob.exps[j].name, "ratio": round(ratio[j], 4), "rms_pa": round(rms[j], 2),
                       "noise_pa": round(noise[j], 2)} for j in ratio],
-            "scale": scale, "scale_by_key": {k: float(x) for k, x in zip(names, scale)}}
+            "scale": scale, "scale_by_key": {k: float(x) for k, x in zip(names, scale)},
+            "worst_ratio_by_key": {k: float(x) for k, x in zip(names, worst)}}
 
 
 def _windows_of(prob: MultipleShooting) -> list[np.ndarray]:

@@ -27,7 +27,12 @@ at ``θ̂`` is its value at the truth to first order) and counts ``|b|`` as a mo
 error beside the statistical one: ``SE² = SE_stat² + b²`` (the correction is trusted to within
 its own size), ``b·bᵀ`` joining the covariance (the bias has one direction, so the friction band
 F(v), which a shift along a valley of the fc/cv/vs costs little, is not widened as much as the
-single keys).  A key whose model-form error exceeds half its value is named undetermined.
+single keys).  A key whose model-form error exceeds half its value is named undetermined.  Such a
+key (or one the logs do not determine) is not corrected, and the others are then shifted by what
+the data prefer with it held, ``−b_f + Σ_fr Σ_rr⁻¹ b_r`` (``r`` the keys left as they are, ``Σ`` the
+statistical covariance), not by ``−b_f``: along a valley such as the −y friction's fc/cv, the partner
+of a key left alone must stay on the valley with it (``IdentificationResult.model_form["correction"]``
+records the shift applied).
 
 With priors, the refit's priors are centred on ``θ̂`` (same widths), so that ``b`` measures the fit
 model alone, not the pull of the priors, which the MAP estimate keeps.

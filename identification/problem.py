@@ -28,7 +28,7 @@ from pneumaopt.errors import DataError, ModelError
 from pneumaopt.native import compile_functions
 
 from .experiments import Experiment
-from .shooting import SENS_EXTRA, SENS_KEYS, StepKey, kernel_functions, motion_data, pulse_data
+from .shooting import RATE_BLEND, SENS_EXTRA, SENS_KEYS, StepKey, kernel_functions, motion_data, pulse_data
 
 #: IPOPT iterations of the node states alone (FitOptions.nodes_first)
 NODES_FIRST_ITER = 4
@@ -156,11 +156,10 @@ class FitOptions:
                   error (:mod:`identification.frictionlaw`); only for qi2019 with a Stribeck velocity
                   free and a log with the piston free
     flow_rate_blend : the flow-law blends span at least this many RK4 sub-steps of the chamber's
-                  pressure rate (0: the fixed ±0.4 % of the jump pressure alone; 0.3,
-                  :data:`identification.shooting.RATE_BLEND`, keeps RK4 stable across qi2019's
-                  choke jump near the stroke ends, where the 13-key fit of the check plant's 22 s
-                  logs otherwise cycles to its iteration cap; off by default for now, see
-                  :mod:`identification.shooting`)
+                  pressure rate (the default 0.3, :data:`identification.shooting.RATE_BLEND`, keeps
+                  RK4 stable across qi2019's choke jump near the stroke ends, where the 13-key fit
+                  of the check plant's 22 s logs otherwise cycles to its iteration cap; 0: the fixed
+                  ±0.4 % of the jump pressure alone, as before; see :mod:`identification.shooting`)
     threads     : worker threads for the integration
     verbose     : print IPOPT's iteration log
     """
@@ -182,7 +181,7 @@ class FitOptions:
     nodes_first: bool = True
     model_form: bool = True
     friction_law: bool = True
-    flow_rate_blend: float = 0.0
+    flow_rate_blend: float = RATE_BLEND
     threads: int = 2
     verbose: bool = False
 

@@ -41,8 +41,8 @@ low-pass riding along), with three changes that make the output differentiable i
   ~0.8 kPa ahead of the exact simulator after every crossing.  The half-width is
   ``w = √((δ·s)² + (κ·h)²·(ṗ₁² + ṗ₂²))``: at least :data:`FLOW_BLEND` ``δ = 2e-3`` of the jump
   pressure (±0.6 kPa at qi2019's 318 kPa) and, with ``κ`` =
-  :attr:`~identification.problem.FitOptions.flow_rate_blend` > 0 (0, off, by default; the figures
-  below are for :data:`RATE_BLEND` ``κ = 0.3``), at least ``κ`` sub-steps of the chamber's pressure
+  :attr:`~identification.problem.FitOptions.flow_rate_blend` > 0 (by default :data:`RATE_BLEND`
+  ``κ = 0.3``, the value the figures below are for; 0 turns the term off), at least ``κ`` sub-steps of the chamber's pressure
   rate on the faster of the two branches (``ṗ₁``, ``ṗ₂``: the model's chamber equations with each
   branch's flows).  The band must be as wide as the sub-steps cross it: a chamber near its end of stroke fills through the choke ratio at up to ~25 kPa per
   sub-step (15 cm³ at y = 20 mm), 20 times the fixed band, and across that band the flow drops
@@ -63,14 +63,26 @@ low-pass riding along), with three changes that make the output differentiable i
   (max 147 and 401 Pa) on the open- and closed-loop logs, against 10 and 64 Pa (120 and 357 Pa)
   with the fixed band alone; ``κ = 1`` gave 83 and 127 Pa RMS, max 1.1 kPa (a pressure that turns
   inside so wide a band lingers there).  Away from the jumps the flows equal the model's to
-  rounding.  It is not the default yet, for what it changes elsewhere: on the shipped 30 s bench
-  logs (the exact simulator's) the 13-key fit then converges in 7 iterations but names tau_open
-  and tau_close unidentified, and on the check plant's 12 s free run with a Stribeck exponent of
-  1.8 (friction keys) the model-form step's refit (:mod:`identification.modelform`) stops at its
-  iteration cap with a bias estimate whose replay misses the log (NRMSE 10 %), so the correction is
-  not applied; there the uncorrected estimate had come within 2.1 statistical errors of the truth
-  on the +y keys (fs_pos +0.6 %, fc_pos -0.6 %, cv_pos +7 %, against +0.15 %, -2.7 %, +30 % with
-  the fixed band): much of the +y bias that step corrects was this integrator's.
+  rounding.  What it changes elsewhere: on the shipped 30 s bench logs (the exact simulator's) the
+  13-key fit converges in 7 iterations, with tau_open and tau_close correlated 0.997 and each
+  within its error of the truth (a pair so correlated with both errors small is named as a pair,
+  both keys determined: ``identification.fit.CORRELATED_REL_SE``); on the check plant's 12 s free
+  run with a Stribeck exponent of 1.8 (friction keys) the uncorrected +y keys come within 2.1
+  statistical errors of the truth (fs_pos +0.6 %, fc_pos -0.6 %, cv_pos +7 %, against +0.15 %,
+  -2.7 %, +30 % with the fixed band): much of the +y bias the model-form step
+  (:mod:`identification.modelform`) corrected was this integrator's.
+* **The −y friction valley.**  With either band, the fit of the check plant's 12 s free run
+  (noise-free, no departure, the valve keys known, friction keys free) puts cv_neg far below the
+  truth and fc_neg above it, along their valley (correlation −0.999): cv_neg −74 %, fc_neg +10.5 %
+  with ``κ = 0.3``; −100 % (its bound) and +15.8 % with the fixed band; −71 % and +10.4 % with 10
+  sub-steps a sample (the rate term's width halved); −78 % and +11.2 % with the band widened by the
+  two branches' *difference* of pressure rate (which leaves out the volume change both share);
+  −73 % and +10.4 % with a friction blend ``v_eps`` of 2 mm/s instead of 5.  So neither the
+  rate term, the sub-step nor the friction blend makes it; the model-form step's replay of the
+  exact simulator shows it too (cv_neg −87 % at the fit of that run with a Stribeck exponent of
+  1.8), so it is the fit model's against the exact one, on a valley flat enough that cv_neg's
+  error is 40-60 % with 800 Pa of noise.  The cause within the fit model is not found; the reported
+  errors cover it and the keys are named.
 
 Everything else (volumes, flow laws, forces, the filter) is the plant model's own expressions.
 """

@@ -446,7 +446,8 @@ def test_subprocess_bad_input_exit_status_and_stderr(tmp_path):
 
 
 def test_identify_flow_rate_blend_reaches_the_fit_options(monkeypatch, tmp_path, capsys):
-    # the option is passed to the fit (FitOptions.flow_rate_blend), default 0; a negative value is exit 2
+    # the option is passed to the fit (FitOptions.flow_rate_blend), by default FitOptions' own (0.3);
+    # 0 turns it off; a negative value is exit 2
     import identification.cli as icli
     seen = []
 
@@ -459,9 +460,11 @@ def test_identify_flow_rate_blend_reaches_the_fit_options(monkeypatch, tmp_path,
 
     monkeypatch.setattr(icli, "identify", fake_identify)
     base = ["identify", "--plant", "qi2019", "--log", str(tmp_path / "a.csv"), "--out", str(tmp_path / "f.toml")]
-    for extra, want in (([], 0.0), (["--flow-rate-blend", "0.3"], 0.3)):
+    for extra, want in (([], 0.3), (["--flow-rate-blend", "0"], 0.0), (["--flow-rate-blend", "0.15"], 0.15)):
         with pytest.raises(Stop):
             main(base + extra)
         assert seen[-1] == want
+    from identification import FitOptions
+    assert FitOptions().flow_rate_blend == 0.3
     assert main(base + ["--flow-rate-blend", "-0.1"]) == 2
     assert "expected a number of sub-steps >= 0" in capsys.readouterr().err

@@ -236,9 +236,9 @@ def test_noisy_valve_and_friction_fit_from_the_shipped_logs():
     # coefficients within 5 %, delays within 1 ms, Coulomb and static friction within 10 %; the
     # rest (viscous coefficients, Stribeck velocities) within three of the reported standard
     # errors; and those errors not absurd (positive, under 10 % of the value without the friction
-    # law's form, under 20 % with it).  Measured: flow
-    # coefficients within 0.2 %, delays within 12 us, static and Coulomb friction within 1 %,
-    # viscous and Stribeck within 2.7 standard errors.
+    # law's form, under 20 % with it).  Measured (7 IPOPT iterations): flow coefficients within
+    # 0.05 %, delays within 0.33 / 1.4 % (7 / 27 us), static and Coulomb friction within 0.04 %,
+    # viscous and Stribeck within 0.1 standard errors.
     T = truth()
     res = identify("qi2019", [str(DATA / n) for n in ("bench_valve_locked.csv", "bench_openloop.csv",
                                                       "bench_closedloop.csv")], "valve,friction")
@@ -248,6 +248,14 @@ def test_noisy_valve_and_friction_fit_from_the_shipped_logs():
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.05, (k, res.x[k])
     for k in ("tau_open", "tau_close"):
         assert abs(res.x[k] - getattr(T, k)) < 1e-3, (k, res.x[k])
+    # the two delays correlate beyond 0.99 (measured 0.997, with the flow-law blend's rate term):
+    # named as a pair, neither declared undetermined, for each error is small (0.8 / 2.6 %) and
+    # holds the truth (measured 0.44 / 0.52 of it away; identification.fit.CORRELATED_REL_SE)
+    i, j = res.free.index("tau_open"), res.free.index("tau_close")
+    assert abs(res.corr[i][j]) > 0.99
+    assert any("'tau_open' and 'tau_close' are correlated" in w for w in res.warnings), res.warnings
+    for k in ("tau_open", "tau_close"):
+        assert abs(res.x[k] - getattr(T, k)) < 3.0 * res.stderr[k], (k, res.x[k], res.stderr[k])
     for k in ("fs_pos", "fs_neg", "fc_pos", "fc_neg"):
         assert abs(res.x[k] / getattr(T, k) - 1.0) < 0.10, (k, res.x[k])
     for k in ("cv_pos", "cv_neg", "vs_pos", "vs_neg"):

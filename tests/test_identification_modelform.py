@@ -43,27 +43,36 @@ def test_the_truth_lies_within_three_reported_errors_or_the_key_is_named(fit):
     assert res.success, res.message
     form = res.model_form
     assert form["applied"] and set(form["bias"]) >= set(FRICTION)
-    # the statistical errors alone miss the truth: the fit model's bias on such motion (measured,
-    # the uncorrected estimate: fs_pos +0.15 % with a statistical error of 0.15 %, fc_pos -2.7 % with
-    # 0.27 %, cv_pos +30 % with 2.8 %, vs_pos -3.9 % with 1.9 %) ...
     raw = form["uncorrected"]
-    assert max(abs(raw[k] - getattr(T, k)) / res.stderr_stat[k] for k in POS) > 4.0
-    # ... the corrected estimate with the model-form term covers it, or the key is named (measured:
-    # fs_pos +0.17 % with 0.15 %, fc_pos -1.1 % with 1.7 %, vs_pos -2.1 % with 2.7 %, cv_pos +6.8 %
-    # with 24 % and named)
+    # the fit model's flow-law blends span the RK4 sub-steps' pressure change (FitOptions.
+    # flow_rate_blend): the uncorrected +y keys come within 3 statistical errors (measured: fs_pos
+    # +0.62 % with 0.30 %, fc_pos -0.63 % with 0.64 %, cv_pos +7.2 % with 6.3 %, vs_pos +2.2 % with
+    # 3.4 %; with the fixed band cv_pos was +30 % with 2.8 %, 10 errors away: that +y bias was the
+    # integrator's, stepping unstably across the choke jump)
+    assert max(abs(raw[k] - getattr(T, k)) / res.stderr_stat[k] for k in POS) < 3.0
+    # the bias along the -y valley (fc_neg, cv_neg correlated -0.999) is cv_neg -87 %, more than half
+    # its value: cv_neg is not corrected, and the others get the shift the data prefer with it held
+    # (fc_neg's about nothing beside its bias of +12.7 %; corrected alone, it made the exact-simulator
+    # replay miss the log by 10 % and the whole correction was refused)
+    assert set(form["corrected"]) == set(FRICTION) - {"cv_neg"}, form["corrected"]
+    assert abs(form["correction"]["fc_neg"]) < 0.1 * abs(form["bias"]["fc_neg"])  # measured 0.08 / 12.7 %
+    for k in FRICTION:
+        assert res.stderr[k] == pytest.approx(np.hypot(res.stderr_stat[k], form["bias"][k]), rel=1e-12)
+        assert res.x[k] == pytest.approx(raw[k] + form["correction"][k], rel=1e-9)  # (inside its bounds here)
+    assert form["correction"]["cv_neg"] == 0.0
+    # the corrected parameters explain the log (exact-simulator replay; measured y 0.11 %, 0.19 %
+    # uncorrected) and the truth lies within three reported errors of them (measured z 0.61,
+    # -0.59, 0.20, -0.36) or the key is named
+    assert res.validation[0]["nrmse"]["y"] < 0.005
     for k in POS:
         t = getattr(T, k)
         assert abs(res.x[k] - t) <= 3.0 * res.stderr[k] or _named(res, k), \
             (k, res.x[k], t, res.stderr[k], res.stderr_stat[k], form["bias"][k])
-    for k in FRICTION:
-        assert res.stderr[k] == pytest.approx(np.hypot(res.stderr_stat[k], form["bias"][k]), rel=1e-12)
-        assert res.x[k] == pytest.approx(raw[k] - form["bias"][k], rel=1e-9)  # (inside its bounds here)
-    # the correction goes towards the truth where the bias is large (+y viscous and Stribeck keys)
-    big = [k for k in POS if abs(form["bias"][k]) > 3.0 * res.stderr_stat[k]]
-    assert big
-    err_raw = sum(abs(raw[k] / getattr(T, k) - 1.0) for k in big)
-    err_new = sum(abs(res.x[k] / getattr(T, k) - 1.0) for k in big)
-    assert err_new < 0.7 * err_raw, (big, err_raw, err_new)  # measured 0.24 (fc_pos, cv_pos)
+    # ... and the correction goes towards the truth on the +y keys (measured: the relative errors'
+    # sum 10.6 % -> 5.4 %)
+    err_raw = sum(abs(raw[k] / getattr(T, k) - 1.0) for k in POS)
+    err_new = sum(abs(res.x[k] / getattr(T, k) - 1.0) for k in POS)
+    assert err_new < 0.7 * err_raw, (err_raw, err_new)
 
 
 def test_the_fitted_file_carries_the_model_form_term(fit, tmp_path):
@@ -74,10 +83,11 @@ def test_the_fitted_file_carries_the_model_form_term(fit, tmp_path):
     for k in FRICTION:
         assert pf.uncertainty[k] == pytest.approx(res.stderr[k], rel=1e-12)
     mf = pf.provenance["model_form"]
-    assert mf["applied"] is True and set(mf["corrected"]) == set(res.free)
+    assert mf["applied"] is True and set(mf["corrected"]) == set(res.model_form["corrected"])
     for k in FRICTION:
         assert mf["stderr_model"][k] == pytest.approx(abs(res.model_form["bias"][k]), rel=1e-12)
         assert mf["stderr_statistical"][k] == pytest.approx(res.stderr_stat[k], rel=1e-12)
+        assert mf["correction"][k] == pytest.approx(res.x[k] - mf["uncorrected"][k], rel=1e-9, abs=1e-12)
     assert "model-form" in pf.provenance["method"] and "model-form" in res.format()
     doc = res.to_dict()
     assert doc["model_form"]["applied"] and set(doc["stderr_stat"]) == set(res.free)
