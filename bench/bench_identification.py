@@ -12,7 +12,7 @@ Reports wall time and the relative error of every parameter against the truth
 
     python bench/bench_identification.py --check-data [--seeds 10] [--chains declared,butter2,...]
                                          [--departures stribeck1.5,lugre] [--no-model-form] [--sensor-chains]
-                                         [--flow-rate-blend 0.3]
+                                         [--flow-rate-blend K]
 
 fits the same 13 parameters on logs this project's models did not make (:mod:`identification.altplant`:
 a 10 s clamped valve test and a 12 s free-piston run of random 5-120 ms mode blocks, 22 s in all),
@@ -119,6 +119,7 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
     truth = altplant.truth()
     dep = altplant.Departures(**DEPARTURES[departure]) if departure != "none" else None
     logs = altplant.check_logs(chain, noise_seed=noise_seed, departures=dep)
+    load_before = list(os.getloadavg())
     t0 = time.perf_counter()
     res = identify("qi2019", logs, "valve,friction", options=FitOptions(model_form=model_form,
                                                                          friction_law=friction_law, **FIT_EXTRA))
@@ -139,7 +140,8 @@ def _check_fit(chain: str, noise_seed: int, departure: str = "none", model_form:
                           "reason": form.get("reason"),
                           "rel_bias": {k: form["bias"][k] / abs(getattr(truth, k)) for k in res.free}
                           if form.get("applied") else None},
-           "wall_s": wall, "rel_error": rel_errors(res.x, truth), "rel_error_uncorrected": rel_errors(raw, truth),
+           "wall_s": wall, "load_average_before": load_before, "load_average_after": list(os.getloadavg()),
+           "rel_error": rel_errors(res.x, truth), "rel_error_uncorrected": rel_errors(raw, truth),
            "rel_stderr": {k: res.stderr[k] / abs(getattr(truth, k)) for k in res.free},
            "rel_stderr_stat": {k: res.stderr_stat[k] / abs(getattr(truth, k)) for k in res.free},
            "z": {k: (res.x[k] - getattr(truth, k)) / res.stderr[k] for k in res.free},
