@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -178,14 +179,17 @@ def test_identify_sigterm_inside_ipopt_writes_no_plant(tmp_path, valve_log, monk
 def test_simulate_mimpc_sigint_keeps_the_samples_before_it(tmp_path):
     out = tmp_path / "run.csv"
     code, stdout, err = _run_until([sys.executable, "-m", "pneumaopt.cli", "simulate", "--plant", "qi2019",
-                                    "--controller", "mimpc", "--duration", "1", "--out", str(out)], signal.SIGINT,
-                                   lambda e: "simulate: " in e)
+                                    "--controller", "mimpc", "--duration", "0.2", "--out", str(out)], signal.SIGINT,
+                                   # a progress line past t = 0, so a sample is done: under load the first, slow
+                                   # step alone can outlast the 2 s before the first line ("0 of 0.2 s"); the
+                                   # next comes a tenth of the run later
+                                   lambda e: re.search(r"simulate: (?!0 of)[0-9.e-]+ of 0\.2 s simulated", e))
     assert code == 130, err
     line = _last_line(err)
     assert line.startswith("interrupted: pneumaopt simulate stopped by Ctrl-C; the ")
     log = read_log(out)                       # Bonmin answered Ctrl-C with USER_INTERRUPT: never a finished run
     assert log.meta["status"].startswith("interrupted (SIGINT) at t = ")
-    assert 1 <= log.n < 1000 and f"the {log.n} samples before it" in line
+    assert 1 <= log.n < 200 and f"the {log.n} samples before it" in line
     assert stdout == ""
 
 
