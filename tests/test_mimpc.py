@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pneumaopt.controllers.mimpc import MIMPC, MinlpSearch, sum_up_rounding
-from pneumaopt.controllers.predictor import SearchProblem, evaluate_plan, searcher
+from pneumaopt.controllers.predictor import SearchProblem, evaluate_plan, evaluate_plans, searcher
 from pneumaopt.gap import sample_problems
 from pneumaopt.params import load_plant
 from pneumaopt.simulation import Simulator
@@ -20,11 +20,9 @@ P = QI.to_vector()
 
 def _enumerate(pr: SearchProblem):
     """All 3^Nm move-blocked sequences on the common yardstick: (infeasible, cost, seq) minimum."""
-    rows = []
-    for seq in itertools.product((1, 2, 3), repeat=pr.n_moves):
-        cost, feasible = evaluate_plan("qi2019", pr, np.repeat(seq, pr.n_delta), P)
-        rows.append((not feasible, cost, seq))
-    return min(rows)
+    seqs = list(itertools.product((1, 2, 3), repeat=pr.n_moves))
+    costs = evaluate_plans("qi2019", pr, [np.repeat(seq, pr.n_delta) for seq in seqs], P)
+    return min((not feasible, cost, seq) for seq, (cost, feasible) in zip(seqs, costs))
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from pneumaopt.controllers.base import Measurement, controller_class
 from pneumaopt.controllers.dvmpc2 import DVMPC2, DVMPC2Settings
 from pneumaopt.valves import VALVE_TABLE as _VALVES
 from pneumaopt.controllers.predictor import (CompiledSearch, ReferenceSearch, SearchProblem,
-                                             build_pred_step, evaluate_plan, searcher)
+                                             build_pred_step, evaluate_plan, evaluate_plans, searcher)
 from pneumaopt.errors import ConfigError
 from pneumaopt.metrics import sps_from_modes
 from pneumaopt.models import get_model
@@ -47,10 +47,10 @@ def _random_problems(n, seed=2019, n_moves=S.n_moves, n_delta=S.n_delta):
 def _brute_force(pr: SearchProblem, p):
     """Enumerate all 3^Nm sequences, each evaluated on its whole predicted horizon by
     :func:`evaluate_plan` (not the search's code): feasible first, then the cheapest."""
-    rows = []
-    for seq in itertools.product((1, 2, 3), repeat=pr.n_moves):
-        cost, feasible = evaluate_plan("qi2019", pr, np.repeat(seq, pr.n_delta), p)
-        rows.append(((not feasible, cost), seq, cost, feasible))
+    seqs = list(itertools.product((1, 2, 3), repeat=pr.n_moves))
+    plans = [np.repeat(seq, pr.n_delta) for seq in seqs]
+    rows = [((not feasible, cost), seq, cost, feasible)
+            for seq, (cost, feasible) in zip(seqs, evaluate_plans("qi2019", pr, plans, p))]
     return min(rows)[1:]
 
 
@@ -84,6 +84,14 @@ def test_sorted_dfs_equals_brute_force_enumeration(problems, fast):
     assert 0 < fallbacks < len(problems)                  # both branches of (38) are exercised
     print(f"\nSDFS nodes visited over {len(problems)} states: mean {np.mean(nodes):.1f}, "
           f"median {np.median(nodes):.0f}, max {max(nodes)} of {full}; fallbacks {fallbacks}")
+
+
+def test_plans_evaluated_together_equal_each_evaluated_alone(problems):
+    """The enumeration's batch (one mapped horizon call) gives each plan's cost and (38) to the bit."""
+    p = QI.to_vector()
+    for pr in problems[:3]:
+        plans = [np.repeat(seq, pr.n_delta) for seq in itertools.product((1, 2, 3), repeat=pr.n_moves)]
+        assert evaluate_plans("qi2019", pr, plans, p) == [evaluate_plan("qi2019", pr, plan, p) for plan in plans]
 
 
 def test_fast_path_equals_reference_path(problems, fast):

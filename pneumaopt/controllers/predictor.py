@@ -259,12 +259,37 @@ def _horizon_fn(model_name: str, n: int) -> ca.Function:
 def evaluate_plan(model_name: str, pr: SearchProblem, plan, p) -> tuple[float, bool]:
     """Cost (30) and whether (38) holds for a mode ``plan`` given per prediction step (length Np),
     evaluated directly on the whole predicted horizon: the common yardstick for every solver."""
-    np_ = pr.n_moves * pr.n_delta
     plan = np.asarray(plan, dtype=int)
+    X = np.array(_horizon_fn(model_name, pr.n_moves * pr.n_delta)(pr.x0, _plan_openings(pr, plan).T, p, pr.ts))
+    return _plan_cost(pr, plan, X)
+
+
+def evaluate_plans(model_name: str, pr: SearchProblem, plans, p) -> list[tuple[float, bool]]:
+    """:func:`evaluate_plan` for each of ``plans`` (as in an enumeration), with one call of the horizon
+    mapped over the plans: the same operations per plan, so the same results to the bit, without a
+    CasADi call per plan."""
+    plans = [np.asarray(plan, dtype=int) for plan in plans]
+    np_ = pr.n_moves * pr.n_delta
+    U = np.hstack([_plan_openings(pr, plan).T for plan in plans])
+    X = np.array(_horizon_map(model_name, np_, len(plans))(pr.x0, U, p, pr.ts))
+    return [_plan_cost(pr, plan, np.ascontiguousarray(X[:, i * np_:(i + 1) * np_])) for i, plan in enumerate(plans)]
+
+
+@lru_cache(maxsize=None)
+def _horizon_map(model_name: str, n: int, count: int) -> ca.Function:
+    return _horizon_fn(model_name, n).map(count)
+
+
+def _plan_openings(pr: SearchProblem, plan: np.ndarray) -> np.ndarray:
+    """The valve openings (Np × 4) a plan gives after the delays, the history before it."""
+    np_ = pr.n_moves * pr.n_delta
     full = np.concatenate([np.asarray(pr.hist, dtype=int), plan])
     idx = len(pr.hist) + np.arange(np_)
-    U = VALVE_TABLE[full[idx - pr.d_open]] * VALVE_TABLE[full[idx - pr.d_close]]
-    X = np.array(_horizon_fn(model_name, np_)(pr.x0, U.T, p, pr.ts))
+    return VALVE_TABLE[full[idx - pr.d_open]] * VALVE_TABLE[full[idx - pr.d_close]]
+
+
+def _plan_cost(pr: SearchProblem, plan: np.ndarray, X: np.ndarray) -> tuple[float, bool]:
+    np_ = pr.n_moves * pr.n_delta
     e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
     modes = np.concatenate([[pr.last_mode], plan])
     sw = sum(_switches(int(a), int(b)) for a, b in zip(modes[:-1], modes[1:]))
