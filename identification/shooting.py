@@ -71,18 +71,25 @@ low-pass riding along), with three changes that make the output differentiable i
   statistical errors of the truth (fs_pos +0.6 %, fc_pos -0.6 %, cv_pos +7 %, against +0.15 %,
   -2.7 %, +30 % with the fixed band): much of the +y bias the model-form step
   (:mod:`identification.modelform`) corrected was this integrator's.
-* **The −y friction valley.**  With either band, the fit of the check plant's 12 s free run
-  (noise-free, no departure, the valve keys known, friction keys free) puts cv_neg far below the
-  truth and fc_neg above it, along their valley (correlation −0.999): cv_neg −74 %, fc_neg +10.5 %
-  with ``κ = 0.3``; −100 % (its bound) and +15.8 % with the fixed band; −71 % and +10.4 % with 10
-  sub-steps a sample (the rate term's width halved); −78 % and +11.2 % with the band widened by the
-  two branches' *difference* of pressure rate (which leaves out the volume change both share);
-  −73 % and +10.4 % with a friction blend ``v_eps`` of 2 mm/s instead of 5.  So neither the
-  rate term, the sub-step nor the friction blend makes it; the model-form step's replay of the
-  exact simulator shows it too (cv_neg −87 % at the fit of that run with a Stribeck exponent of
-  1.8), so it is the fit model's against the exact one, on a valley flat enough that cv_neg's
-  error is 40-60 % with 800 Pa of noise.  The cause within the fit model is not found; the reported
-  errors cover it and the keys are named.
+* **The −y friction valley.**  The fit of the check plant's 12 s free run (noise-free, no
+  departure, the valve keys known, friction keys free) puts cv_neg far below the truth and fc_neg
+  above it, along their valley (correlation −0.999): cv_neg −74 %, fc_neg +10.5 % with the
+  defaults (``δ = 2e-3``, ``κ = 0.3``, 5 sub-steps), −100 % (its bound) and +15.8 % with the fixed
+  band alone.  It is the fit model's optimum, not where IPOPT stopped (from a start at +1.7 %,
+  with the objective-settled stop off, Solve_Succeeded in 20 iterations at the same −74 %), and
+  not the noise's (noise seeds 0-2 of the 22 s logs within 0.3 % of each other, while the reported
+  error is 45-64 %: the block sandwich takes the model's systematic residuals for noise, which is
+  what covers it).  A chamber whose pressure lingers at a jump (its flow and the piston's
+  compression or expansion balanced across it) sits inside the blend, off the jump by about the
+  band's width, where the exact law holds it on the jump; on this valley a few hundred pascals
+  are enough.  Measured: the fixed band ``δ`` 5e-4 / 1e-4 / 2e-5 with ``κ = 0.3``: cv_neg −49 /
+  −46 / −46 % (fc_neg +6.4 / +5.9 / +5.9 %); with ``δ`` 2e-5 and 10 sub-steps (the rate term's
+  width halved) −34 % (+4.5 %), ``κ = 0.15`` −50 %; ``δ`` 2e-3 with 10 sub-steps −71 %; the band
+  widened by the branches' difference of pressure rate (leaving out the volume change both share)
+  −78 %; a friction blend ``v_eps`` of 2 mm/s −73 %; a stop time constant of 0.1 ms −72 %.  So the
+  blend's width accounts for about half of it, and −34 % is left at the narrowest band and the
+  finer sub-step; the rest is not found.  Not changed here: the reported errors cover it and the
+  keys are named (the coverage benchmark, ``check_data_coverage``).
 
 Everything else (volumes, flow laws, forces, the filter) is the plant model's own expressions.
 """
