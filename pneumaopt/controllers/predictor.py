@@ -292,7 +292,7 @@ def _plan_cost(pr: SearchProblem, plan: np.ndarray, X: np.ndarray) -> tuple[floa
     np_ = pr.n_moves * pr.n_delta
     e = (np.asarray(pr.yref[:np_]) - X[0]) * 1e3
     modes = np.concatenate([[pr.last_mode], plan])
-    sw = sum(_switches(int(a), int(b)) for a, b in zip(modes[:-1], modes[1:]))
+    sw = sum(_switches(int(a), int(b)) for a, b in zip(modes[:-1], modes[1:]) if a != b)  # a mode held: 0
     j = np.arange(1, np_ + 1)
     cost = float(np.sum(e ** 2) + pr.lambda1 * np.sum(j * pr.ts * np.abs(e)) + pr.lambda2 * sw / (4 * np_ * pr.ts))
     ee, eed = (pr.yref_end - X[0, -1]) * 1e3, (pr.vref_end - X[1, -1]) * 1e3
