@@ -969,7 +969,8 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
         prov["method"] += "; MAP estimate with Gaussian priors on " + ", ".join(k for k in free_keys if k in priors)
     prov["model_form"] = {k: v for k, v in form.items() if k not in ("names",)}
     prov["friction_law"] = {k: v for k, v in law.items() if k not in ("directions", "stderr_before")}
-    prov["misfit"] = {k: v for k, v in misfit.items() if k != "scale"}
+    misfit_out = {k: v for k, v in misfit.items() if k != "scale"}
+    prov["misfit"] = misfit_out
     if law.get("applied"):
         prov["method"] += ("; the friction keys refitted with Stribeck exponents of "
                            + " and ".join(f"{d:g}" for d in law["exponents"] if d != 2.0)
@@ -996,7 +997,7 @@ def identify(plant, logs, free: "str | Sequence[str]" = "valve,friction", *,
                                 undetermined_combinations=undetermined, friction_bands=bands,
                                 stderr_stat={k: float(se_stat_all[i]) for i, k in enumerate(free_keys)},
                                 model_form=form, friction_law=law,
-                                misfit={k: v for k, v in misfit.items() if k != "scale"})
+                                misfit=misfit_out)
 
 
 def _worst_nrmse(rows) -> float:
@@ -1126,18 +1127,17 @@ def _misfit(prob: MultipleShooting, w: np.ndarray, curv_by_exp: dict) -> dict:
         noise[j] = sig
         ratio[j] = rms[j] / max(sig, MISFIT_NOISE_FLOOR)
     npk = prob.nf
+    curv = {j: np.maximum(np.asarray(dg, dtype=float)[:npk], 0.0) for j, dg in curv_by_exp.items()}
     tot = np.zeros(npk)
     acc = np.zeros(npk)
-    for j, dg in curv_by_exp.items():
-        dg = np.maximum(np.asarray(dg, dtype=float)[:npk], 0.0)
+    for j, dg in curv.items():
         tot += dg
         acc += dg * max(1.0, ratio.get(j, 1.0)) ** 2
     ok = (tot > 0) & np.isfinite(tot) & np.isfinite(acc)
     scale = np.sqrt(np.divide(acc, tot, out=np.ones(npk), where=ok))
     # the worst ratio among the logs that inform each key at all
     worst = np.ones(npk)
-    for j, dg in curv_by_exp.items():
-        dg = np.maximum(np.asarray(dg, dtype=float)[:npk], 0.0)
+    for j, dg in curv.items():
         share = np.divide(dg, tot, out=np.zeros(npk), where=ok)
         worst = np.where(share > MISFIT_INFORMS, np.maximum(worst, ratio.get(j, 1.0)), worst)
     names = list(prob.free) + ([LAG_KEY] if prob.fit_lag else []) + ([DELAY_KEY] if prob.fit_delay else [])
